@@ -1,0 +1,360 @@
+"""Typed configuration: the paper's Table 2 as one YAML, loaded into frozen dataclasses.
+
+This is the single source of truth for every setting of feddpr. It lives in ``feddpr_sim``
+because that package is the root of the dependency chain (sim <- agents <- server), so every
+node, the in-process trainer and the scripts load the same sections from the same file.
+
+- ``load_config(path=None, overrides=())`` reads the packaged defaults (``paper.yaml``),
+  merges an optional user YAML and ``section.key=value`` overrides, and validates.
+- Unknown keys, wrong types and out-of-range values raise ``ConfigError`` naming the key
+  and what is allowed, before anything starts.
+- ``to_flat_dict`` / ``from_flat_dict`` give the dotted names (``env.k_max``) that the ROS
+  nodes declare as parameters, so ``--params-file`` and the YAML use the same keys.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import yaml
+
+DEFAULT_CONFIG_PATH = Path(__file__).with_name("paper.yaml")
+
+
+class ConfigError(ValueError):
+    """A configuration value is unknown, of the wrong type or out of range."""
+
+
+def _require(condition: bool, key: str, message: str) -> None:
+    if not condition:
+        raise ConfigError(f"invalid config value for '{key}': {message}")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """The UAV-MEC world (paper section 2, Table 2)."""
+
+    map_size_m: float = 300.0            # L, side of each UAV's square task area
+    num_uavs: int = 10                   # J
+    num_ues: int = 50                    # N_UE per task area
+    obstacles_min: int = 10              # N_obs drawn uniformly in [min, max] each episode
+    obstacles_max: int = 20
+    obstacle_radius_min_m: float = 8.0   # no-fly zones are discs (paper silent on shape/size)
+    obstacle_radius_max_m: float = 20.0
+    episode_steps: int = 150             # T
+    step_s: float = 1.0                  # delta t
+    max_speed_mps: float = 20.0          # V_max, cap on the speed's norm
+    heterogeneity_alpha: float = 0.03    # alpha in eqs (1)-(3)
+    ue_data_per_step_kb: float = 10.0    # data each UE generates per step
+    data_per_service_kb: float = 50.0    # data processed per served UE per step
+    k_max: int = 10                      # K_max, UEs served in parallel per UAV
+    service_rule: str = "paper"          # "paper" (50 KB per service) or "backlog"
+    reward_task_weight: float = 10.0     # eq (10)
+    reward_energy_weight: float = 0.01
+    reward_aoi_weight: float = 1.0
+    reward_collision_weight: float = 100.0
+    observed_obstacles: int = 5          # nearest no-fly zones in the observation
+    ue_layout_seed: int = 12345          # UEs are stationary: one layout per task area
+
+    SERVICE_RULES = ("paper", "backlog")
+
+    def __post_init__(self) -> None:
+        _require(self.map_size_m > 0, "env.map_size_m", "must be > 0 m")
+        _require(self.num_uavs >= 1, "env.num_uavs", "must be >= 1")
+        _require(self.num_ues >= 1, "env.num_ues", "must be >= 1")
+        _require(self.obstacles_min >= 0, "env.obstacles_min", "must be >= 0")
+        _require(self.obstacles_max >= self.obstacles_min, "env.obstacles_max",
+                 f"must be >= env.obstacles_min ({self.obstacles_min})")
+        _require(self.obstacle_radius_min_m > 0, "env.obstacle_radius_min_m", "must be > 0 m")
+        _require(self.obstacle_radius_max_m >= self.obstacle_radius_min_m,
+                 "env.obstacle_radius_max_m", "must be >= env.obstacle_radius_min_m")
+        # Obstacles may cover at most half of the area, so UAV starts and UEs stay reachable.
+        worst_cover = self.obstacles_max * 3.141592653589793 * self.obstacle_radius_max_m ** 2
+        _require(worst_cover <= 0.5 * self.map_size_m ** 2, "env.obstacles_max",
+                 f"{self.obstacles_max} no-fly zones of radius {self.obstacle_radius_max_m} m "
+                 f"would cover more than half of a {self.map_size_m} m area; lower it")
+        _require(self.episode_steps >= 1, "env.episode_steps", "must be >= 1")
+        _require(self.step_s > 0, "env.step_s", "must be > 0 s")
+        _require(self.max_speed_mps > 0, "env.max_speed_mps", "must be > 0 m/s")
+        _require(self.heterogeneity_alpha >= 0, "env.heterogeneity_alpha", "must be >= 0")
+        _require(self.ue_data_per_step_kb >= 0, "env.ue_data_per_step_kb", "must be >= 0 KB")
+        _require(self.data_per_service_kb > 0, "env.data_per_service_kb", "must be > 0 KB")
+        _require(self.k_max >= 1, "env.k_max", "must be >= 1")
+        _require(self.service_rule in self.SERVICE_RULES, "env.service_rule",
+                 f"{self.service_rule!r} is not one of {list(self.SERVICE_RULES)}")
+        _require(self.observed_obstacles >= 0, "env.observed_obstacles", "must be >= 0")
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """Local learning (paper section 3.2, Table 2)."""
+
+    policy_hidden: tuple[int, ...] = (100, 50, 25)
+    value_hidden: tuple[int, ...] = (64, 64)
+    learning_rate: float = 5e-4          # plain SGD
+    batch_size: int = 64
+    epochs: int = 5
+    gamma: float = 0.99
+    gae_lambda: float = 0.98
+    max_grad_norm: float = 5.0
+    # "separate": clip policy and value gradients each to max_grad_norm (default, learns);
+    # "joint": one clip over both, the literal setting, which barely moves the policy.
+    grad_clip_mode: str = "separate"
+    value_coef: float = 0.5
+    normalize_advantages: bool = True
+    kl_target: float = 3e-3
+    kl_beta_init: float = 1.0
+    kl_beta_factor: float = 2.0          # beta *= factor above 1.1*target, /= factor below target/1.1
+    kl_beta_min: float = 1e-8            # bounds as in FedKL's code
+    kl_beta_max: float = 20.0
+    clip_ratio: float = 0.2              # PPO-Clip (FMARL)
+    initial_log_std: float = 0.0
+    episodes_per_iteration: int = 1
+    # Rewards are multiplied by this before GAE, so the value net fits returns of order 1-10
+    # instead of ~10^4 (ours; 1.0 is the literal setting). Reported returns stay unscaled.
+    reward_scale: float = 1.0
+
+    GRAD_CLIP_MODES = ("separate", "joint")
+
+    def __post_init__(self) -> None:
+        _require(len(self.policy_hidden) >= 1 and all(h >= 1 for h in self.policy_hidden),
+                 "ppo.policy_hidden", "must be a non-empty list of positive widths")
+        _require(len(self.value_hidden) >= 1 and all(h >= 1 for h in self.value_hidden),
+                 "ppo.value_hidden", "must be a non-empty list of positive widths")
+        _require(self.learning_rate > 0, "ppo.learning_rate", "must be > 0")
+        _require(self.batch_size >= 1, "ppo.batch_size", "must be >= 1")
+        _require(self.epochs >= 1, "ppo.epochs", "must be >= 1")
+        _require(0 < self.gamma <= 1, "ppo.gamma", "must be in (0, 1]")
+        _require(0 <= self.gae_lambda <= 1, "ppo.gae_lambda", "must be in [0, 1]")
+        _require(self.max_grad_norm > 0, "ppo.max_grad_norm", "must be > 0")
+        _require(self.grad_clip_mode in self.GRAD_CLIP_MODES, "ppo.grad_clip_mode",
+                 f"{self.grad_clip_mode!r} is not one of {list(self.GRAD_CLIP_MODES)}")
+        _require(self.value_coef >= 0, "ppo.value_coef", "must be >= 0")
+        _require(self.kl_target > 0, "ppo.kl_target", "must be > 0")
+        _require(self.kl_beta_factor > 1, "ppo.kl_beta_factor", "must be > 1")
+        _require(0 < self.kl_beta_min <= self.kl_beta_init <= self.kl_beta_max,
+                 "ppo.kl_beta_init", "need 0 < kl_beta_min <= kl_beta_init <= kl_beta_max")
+        _require(0 < self.clip_ratio < 1, "ppo.clip_ratio", "must be in (0, 1)")
+        _require(self.episodes_per_iteration >= 1, "ppo.episodes_per_iteration", "must be >= 1")
+        _require(self.reward_scale > 0, "ppo.reward_scale", "must be > 0")
+
+
+@dataclass(frozen=True)
+class FLConfig:
+    """Federated rounds (Algorithm 1, Table 2)."""
+
+    rounds: int = 300                    # R
+    local_iterations: int = 3            # I
+    min_clients: int = 10                # clients needed to close a round at its deadline
+    round_deadline_s: float = 600.0      # graph mode: close a round after this wait
+    eval_interval: int = 5               # evaluate the global policy every 5 rounds
+    eval_episodes: int = 1               # held-out layouts per evaluation
+    eval_seed: int = 1_000_000           # held-out layouts come from seeds >= this
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _require(self.rounds >= 1, "fl.rounds", "must be >= 1")
+        _require(self.local_iterations >= 1, "fl.local_iterations", "must be >= 1")
+        _require(self.min_clients >= 1, "fl.min_clients", "must be >= 1")
+        _require(self.round_deadline_s > 0, "fl.round_deadline_s", "must be > 0 s")
+        _require(self.eval_interval >= 1, "fl.eval_interval", "must be >= 1")
+        _require(self.eval_episodes >= 1, "fl.eval_episodes", "must be >= 1")
+        _require(self.seed >= 0, "fl.seed", "must be >= 0")
+
+
+@dataclass(frozen=True)
+class MethodConfig:
+    """The FL method and its coefficients (paper sections 3.3 and 4.1)."""
+
+    name: str = "feddpr"
+    fedprox_mu: float = 1e-3
+    mu_local: float = 1e-3
+    mu_global_schedule: str = "linear"   # linear (eq. 16), constant, variance_adaptive
+    mu_global_init: float = 5e-3
+    mu_global_final: float = 1e-4
+    anneal_rounds: int = 150
+    # variance_adaptive only: EMA decay of the client-update spread that drives mu_global.
+    mu_global_spread_ema: float = 0.8
+    fedkl_sigma_init: float = 0.5
+    fedkl_sigma_target: float = 0.1
+    fedkl_sigma_factor: float = 1.5
+    fedkl_sigma_min: float = 1e-3
+    fedkl_sigma_max: float = 10.0
+    fmarl_decay: float = 0.98
+
+    MU_GLOBAL_SCHEDULES = ("linear", "constant", "variance_adaptive")
+
+    def __post_init__(self) -> None:
+        _require(self.fedprox_mu >= 0, "method.fedprox_mu", "must be >= 0")
+        _require(self.mu_local >= 0, "method.mu_local", "must be >= 0")
+        _require(self.mu_global_init >= 0, "method.mu_global_init", "must be >= 0")
+        _require(self.mu_global_final >= 0, "method.mu_global_final", "must be >= 0")
+        _require(self.anneal_rounds >= 1, "method.anneal_rounds", "must be >= 1")
+        _require(self.mu_global_schedule in self.MU_GLOBAL_SCHEDULES,
+                 "method.mu_global_schedule",
+                 f"{self.mu_global_schedule!r} is not one of {list(self.MU_GLOBAL_SCHEDULES)}")
+        _require(0 <= self.mu_global_spread_ema < 1, "method.mu_global_spread_ema",
+                 "must be in [0, 1)")
+        _require(self.mu_global_schedule != "variance_adaptive"
+                 or self.mu_global_final <= self.mu_global_init, "method.mu_global_final",
+                 "variance_adaptive keeps mu_global in [final, init]: need final <= init")
+        _require(self.fedkl_sigma_factor > 1, "method.fedkl_sigma_factor", "must be > 1")
+        _require(0 < self.fedkl_sigma_min <= self.fedkl_sigma_init <= self.fedkl_sigma_max,
+                 "method.fedkl_sigma_init",
+                 "need 0 < fedkl_sigma_min <= fedkl_sigma_init <= fedkl_sigma_max")
+        _require(self.fedkl_sigma_target > 0, "method.fedkl_sigma_target", "must be > 0")
+        _require(0 < self.fmarl_decay <= 1, "method.fmarl_decay", "must be in (0, 1]")
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    env: EnvConfig = field(default_factory=EnvConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    fl: FLConfig = field(default_factory=FLConfig)
+    method: MethodConfig = field(default_factory=MethodConfig)
+
+    def __post_init__(self) -> None:
+        _require(self.fl.min_clients <= self.env.num_uavs, "fl.min_clients",
+                 f"must be <= env.num_uavs ({self.env.num_uavs})")
+
+    def replace(self, **flat: Any) -> "ExperimentConfig":
+        """Copy with dotted overrides, e.g. ``cfg.replace(**{"env.k_max": 12})``."""
+        merged = to_flat_dict(self)
+        for key, value in flat.items():
+            if key not in merged:
+                raise ConfigError(f"unknown config key '{key}'; known keys: {sorted(merged)}")
+            merged[key] = value
+        return from_flat_dict(merged)
+
+
+SECTIONS: dict[str, type] = {
+    "env": EnvConfig, "ppo": PPOConfig, "fl": FLConfig, "method": MethodConfig,
+}
+
+
+def _coerce(key: str, value: Any, annotation: Any) -> Any:
+    """Convert a YAML/ROS value to the field's type, or raise naming the key."""
+    origin = typing.get_origin(annotation)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"invalid config value for '{key}': expected a list of integers, "
+                              f"got {value!r}")
+        return tuple(_coerce(key, v, int) for v in value)
+    if annotation is bool:
+        if isinstance(value, bool):
+            return value
+        raise ConfigError(f"invalid config value for '{key}': expected true/false, got {value!r}")
+    if annotation is int:
+        if isinstance(value, bool) or not (isinstance(value, int) or
+                                           (isinstance(value, float) and value.is_integer())):
+            raise ConfigError(f"invalid config value for '{key}': expected an integer, "
+                              f"got {value!r}")
+        return int(value)
+    if annotation is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"invalid config value for '{key}': expected a number, got {value!r}")
+        return float(value)
+    if annotation is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"invalid config value for '{key}': expected a string, got {value!r}")
+        return value
+    raise TypeError(f"unsupported config field type for {key}: {annotation}")
+
+
+def _build_section(name: str, values: Mapping[str, Any]) -> Any:
+    cls = SECTIONS[name]
+    hints = typing.get_type_hints(cls)
+    known = {f.name for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for key, value in values.items():
+        if key not in known:
+            raise ConfigError(f"unknown config key '{name}.{key}'; allowed keys in "
+                              f"'{name}': {sorted(known)}")
+        kwargs[key] = _coerce(f"{name}.{key}", value, hints[key])
+    return cls(**kwargs)
+
+
+def from_nested_dict(data: Mapping[str, Any]) -> ExperimentConfig:
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"config must be a mapping of sections {sorted(SECTIONS)}, got {data!r}")
+    for section in data:
+        if section not in SECTIONS:
+            raise ConfigError(f"unknown config section '{section}'; allowed: {sorted(SECTIONS)}")
+        if not isinstance(data[section], Mapping):
+            raise ConfigError(f"config section '{section}' must be a mapping")
+    return ExperimentConfig(**{name: _build_section(name, data.get(name, {}))
+                               for name in SECTIONS})
+
+
+def to_nested_dict(cfg: ExperimentConfig) -> dict[str, dict[str, Any]]:
+    out: dict[str, dict[str, Any]] = {}
+    for name in SECTIONS:
+        section = getattr(cfg, name)
+        out[name] = {f.name: (list(v) if isinstance(v := getattr(section, f.name), tuple) else v)
+                     for f in dataclasses.fields(section)}
+    return out
+
+
+def to_flat_dict(cfg: ExperimentConfig) -> dict[str, Any]:
+    """Dotted keys (``env.k_max``), the names the ROS nodes declare as parameters."""
+    return {f"{s}.{k}": v for s, section in to_nested_dict(cfg).items() for k, v in section.items()}
+
+
+def from_flat_dict(flat: Mapping[str, Any]) -> ExperimentConfig:
+    nested: dict[str, dict[str, Any]] = {}
+    for key, value in flat.items():
+        section, _, name = key.partition(".")
+        if not name:
+            raise ConfigError(f"config key '{key}' must look like 'section.key'")
+        nested.setdefault(section, {})[name] = value
+    return from_nested_dict(nested)
+
+
+def _parse_override(text: str) -> tuple[str, Any]:
+    key, sep, raw = text.partition("=")
+    if not sep:
+        raise ConfigError(f"override '{text}' must look like section.key=value")
+    return key.strip(), yaml.safe_load(raw)
+
+
+def _merge(base: dict, extra: Mapping, where: str) -> None:
+    for section, values in extra.items():
+        if section not in SECTIONS:
+            raise ConfigError(f"unknown config section '{section}' in {where}; "
+                              f"allowed: {sorted(SECTIONS)}")
+        if not isinstance(values, Mapping):
+            raise ConfigError(f"config section '{section}' in {where} must be a mapping")
+        base.setdefault(section, {}).update(values)
+
+
+def load_config(path: str | Path | None = None,
+                overrides: Iterable[str] | Mapping[str, Any] = ()) -> ExperimentConfig:
+    """Packaged defaults <- optional YAML file <- overrides; validated."""
+    with open(DEFAULT_CONFIG_PATH, encoding="utf-8") as fh:
+        data: dict = yaml.safe_load(fh) or {}
+    if path is not None:
+        try:
+            with open(path, encoding="utf-8") as fh:
+                user = yaml.safe_load(fh) or {}
+        except OSError as exc:
+            raise ConfigError(f"cannot read config file {path}: {exc}") from exc
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"config file {path} is not valid YAML: {exc}") from exc
+        if not isinstance(user, Mapping):
+            raise ConfigError(f"config file {path} must hold a mapping of sections")
+        _merge(data, user, str(path))
+    items = overrides.items() if isinstance(overrides, Mapping) else map(_parse_override, overrides)
+    flat = to_flat_dict(from_nested_dict(data))
+    for key, value in items:
+        if key not in flat:
+            raise ConfigError(f"unknown config key '{key}'; known keys: {sorted(flat)}")
+        flat[key] = value
+    return from_flat_dict(flat)
+
+
+def save_config(cfg: ExperimentConfig, path: str | Path) -> None:
+    Path(path).write_text(yaml.safe_dump(to_nested_dict(cfg), sort_keys=False), encoding="utf-8")
