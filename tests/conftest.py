@@ -16,3 +16,9 @@ try:
     torch.set_num_threads(1)
 except ImportError:  # the workspace tests run without torch
     pass
+
+# DDS isolation for every test run: a domain of its own, discovery on loopback only.
+# `scripts/feddpr test` sets ROS_DOMAIN_ID per run; plain `pytest` gets one from its PID.
+os.environ.setdefault("ROS_DOMAIN_ID", str(10 + os.getpid() % 90))
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+sys.path.insert(0, str(REPO / "tests"))

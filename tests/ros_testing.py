@@ -1,0 +1,78 @@
+"""Helpers for tests that talk DDS: isolated domain, graph waits, process cleanup.
+
+Every test run already has its own ROS_DOMAIN_ID and localhost-only discovery (set by
+tests/conftest.py). Waits poll the ROS graph with a deadline; nothing sleeps a fixed time.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Callable, Iterator
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def wait_until(predicate: Callable[[], bool], timeout_s: float, spin: Callable[[], None],
+               what: str) -> None:
+    """Spin until predicate() holds; fail with `what` after timeout_s."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        spin()
+    raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
+
+
+@contextmanager
+def ros_node(name: str) -> Iterator["rclpy.node.Node"]:
+    """A node in its own rclpy context, shut down on exit."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node(name, context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    node.spin_once = lambda timeout_sec=0.05: executor.spin_once(timeout_sec=timeout_sec)
+    try:
+        yield node
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        context.try_shutdown()
+
+
+@contextmanager
+def started_process(cmd: list[str], log_path: Path, env: dict | None = None) -> Iterator[subprocess.Popen]:
+    """Start cmd in its own process group; on exit end that group (and only it)."""
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    with open(log_path, "w") as log:
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
+                                cwd=REPO, start_new_session=True)
+    try:
+        yield proc
+    finally:
+        stop_process_group(proc)
+
+
+def stop_process_group(proc: subprocess.Popen, grace_s: float = 5.0) -> None:
+    if proc.poll() is not None:
+        return
+    try:
+        os.killpg(proc.pid, signal.SIGINT)
+        proc.wait(timeout=grace_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    except ProcessLookupError:
+        pass
+
+
+def python_cmd(*args: str) -> list[str]:
+    return [sys.executable, *args]

@@ -1,0 +1,81 @@
+"""The installed workspace is what `ros2 run <pkg> <node>` resolves on a real Jazzy install.
+
+`ros2 run` looks in `<prefix>/lib/<pkg>/<node>` of every prefix on AMENT_PREFIX_PATH that
+carries the ament index marker `share/ament_index/resource_index/packages/<pkg>`.
+"""
+import ast
+import os
+from pathlib import Path
+
+import pytest
+from catkin_pkg.package import parse_package
+
+REPO = Path(__file__).resolve().parents[2]
+SRC = REPO / "ros2_ws" / "src"
+INSTALL = REPO / "ros2_ws" / "install"
+PYTHON_PACKAGES = ["feddpr_sim", "feddpr_agents", "feddpr_server"]
+ALL_PACKAGES = ["feddpr_msgs", *PYTHON_PACKAGES]
+REQUIRED_DEPENDS = {"rclpy", "feddpr_msgs", "std_msgs", "geometry_msgs", "nav_msgs",
+                    "visualization_msgs"}
+
+
+def console_scripts(pkg: str) -> dict[str, str]:
+    """node name -> 'module:function', read from the package's setup.py."""
+    tree = ast.parse((SRC / pkg / "setup.py").read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Dict):
+            for key, value in zip(node.keys, node.values):
+                if isinstance(key, ast.Constant) and key.value == "console_scripts":
+                    entries = [ast.literal_eval(elt) for elt in value.elts]
+                    return {e.split("=")[0].strip(): e.split("=")[1].strip() for e in entries}
+    return {}
+
+
+def find_prefix(pkg: str) -> Path:
+    """Resolve pkg the way ament_index does: first prefix on AMENT_PREFIX_PATH with its marker."""
+    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
+        marker = Path(prefix) / "share" / "ament_index" / "resource_index" / "packages" / pkg
+        if prefix and marker.is_file():
+            return Path(prefix)
+    raise AssertionError(f"{pkg} has no ament index marker on AMENT_PREFIX_PATH "
+                         f"(is env.sh sourced?): {os.environ.get('AMENT_PREFIX_PATH')}")
+
+
+@pytest.mark.parametrize("pkg", ALL_PACKAGES)
+def test_package_is_indexed_in_its_install_prefix(pkg):
+    prefix = find_prefix(pkg)
+    assert prefix == INSTALL / pkg
+    assert (prefix / "share" / pkg / "package.xml").is_file()
+
+
+@pytest.mark.parametrize("pkg", PYTHON_PACKAGES)
+def test_every_node_is_an_executable_in_lib_pkg(pkg):
+    scripts = console_scripts(pkg)
+    assert scripts, f"{pkg} declares no console_scripts"
+    for node in scripts:
+        exe = find_prefix(pkg) / "lib" / pkg / node
+        assert exe.is_file(), f"ros2 run {pkg} {node} would find nothing at {exe}"
+        assert os.access(exe, os.X_OK), f"{exe} is not executable"
+
+
+@pytest.mark.parametrize("pkg", PYTHON_PACKAGES)
+def test_ament_python_package_layout(pkg):
+    assert (SRC / pkg / "resource" / pkg).is_file()
+    cfg = (SRC / pkg / "setup.cfg").read_text()
+    assert f"script_dir=$base/lib/{pkg}" in cfg
+    assert f"install_scripts=$base/lib/{pkg}" in cfg
+
+
+@pytest.mark.parametrize("pkg", ALL_PACKAGES)
+def test_package_xml_is_format_3_with_real_dependencies(pkg):
+    package = parse_package(str(SRC / pkg / "package.xml"))
+    assert package.package_format == 3
+    assert package.name == pkg
+    depends = {d.name for d in package.build_depends + package.exec_depends}
+    if pkg == "feddpr_msgs":
+        assert {"std_msgs", "geometry_msgs", "rosidl_default_runtime"} <= depends
+        assert "rosidl_interface_packages" in {g.name for g in package.member_of_groups}
+    else:
+        assert REQUIRED_DEPENDS <= depends, REQUIRED_DEPENDS - depends
+        assert {"python3-numpy", "python3-yaml"} <= depends
+        assert package.get_build_type() == "ament_python"
