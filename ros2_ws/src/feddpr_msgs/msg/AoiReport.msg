@@ -1,6 +1,6 @@
 # Age of information of every UE in one UAV's task area.
 
-std_msgs/Header header              # stamp: simulated time; frame_id: world frame ("map")
+std_msgs/Header header              # stamp: node clock when the step was published; frame_id: world frame ("map")
 uint32 uav_id                       # 1-based UAV whose task area this is
 uint32 episode                      # 0-based episode index
 uint32 step                         # step of the episode

@@ -3,8 +3,11 @@
 # Each UAV flies over its own L x L task area; area j's south-west corner sits at
 # area_origin in the world frame.
 
-std_msgs/Header header              # stamp: simulated time of the step; frame_id: world frame ("map")
+std_msgs/Header header              # stamp: node clock when the step was published; frame_id: world frame ("map")
 uint32 uav_id                       # 1-based UAV index j
+uint32 episode                      # 0-based episode index of the run
+uint32 step                         # steps taken in this episode (0 right after reset)
+bool done                           # true when the episode is over (step == episode_steps)
 bool active                         # false while the UAV's agent is lost: it hovers, actions ignored
 geometry_msgs/Point position        # m, ENU world frame (z = flight altitude)
 geometry_msgs/Vector3 velocity      # m/s, ENU world frame

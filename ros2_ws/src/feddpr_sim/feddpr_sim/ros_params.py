@@ -1,0 +1,54 @@
+"""Declare the typed config (``feddpr_sim.config``) as ROS parameters of a node.
+
+Every node of the graph takes the same dotted keys as the YAML (``env.k_max``,
+``fl.seed``, ...), so one file serves the in-process trainer and ``--params-file``:
+
+    /feddpr/uav_mec_sim:
+      ros__parameters:
+        config_file: ""            # optional base YAML in feddpr's own format
+        env: {k_max: 12}
+
+Precedence: packaged defaults <- ``config_file`` <- individual ROS parameters. Invalid values
+raise ``ConfigError`` naming the parameter before the node creates anything else.
+"""
+
+from __future__ import annotations
+
+from typing import Iterable
+
+from rcl_interfaces.msg import ParameterDescriptor
+
+from .config import ConfigError, ExperimentConfig, load_config, to_flat_dict
+
+
+def _ros_value(value):
+    return list(value) if isinstance(value, tuple) else value
+
+
+def declare_experiment_parameters(node, sections: Iterable[str]) -> ExperimentConfig:
+    """Declare ``config_file`` and every key of ``sections``; return the validated config."""
+    config_file = node.declare_parameter(
+        "config_file", "",
+        ParameterDescriptor(description="feddpr YAML to load before the individual parameters "
+                                        "('' = the paper's Table 2)")).value
+    base = load_config(config_file or None)
+    wanted = tuple(sections)
+    overrides = {}
+    for key, default in to_flat_dict(base).items():
+        if key.split(".")[0] not in wanted:
+            continue
+        value = node.declare_parameter(key, _ros_value(default)).value
+        if isinstance(value, (list, tuple)) or hasattr(value, "tolist"):
+            value = list(value)
+        if value != _ros_value(default):
+            overrides[key] = value
+    try:
+        return load_config(config_file or None, overrides)
+    except ConfigError as exc:
+        raise ConfigError(f"{node.get_fully_qualified_name()}: {exc}") from exc
+
+
+def require(condition: bool, name: str, message: str) -> None:
+    """Fail fast on a node-specific parameter."""
+    if not condition:
+        raise ConfigError(f"invalid parameter '{name}': {message}")

@@ -1,0 +1,379 @@
+"""The simulation node: a thin ROS adapter around ``feddpr_sim.world.FleetWorld``.
+
+Topics (relative names; the node lives in the ``/feddpr`` namespace by default):
+  publishes  fleet_state            feddpr_msgs/FleetState   reliable, depth 10
+             uav_<j>/state          feddpr_msgs/UavState     reliable, transient-local, depth 4
+             uav_<j>/odom           nav_msgs/Odometry        sensor data (best effort)
+             uav_<j>/aoi            feddpr_msgs/AoiReport    sensor data
+             uav_<j>/markers        visualization_msgs/MarkerArray  sensor data
+  subscribes uav_<j>/action         feddpr_msgs/UavAction    reliable, depth 10
+Services:    reset_episode          feddpr_msgs/ResetEpisode
+
+Modes:
+  lockstep  the world advances when every live UAV's action for the current step has arrived,
+            so training over DDS loses no step and stays deterministic. A UAV whose agent is
+            gone from the graph (no publisher on its action topic), or silent past
+            ``step_deadline_s`` mid-episode, hovers and is reported inactive until it answers
+            again. Episode e is reset with ``episode_seed(fl.seed, e)``, as in process.
+  realtime  a timer steps the world at ``rate_hz``; each UAV's last action is held.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import Point
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rclpy.qos import (DurabilityPolicy, QoSProfile, ReliabilityPolicy, HistoryPolicy,
+                       qos_profile_sensor_data)
+from std_msgs.msg import ColorRGBA
+from visualization_msgs.msg import Marker, MarkerArray
+
+from feddpr_msgs.msg import AoiReport, FleetState, UavAction, UavState
+from feddpr_msgs.srv import ResetEpisode
+
+from .config import ConfigError
+from .ros_params import declare_experiment_parameters, require
+from .world import FleetWorld, episode_seed
+
+DEFAULT_NAMESPACE = "feddpr"
+MODES = ("lockstep", "realtime")
+
+LOCKSTEP_STATE_QOS = QoSProfile(depth=4, reliability=ReliabilityPolicy.RELIABLE,
+                                durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                                history=HistoryPolicy.KEEP_LAST)
+RELIABLE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def uav_namespace(uav_id: int) -> str:
+    return f"uav_{uav_id}"
+
+
+class DropCounter:
+    """Counts dropped messages per reason; logs the first of each kind only."""
+
+    def __init__(self, logger):
+        self.logger = logger
+        self.counts: dict[str, int] = {}
+
+    def drop(self, reason: str, detail: str) -> None:
+        first = reason not in self.counts
+        self.counts[reason] = self.counts.get(reason, 0) + 1
+        if first:
+            self.logger.warning(f"dropping action ({reason}): {detail}; further drops of this "
+                                "kind are counted, not logged")
+
+
+class SimNode(Node):
+    def __init__(self, **kwargs):
+        kwargs.setdefault("namespace", DEFAULT_NAMESPACE)
+        super().__init__("uav_mec_sim", **kwargs)
+        self.cfg = declare_experiment_parameters(self, sections=("env", "fl"))
+        self.mode = self.declare_parameter("mode", "lockstep").value
+        self.rate_hz = float(self.declare_parameter("rate_hz", 1.0).value)
+        self.step_deadline_s = float(self.declare_parameter("step_deadline_s", 5.0).value)
+        self.world_frame = self.declare_parameter("world_frame", "map").value
+        self.altitude_m = float(self.declare_parameter("altitude_m", 100.0).value)
+        self.monitoring_every = int(self.declare_parameter("monitoring_every_steps", 1).value)
+        self.max_episodes = int(self.declare_parameter("max_episodes", 0).value)
+        require(self.mode in MODES, "mode", f"{self.mode!r} is not one of {list(MODES)}")
+        require(self.rate_hz > 0, "rate_hz", "must be > 0 Hz")
+        require(self.step_deadline_s > 0, "step_deadline_s", "must be > 0 s")
+        require(self.monitoring_every >= 0, "monitoring_every_steps", "must be >= 0 (0 = off)")
+        require(self.max_episodes >= 0, "max_episodes", "must be >= 0 (0 = unlimited)")
+        require(bool(self.world_frame), "world_frame", "must not be empty")
+
+        env = self.cfg.env
+        self.world = FleetWorld(env)
+        self.uav_ids = list(self.world.uav_ids)
+        columns = math.ceil(math.sqrt(env.num_uavs))
+        # Task areas tile the world frame east then north, so RViz shows them side by side.
+        self.area_origins = np.array([[(i % columns) * env.map_size_m,
+                                       (i // columns) * env.map_size_m]
+                                      for i in range(env.num_uavs)])
+        self.drops = DropCounter(self.get_logger())
+
+        self.fleet_pub = self.create_publisher(FleetState, "fleet_state", RELIABLE_QOS)
+        self.state_pubs, self.odom_pubs, self.aoi_pubs, self.marker_pubs = [], [], [], []
+        for row, uav_id in enumerate(self.uav_ids):
+            ns = uav_namespace(uav_id)
+            self.state_pubs.append(self.create_publisher(UavState, f"{ns}/state",
+                                                         LOCKSTEP_STATE_QOS))
+            self.odom_pubs.append(self.create_publisher(Odometry, f"{ns}/odom",
+                                                        qos_profile_sensor_data))
+            self.aoi_pubs.append(self.create_publisher(AoiReport, f"{ns}/aoi",
+                                                       qos_profile_sensor_data))
+            self.marker_pubs.append(self.create_publisher(MarkerArray, f"{ns}/markers",
+                                                          qos_profile_sensor_data))
+            self.create_subscription(UavAction, f"{ns}/action",
+                                     lambda msg, row=row: self.on_action(row, msg),
+                                     RELIABLE_QOS if self.mode == "lockstep"
+                                     else qos_profile_sensor_data)
+        self.action_topics = [self.resolve_topic_name(f"{uav_namespace(u)}/action")
+                              for u in self.uav_ids]
+        self.create_service(ResetEpisode, "reset_episode", self.on_reset)
+
+        j = env.num_uavs
+        self.pending = np.zeros((j, 2), dtype=np.float32)   # actions for the current step
+        self.has_action = np.zeros(j, dtype=bool)
+        self.active = np.ones(j, dtype=bool)
+        self.last_reward = np.zeros(j)
+        self.last_info = None
+        self.episode = 0
+        self.episodes_started = 0
+        self.finished = False
+        self.started = self.mode == "realtime"
+        self.step_published_at = time.monotonic()
+        self.reset_episode(0)
+        if self.mode == "lockstep":
+            self.create_timer(0.01, self.on_lockstep_timer)
+        else:
+            self.create_timer(1.0 / self.rate_hz, self.on_realtime_timer)
+        self.get_logger().info(
+            f"{self.mode} simulation of {j} UAVs, {env.map_size_m:.0f} m areas, "
+            f"{env.episode_steps} steps per episode, seed {self.cfg.fl.seed}")
+
+    # ------------------------------------------------------------------ episode control
+    def reset_episode(self, episode: int) -> None:
+        self.episode = episode
+        self.episodes_started += 1
+        self.obs = self.world.reset(episode_seed(self.cfg.fl.seed, episode))
+        self.last_reward[:] = 0.0
+        self.last_info = None
+        self.has_action[:] = False
+        if self.mode == "realtime":
+            self.pending[:] = 0.0  # hover-free start: no held action from the last episode
+        self.publish_state()
+
+    def on_reset(self, request, response):
+        self.reset_episode(int(request.episode))
+        response.success, response.message = True, "ok"
+        return response
+
+    # ------------------------------------------------------------------ actions
+    def on_action(self, row: int, msg: UavAction) -> None:
+        uav_id = self.uav_ids[row]
+        action = np.asarray(msg.acceleration, dtype=np.float32)
+        if msg.uav_id != uav_id:
+            self.drops.drop("wrong uav id", f"uav_id {msg.uav_id} on {self.action_topics[row]}")
+            return
+        if action.shape != (2,) or not np.all(np.isfinite(action)):
+            self.drops.drop("non-finite", f"UAV {uav_id} sent {action.tolist()}")
+            return
+        if self.mode == "lockstep" and (msg.episode != self.episode
+                                        or msg.step != self.world.step_index):
+            self.drops.drop("stale step", f"UAV {uav_id} answered episode {msg.episode} step "
+                            f"{msg.step}, current is episode {self.episode} step "
+                            f"{self.world.step_index}")
+            return
+        if self.mode == "realtime" and msg.episode != self.episode:
+            self.drops.drop("stale episode", f"UAV {uav_id} episode {msg.episode}")
+            return
+        self.pending[row] = np.clip(action, -1.0, 1.0)
+        self.has_action[row] = True
+        if self.mode == "lockstep":
+            self.try_advance()
+
+    def agent_alive(self) -> np.ndarray:
+        return np.array([self.count_publishers(t) > 0 for t in self.action_topics])
+
+    def try_advance(self, deadline_passed: bool = False) -> None:
+        if self.finished or self.world.done:
+            return
+        alive = self.agent_alive()
+        if not self.started:
+            # Episode 0 waits for every agent, so no UAV starts the run hovering.
+            if not alive.all():
+                return
+            self.started = True
+        if not alive.any() and not self.has_action.any():
+            return  # nobody is flying: do not race through the episode with an empty fleet
+        waiting = alive & ~self.has_action
+        if waiting.any() and not deadline_passed:
+            return
+        if deadline_passed and waiting.any():
+            self.get_logger().warning(
+                f"step deadline: UAVs {[self.uav_ids[r] for r in np.flatnonzero(waiting)]} "
+                "hover this step")
+        self.advance(active=self.has_action.copy())
+
+    def on_lockstep_timer(self) -> None:
+        if self.finished:
+            return
+        if self.world.done:
+            self.next_episode()
+            return
+        # At step 0 agents may be training or waiting on the server: only a step in the
+        # middle of an episode has a deadline; a lost agent is seen on the graph at once.
+        mid_episode = self.world.step_index > 0
+        overdue = time.monotonic() - self.step_published_at > self.step_deadline_s
+        self.try_advance(deadline_passed=mid_episode and overdue)
+
+    def on_realtime_timer(self) -> None:
+        if self.world.done:
+            self.next_episode()
+            return
+        self.advance(active=np.ones(len(self.uav_ids), dtype=bool))
+
+    def next_episode(self) -> None:
+        if self.max_episodes and self.episodes_started >= self.max_episodes:
+            if not self.finished:
+                self.get_logger().info(f"{self.max_episodes} episodes done")
+            self.finished = True
+            return
+        self.reset_episode(self.episode + 1)
+
+    def advance(self, active: np.ndarray) -> None:
+        result = self.world.step(self.pending, active=active)
+        self.active = active
+        self.obs, self.last_reward, self.last_info = result.obs, result.reward, result.info
+        self.has_action[:] = False
+        if self.mode == "lockstep":
+            self.pending[:] = 0.0
+        self.publish_state()
+
+    # ------------------------------------------------------------------ publishing
+    def publish_state(self) -> None:
+        now = self.get_clock().now().to_msg()
+        world, info, env = self.world, self.last_info, self.cfg.env
+        step, done = world.step_index, world.done
+        fleet = FleetState(episode=self.episode, step=step, episode_steps=env.episode_steps,
+                           step_duration=env.step_s, done=done)
+        fleet.header.stamp, fleet.header.frame_id = now, self.world_frame
+        position, velocity = world.position_m, world.velocity_mps
+        hw = world.hardware
+        for row, uav_id in enumerate(self.uav_ids):
+            state = UavState(uav_id=uav_id, episode=self.episode, step=step, done=done,
+                             active=bool(self.active[row]), area_size=env.map_size_m,
+                             rotor_area=float(hw.rotor_area_m2[row]),
+                             coverage_radius=float(hw.coverage_radius_m[row]),
+                             max_acceleration=float(hw.max_accel_mps2[row]),
+                             reward=float(self.last_reward[row]))
+            state.header.stamp, state.header.frame_id = now, self.world_frame
+            ox, oy = self.area_origins[row]
+            state.area_origin = Point(x=float(ox), y=float(oy), z=0.0)
+            state.position = Point(x=float(ox + position[row, 0]), y=float(oy + position[row, 1]),
+                                   z=self.altitude_m)
+            state.velocity.x, state.velocity.y = float(velocity[row, 0]), float(velocity[row, 1])
+            if info is not None:
+                state.energy = float(info.energy_j[row])
+                state.power = state.energy / env.step_s
+                state.data_processed = float(info.data_kb[row]) * 1000.0
+                state.num_served = int(info.num_served[row])
+                state.mean_aoi_served = float(info.aoi_served_mean_s[row])
+                state.mean_aoi_all = float(info.aoi_all_mean_s[row])
+                state.collision = bool(info.collision[row])
+            state.observation = self.obs[row]
+            fleet.uavs.append(state)
+            self.state_pubs[row].publish(state)
+        self.fleet_pub.publish(fleet)
+        self.step_published_at = time.monotonic()
+        if self.monitoring_every and step % self.monitoring_every == 0:
+            self.publish_monitoring(fleet)
+
+    def publish_monitoring(self, fleet: FleetState) -> None:
+        world = self.world
+        ue_positions, aoi = world.ue_positions_m, world.ue_aoi_s
+        served_now = (self.last_info.served_ue_mask if self.last_info is not None
+                      else np.zeros_like(aoi, dtype=bool))
+        ever = world.ue_served_ever
+        horizon_s = self.cfg.env.episode_steps * self.cfg.env.step_s
+        for row, state in enumerate(fleet.uavs):
+            uav_id = state.uav_id
+            odom = Odometry()
+            odom.header = state.header
+            odom.child_frame_id = f"{uav_namespace(uav_id)}/base_link"
+            odom.pose.pose.position = state.position
+            odom.pose.pose.orientation.w = 1.0
+            odom.twist.twist.linear = state.velocity  # REP 105 puts twist in the child frame;
+            # the body does not rotate here (heading fixed to east), so the two coincide.
+            self.odom_pubs[row].publish(odom)
+
+            ox, oy = self.area_origins[row]
+            report = AoiReport(uav_id=uav_id, episode=self.episode, step=state.step,
+                               mean_aoi_served=state.mean_aoi_served,
+                               mean_aoi_all=state.mean_aoi_all)
+            report.header = state.header
+            report.ue_positions = [Point(x=float(ox + p[0]), y=float(oy + p[1]), z=0.0)
+                                   for p in ue_positions[row]]
+            report.aoi = aoi[row].astype(float).tolist()
+            report.served = served_now[row].tolist()
+            report.ever_served = ever[row].tolist()
+            self.aoi_pubs[row].publish(report)
+            self.marker_pubs[row].publish(self.markers(row, state, report, horizon_s))
+
+    def markers(self, row: int, state: UavState, report: AoiReport,
+                horizon_s: float) -> MarkerArray:
+        ns = uav_namespace(state.uav_id)
+        out = MarkerArray()
+
+        def marker(mid: int, kind: int, what: str) -> Marker:
+            m = Marker(id=mid, type=kind, action=Marker.ADD, ns=f"{ns}/{what}")
+            m.header = state.header
+            m.pose.orientation.w = 1.0
+            return m
+
+        uav = marker(0, Marker.SPHERE, "uav")
+        uav.pose.position = state.position
+        uav.scale.x = uav.scale.y = uav.scale.z = 6.0
+        uav.color = ColorRGBA(r=0.1, g=0.3, b=1.0, a=1.0)
+        out.markers.append(uav)
+
+        disc = marker(1, Marker.CYLINDER, "coverage")
+        disc.pose.position = Point(x=state.position.x, y=state.position.y, z=0.5)
+        disc.scale.x = disc.scale.y = 2.0 * state.coverage_radius
+        disc.scale.z = 0.5
+        disc.color = ColorRGBA(r=0.1, g=0.3, b=1.0, a=0.25)
+        out.markers.append(disc)
+
+        ues = marker(2, Marker.SPHERE_LIST, "ues")
+        ues.scale.x = ues.scale.y = ues.scale.z = 3.0
+        ues.points = report.ue_positions
+        # Green when just served, red when as old as an episode.
+        ues.colors = [ColorRGBA(r=min(a / horizon_s, 1.0), g=1.0 - min(a / horizon_s, 1.0),
+                                b=0.0, a=1.0) for a in report.aoi]
+        out.markers.append(ues)
+
+        centers, radii = self.world.obstacles(row)
+        ox, oy = self.area_origins[row]
+        for k, (center, radius) in enumerate(zip(centers, radii)):
+            zone = marker(10 + k, Marker.CYLINDER, "no_fly_zones")
+            zone.pose.position = Point(x=float(ox + center[0]), y=float(oy + center[1]),
+                                       z=self.altitude_m / 2)
+            zone.scale.x = zone.scale.y = 2.0 * float(radius)
+            zone.scale.z = self.altitude_m
+            zone.color = ColorRGBA(r=0.8, g=0.1, b=0.1, a=0.4)
+            out.markers.append(zone)
+        # Remove zones left over from an episode that had more of them.
+        for k in range(len(radii), self.cfg.env.obstacles_max):
+            stale = marker(10 + k, Marker.CYLINDER, "no_fly_zones")
+            stale.action = Marker.DELETE
+            out.markers.append(stale)
+        return out
+
+
+def main(args=None) -> int:
+    rclpy.init(args=args)
+    try:
+        node = SimNode()
+    except ConfigError as exc:
+        print(f"[uav_mec_sim] {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,134 @@
+"""The sim node as a ROS user sees it: its graph, lockstep stepping equal to the core, bad input,
+parameter validation and real-time mode. The node runs as its installed executable."""
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ros_testing import REPO, ros_node, started_process, wait_until
+
+SIM_EXE = REPO / "ros2_ws" / "install" / "feddpr_sim" / "lib" / "feddpr_sim" / "sim_node"
+DISCOVERY_S = 30.0
+NUM_UAVS, STEPS, SEED = 3, 6, 7
+PARAMS = ["-p", f"env.num_uavs:={NUM_UAVS}", "-p", f"env.episode_steps:={STEPS}",
+          "-p", f"fl.seed:={SEED}", "-p", "fl.min_clients:=1", "-p", "env.num_ues:=20"]
+
+
+def scripted_action(episode, step, uav_id):
+    angle = 0.7 * step + 1.3 * uav_id + 0.1 * episode
+    return np.array([np.cos(angle), np.sin(angle)], dtype=np.float32)
+
+
+def sim_cmd(*extra):
+    return [sys.executable, str(SIM_EXE), "--ros-args", *PARAMS, *extra]
+
+
+def expected_episode(episode):
+    """The same episode stepped by the ROS-free core."""
+    from feddpr_sim.config import load_config
+    from feddpr_sim.world import FleetWorld, episode_seed
+
+    cfg = load_config(overrides={"env.num_uavs": NUM_UAVS, "env.episode_steps": STEPS,
+                                 "env.num_ues": 20, "fl.min_clients": 1})
+    world = FleetWorld(cfg.env)
+    obs = [world.reset(episode_seed(SEED, episode))]
+    rewards = []
+    for step in range(STEPS):
+        actions = np.stack([scripted_action(episode, step, j) for j in range(1, NUM_UAVS + 1)])
+        result = world.step(actions)
+        obs.append(result.obs)
+        rewards.append(result.reward)
+    return np.array(obs), np.array(rewards)
+
+
+def test_lockstep_graph_matches_core_and_survives_bad_actions(tmp_path):
+    from feddpr_msgs.msg import FleetState, UavAction, UavState
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    with started_process(sim_cmd(), tmp_path / "sim.log") as sim, ros_node("sim_test_driver") as node:
+        state_qos = QoSProfile(depth=4, reliability=ReliabilityPolicy.RELIABLE,
+                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        states: dict[tuple, UavState] = {}
+        fleet: list[FleetState] = []
+        pubs = {}
+        for j in range(1, NUM_UAVS + 1):
+            node.create_subscription(UavState, f"/feddpr/uav_{j}/state",
+                                     lambda m: states.__setitem__((m.episode, m.step, m.uav_id), m),
+                                     state_qos)
+            pubs[j] = node.create_publisher(UavAction, f"/feddpr/uav_{j}/action", 10)
+        node.create_subscription(FleetState, "/feddpr/fleet_state", fleet.append, 10)
+        wait_until(lambda: all(p.get_subscription_count() > 0 for p in pubs.values()),
+                   DISCOVERY_S, node.spin_once, "the sim node's action subscriptions")
+
+        def send(j, episode, step, accel, uav_id=None):
+            msg = UavAction(uav_id=j if uav_id is None else uav_id, episode=episode, step=step)
+            msg.acceleration = np.asarray(accel, dtype=np.float32)
+            pubs[j].publish(msg)
+
+        for episode in (0, 1):
+            for step in range(STEPS):
+                wait_until(lambda: all((episode, step, j) in states for j in pubs), DISCOVERY_S,
+                           node.spin_once, f"states of episode {episode} step {step}")
+                if step == 1:  # bad input the node must drop and survive
+                    send(1, episode, step, [float("nan"), 0.0])
+                    send(2, episode, step, [0.5, 0.5], uav_id=3)
+                    send(3, episode, step + 5, [1.0, 1.0])
+                for j in pubs:
+                    send(j, episode, step, scripted_action(episode, step, j))
+            wait_until(lambda: all((episode, STEPS, j) in states for j in pubs), DISCOVERY_S,
+                       node.spin_once, f"the end of episode {episode}")
+
+        topics = dict(node.get_topic_names_and_types())
+        services = dict(node.get_service_names_and_types())
+        nodes = node.get_node_names_and_namespaces()
+        assert sim.poll() is None, (tmp_path / "sim.log").read_text()
+
+    assert ("uav_mec_sim", "/feddpr") in nodes
+    assert topics["/feddpr/fleet_state"] == ["feddpr_msgs/msg/FleetState"]
+    for j in range(1, NUM_UAVS + 1):
+        assert topics[f"/feddpr/uav_{j}/state"] == ["feddpr_msgs/msg/UavState"]
+        assert topics[f"/feddpr/uav_{j}/odom"] == ["nav_msgs/msg/Odometry"]
+        assert topics[f"/feddpr/uav_{j}/aoi"] == ["feddpr_msgs/msg/AoiReport"]
+        assert topics[f"/feddpr/uav_{j}/markers"] == ["visualization_msgs/msg/MarkerArray"]
+        assert topics[f"/feddpr/uav_{j}/action"] == ["feddpr_msgs/msg/UavAction"]
+    assert services["/feddpr/reset_episode"] == ["feddpr_msgs/srv/ResetEpisode"]
+
+    for episode in (0, 1):
+        obs, rewards = expected_episode(episode)
+        for step in range(STEPS + 1):
+            for j in range(1, NUM_UAVS + 1):
+                got = states[(episode, step, j)]
+                np.testing.assert_array_equal(np.asarray(got.observation, np.float32),
+                                              obs[step, j - 1])
+                if step:
+                    assert got.reward == rewards[step - 1, j - 1]
+                    assert got.active
+                assert got.done == (step == STEPS)
+    assert any(m.done for m in fleet) and len(fleet[-1].uavs) == NUM_UAVS
+    log = (tmp_path / "sim.log").read_text()
+    for reason in ("non-finite", "wrong uav id", "stale step"):
+        assert log.count(f"dropping action ({reason})") == 1, log  # logged once per kind
+
+
+@pytest.mark.parametrize("param, value", [("env.k_max", "0"), ("env.map_size_m", "-5.0"),
+                                          ("mode", "warp")])
+def test_invalid_parameters_are_refused_at_start_naming_the_parameter(param, value):
+    proc = subprocess.run(sim_cmd("-p", f"{param}:={value}"), capture_output=True, text=True,
+                          timeout=60, cwd=REPO)
+    assert proc.returncode == 2
+    assert param in proc.stderr
+
+
+def test_realtime_mode_steps_on_its_own_holding_the_last_action(tmp_path):
+    from feddpr_msgs.msg import FleetState
+
+    received = []
+    cmd = sim_cmd("-p", "mode:=realtime", "-p", "rate_hz:=50.0")
+    with started_process(cmd, tmp_path / "sim.log"), ros_node("sim_test_monitor") as node:
+        node.create_subscription(FleetState, "/feddpr/fleet_state", received.append, 10)
+        wait_until(lambda: len({(m.episode, m.step) for m in received}) >= 2 * STEPS,
+                   DISCOVERY_S, node.spin_once, "two real-time episodes")
+    assert {m.episode for m in received} >= {1}
+    assert not any(u.active is False for m in received for u in m.uavs)
