@@ -13,8 +13,8 @@ def test_linear_is_eq_16_with_paper_values():
     assert isinstance(s, LinearSchedule)
     assert s.mu_global(0) == pytest.approx(5e-3)
     assert s.mu_global(75) == pytest.approx(5e-3 + 0.5 * (1e-4 - 5e-3))
-    assert s.mu_global(150) == pytest.approx(1e-4)
-    assert s.mu_global(299) == pytest.approx(1e-4)
+    assert s.mu_global(150) == s.mu_global(299) == 1e-4   # exactly mu_final
+    assert s.mu_global(0) == 5e-3
     values = [s.mu_global(r) for r in range(200)]
     assert all(a >= b for a, b in zip(values, values[1:]))
 

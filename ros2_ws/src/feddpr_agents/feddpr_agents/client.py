@@ -1,0 +1,359 @@
+"""LocalTrainer: C federated clients trained as one batched computation (Algorithm 1, l. 5-11).
+
+One round:
+    trainer.start_round(r, theta_global, mu_global)
+    for i in range(I):                      # local iterations
+        obs = world.reset(seed)             # caller's job (or collect_and_update(world, seeds))
+        until done: a = trainer.act(obs); res = world.step(a); trainer.observe(res.reward, res.done)
+        stats = trainer.update()            # GAE + the method's objective, epochs x minibatches
+    upload trainer.local_params(), trainer.num_samples()
+
+Determinism: client j draws its action noise and minibatch permutations from its own numpy
+generator seeded by SeedSequence([seed, j]) (j = its UAV index), and nothing in the batched
+computation mixes clients, so its parameters are bit-identical whether it is trained alone
+(C=1) or with others.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+
+from feddpr_sim.config import ExperimentConfig
+
+from feddpr_agents.methods.base import MinibatchContext, add_proximal_gradient, proximal_term
+from feddpr_agents.methods.registry import get_method
+from feddpr_agents.networks import BatchedModel, ModelLayout
+from feddpr_agents.ppo import (RolloutBuffer, adapt_beta, clip_coefficients, clip_policy_loss,
+                               compute_gae, diag_gaussian_kl, gaussian_entropy, gaussian_log_prob,
+                               normalize_per_client, penalty_policy_loss, value_loss)
+
+
+class LocalTrainer:
+    def __init__(self, cfg: ExperimentConfig, layout: ModelLayout, client_ids: Sequence[int],
+                 seed: int):
+        self.cfg, self.ppo, self.layout = cfg, cfg.ppo, layout
+        self.client_ids = tuple(int(j) for j in client_ids)
+        if not self.client_ids or len(set(self.client_ids)) != len(self.client_ids):
+            raise ValueError(f"client_ids must be distinct and non-empty, got {client_ids}")
+        self.num_clients = c = len(self.client_ids)
+        self.seed = int(seed)
+        self.model = BatchedModel(layout)
+        self.method = get_method(cfg.method.name)(cfg, c)
+        self.rngs = [np.random.default_rng(np.random.SeedSequence([self.seed, j]))
+                     for j in self.client_ids]
+        self.beta = np.full(c, self.ppo.kl_beta_init, dtype=np.float64)
+
+        # theta lives in one flat (C, P) tensor; the autograd leaves are views of it and their
+        # .grad are views of one flat gradient, so proximal terms, clipping and the SGD step
+        # are single (C, P) operations and nothing is ever copied between the two forms.
+        p = layout.total_size
+        self.theta = torch.zeros(c, p)
+        self.theta_grad = torch.zeros(c, p)
+        self.theta_global = torch.zeros(c, p)
+        self.theta_old = torch.zeros(c, p)
+        self._scratch = torch.zeros(c, p)
+        self.params = [view.detach().requires_grad_(True) for view in self.model.split(self.theta)]
+        for leaf, grad in zip(self.params, self.model.split(self.theta_grad)):
+            leaf.grad = grad
+        self._act_layers = self.model.layers(self.model.split(self.theta), "policy")
+        self._log_std_slice = layout.slice_of("policy.log_std")
+        self._global_tensors = self.model.split(self.theta_global)
+
+        self.round_index = -1
+        self.mu_global = 0.0
+        self.iteration = 0             # local iterations done this round
+        self.sgd_steps = 0             # SGD steps this round (FMARL's k)
+        self.last_step_scales: list[float] = []
+        self._samples = np.zeros(c, dtype=np.int64)
+        capacity = cfg.env.episode_steps * self.ppo.episodes_per_iteration
+        self.buffer = RolloutBuffer(c, capacity, layout.obs_dim, layout.action_dim)
+        self._scaled_noise = torch.zeros(c, 0, layout.action_dim)   # std * N(0, 1), per step
+
+    # ------------------------------------------------------------------ round control
+    def start_round(self, round_index: int, global_params: np.ndarray, mu_global: float) -> None:
+        """theta_j <- theta_global for every client (Algorithm 1, line 5); reset counters."""
+        global_params = np.asarray(global_params, dtype=np.float32)
+        if global_params.shape != (self.layout.total_size,):
+            raise ValueError(f"global_params must have shape ({self.layout.total_size},), got "
+                             f"{global_params.shape}")
+        if not np.all(np.isfinite(global_params)):
+            raise ValueError("global_params contain NaN or Inf")
+        self.theta.copy_(torch.from_numpy(global_params).expand_as(self.theta))
+        self.theta_global.copy_(self.theta)
+        self.round_index = int(round_index)
+        self.mu_global = float(mu_global)
+        self.method.start_round(self.round_index, self.mu_global)
+        self.iteration = 0
+        self.sgd_steps = 0
+        self._samples[:] = 0
+        self.buffer.clear()
+        self._scaled_noise = self._scaled_noise[:, :0]
+
+    # ------------------------------------------------------------------ rollout
+    def _draw_noise(self) -> None:
+        """Pre-draw action noise up to the buffer's capacity, each client from its own rng.
+        theta is fixed during a rollout, so the noise is scaled by the std once here."""
+        steps = self.buffer.capacity - self._scaled_noise.shape[1]
+        block = np.stack([rng.standard_normal((steps, self.layout.action_dim), dtype=np.float32)
+                          for rng in self.rngs])
+        std = torch.exp(self.theta[:, self._log_std_slice]).unsqueeze(1)
+        self._scaled_noise = torch.cat([self._scaled_noise, torch.from_numpy(block) * std], 1)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Sample a ~ N(mu(obs), exp(log_std)^2) per client, obs (C, obs_dim) -> (C, 2).
+        The returned action is clipped to [-1, 1] (what the world applies anyway); the
+        unclipped sample is stored for the log-probabilities."""
+        if self.round_index < 0:
+            raise RuntimeError("call start_round before act")
+        if self.buffer.pending:
+            raise RuntimeError("act called twice without observe")
+        t = self.buffer.size
+        if t >= self.buffer.capacity:
+            self.buffer.grow()
+        if t >= self._scaled_noise.shape[1]:
+            self._draw_noise()
+        with torch.inference_mode():
+            step_obs = self.buffer.obs[:, t:t + 1]
+            step_obs.copy_(torch.from_numpy(np.asarray(obs, dtype=np.float32)).view_as(step_obs))
+            mean = self.model.mlp(step_obs, self._act_layers)[:, 0]
+            action = self.buffer.actions[:, t]
+            torch.add(mean, self._scaled_noise[:, t], out=action)
+        self.buffer.pending = True
+        return np.clip(action.numpy(), -1.0, 1.0)
+
+    def observe(self, reward: np.ndarray, done: bool) -> None:
+        """Reward (C,) of the last action; ``done`` marks the last step of an episode."""
+        if not self.buffer.pending:
+            raise RuntimeError("observe called without act")
+        t = self.buffer.size
+        self.buffer.rewards[:, t] = np.asarray(reward, dtype=np.float32).reshape(self.num_clients)
+        self.buffer.episode_end[t] = bool(done)
+        self.buffer.size = t + 1
+        self.buffer.pending = False
+
+    # ------------------------------------------------------------------ local update
+    def _policy_loss(self, mb: dict, mean, log_std, beta) -> torch.Tensor:
+        logp = gaussian_log_prob(mean, log_std, mb["actions"])
+        if self.method.policy_objective == "clip":
+            return clip_policy_loss(logp, mb["old_logp"], mb["adv"], self.ppo.clip_ratio)
+        kl_old = diag_gaussian_kl(mb["old_mean"], mb["old_log_std"], mean, log_std)
+        return penalty_policy_loss(logp, mb["old_logp"], mb["adv"], kl_old, beta)
+
+    def minibatch_gradient(self, mb: dict, beta: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Fill ``theta_grad`` with the gradient of every client's total loss on minibatch
+        ``mb`` (dict of (C, B, ...) tensors); returns the per-client loss parts (C,)."""
+        mean = self.model.policy_mean(self.params, mb["obs"])
+        log_std = self.model.log_std(self.params)
+        policy_loss = self._policy_loss(mb, mean, log_std, beta)
+        v_loss = value_loss(self.model.value(self.params, mb["obs"]), mb["returns"],
+                            self.ppo.value_coef)
+        ctx = MinibatchContext(self.theta, self.theta_old, self.theta_global, self.round_index,
+                               mb["obs"], mean, log_std)
+        if self.method.needs_global_policy:
+            ctx.global_mean = mb["global_mean"]
+            ctx.global_log_std = self.model.log_std(self._global_tensors)
+        extra = self.method.extra_loss(ctx)
+        loss = policy_loss + v_loss if extra is None else policy_loss + v_loss + extra
+        self.theta_grad.zero_()
+        with warnings.catch_warnings():
+            # (C, 1)-shaped leaves are strided views of theta; accumulation is still in place.
+            warnings.filterwarnings("ignore", message="grad and param do not obey")
+            loss.sum().backward()   # clients' losses are independent: d(sum)/d(loss_j) = 1
+        if self.params[0].grad.data_ptr() != self.theta_grad.data_ptr():
+            raise RuntimeError("autograd did not accumulate into the flat gradient")
+        with torch.no_grad():
+            for mu, reference in self.method.proximal_anchors(ctx):
+                add_proximal_gradient(self.theta_grad, self.theta, reference, mu, self._scratch)
+        zeros = torch.zeros(self.num_clients)
+        return {"policy_loss": policy_loss.detach(), "value_loss": v_loss.detach(),
+                "extra_loss": zeros if extra is None else extra.detach()}
+
+    def _sgd_step(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """theta -= lr * lambda^k * clip(grad); returns pre-clip policy/value grad norms."""
+        ppo, split = self.ppo, self.layout.policy_size
+        policy_coef, value_coef, policy_norm, value_norm = clip_coefficients(
+            self.theta_grad, split, ppo.max_grad_norm, ppo.grad_clip_mode)
+        scale = self.method.step_scale(self.sgd_steps)
+        step = -ppo.learning_rate * scale
+        self.theta[:, :split].addcmul_(self.theta_grad[:, :split], policy_coef.unsqueeze(1),
+                                       value=step)
+        self.theta[:, split:].addcmul_(self.theta_grad[:, split:], value_coef.unsqueeze(1),
+                                       value=step)
+        self.last_step_scales.append(scale)
+        self.sgd_steps += 1
+        return policy_norm, value_norm
+
+    def update(self) -> dict[str, np.ndarray]:
+        """One PPO update on the stored rollout (GAE, epochs x minibatches); per-client stats."""
+        buf, ppo, c = self.buffer, self.ppo, self.num_clients
+        n = buf.size
+        if n == 0 or buf.pending:
+            raise RuntimeError("update needs a complete rollout (act/observe pairs)")
+        ends = buf.episode_end[:n].copy()
+        ends[-1] = True       # a rollout cut mid-episode is treated as ending there
+        obs = buf.obs[:, :n].contiguous()
+        current = self.model.split(self.theta)
+
+        with torch.no_grad():
+            self.theta_old.copy_(self.theta)
+            data = {"obs": obs, "actions": buf.actions[:, :n].contiguous(),
+                    "old_mean": self.model.policy_mean(current, obs)}
+            old_log_std = self.model.log_std(current).clone()
+            data["old_logp"] = gaussian_log_prob(data["old_mean"], old_log_std, data["actions"])
+            values = self.model.value(current, obs)
+            if self.method.needs_global_policy:
+                data["global_mean"] = self.model.policy_mean(self._global_tensors, obs)
+        advantages, returns = compute_gae(buf.rewards[:, :n] * ppo.reward_scale, values.numpy(),
+                                          ends, ppo.gamma, ppo.gae_lambda)
+        data["returns"] = torch.from_numpy(returns)
+        data["adv"] = torch.from_numpy(advantages)
+        if ppo.normalize_advantages:
+            data["adv"] = normalize_per_client(data["adv"])
+
+        beta = torch.as_tensor(self.beta, dtype=torch.float32)
+        flat_offset = (torch.arange(c) * n).unsqueeze(1)
+        sums: dict[str, torch.Tensor] = {}
+        steps = 0
+        self.last_step_scales = []
+        for _ in range(ppo.epochs):
+            order = torch.from_numpy(np.stack([rng.permutation(n) for rng in self.rngs]))
+            for start in range(0, n, ppo.batch_size):   # the last, partial minibatch is kept
+                idx = order[:, start:start + ppo.batch_size]
+                rows = (idx + flat_offset).reshape(-1)
+                b = idx.shape[1]
+                mb = {k: v.reshape(c * n, -1)[rows].view(c, b, -1) if v.dim() == 3
+                      else v.reshape(-1)[rows].view(c, b) for k, v in data.items()}
+                mb["old_log_std"] = old_log_std
+                parts = self.minibatch_gradient(mb, beta)
+                with torch.no_grad():
+                    parts["grad_norm_policy"], parts["grad_norm_value"] = self._sgd_step()
+                for k, v in parts.items():
+                    sums[k] = sums.get(k, 0.0) + v
+                steps += 1
+
+        with torch.no_grad():
+            new_mean = self.model.policy_mean(current, obs)
+            new_log_std = self.model.log_std(current)
+            kl = diag_gaussian_kl(data["old_mean"], old_log_std, new_mean, new_log_std)
+            measures = {"kl": kl.mean(1).numpy()}
+            if self.method.needs_global_policy:
+                kl_global = diag_gaussian_kl(data["global_mean"],
+                                             self.model.log_std(self._global_tensors),
+                                             new_mean, new_log_std)
+                measures["global_kl_norm"] = torch.sqrt(kl_global.clamp(min=0.0)).mean(1).numpy()
+            ctx = MinibatchContext(self.theta, self.theta_old, self.theta_global,
+                                   self.round_index, obs, new_mean, new_log_std)
+            proximal = sum((proximal_term(self.theta, ref, mu)
+                            for mu, ref in self.method.proximal_anchors(ctx)), torch.zeros(c))
+            entropy = gaussian_entropy(new_log_std).numpy()
+        if self.method.policy_objective == "penalty":
+            self.beta = adapt_beta(self.beta, measures["kl"], ppo)
+        method_stats = self.method.after_iteration(measures)
+
+        episodes = max(int(ends.sum()), 1)
+        stats = {k: (v / steps).numpy().astype(np.float64) for k, v in sums.items()}
+        stats.update({k: np.asarray(v, dtype=np.float64) for k, v in measures.items()})
+        stats.update(method_stats)
+        stats.update({
+            "proximal_loss": proximal.numpy().astype(np.float64),
+            "beta": self.beta.copy(),
+            "entropy": entropy.astype(np.float64),
+            "episode_return": buf.rewards[:, :n].sum(1).astype(np.float64) / episodes,
+            "num_samples": np.full(c, n, dtype=np.int64),
+        })
+        self._samples += n
+        self.iteration += 1
+        buf.clear()
+        self._scaled_noise = self._scaled_noise[:, :0]   # the next rollout draws fresh noise
+        return stats
+
+    # ------------------------------------------------------------------ results
+    def local_params(self) -> np.ndarray:
+        return self.theta.numpy().copy()
+
+    def num_samples(self) -> np.ndarray:
+        return self._samples.copy()
+
+    def collect_and_update(self, world, episode_seeds: Sequence[int]) -> dict[str, np.ndarray]:
+        """One local iteration against a FleetWorld-like ``world``: for each seed (one per
+        episode, ``ppo.episodes_per_iteration`` of them) reset the world with it and run the
+        episode to its end, then ``update()``. Client j drives the row of UAV client_ids[j]; rows
+        not held by this trainer are inactive (they hover)."""
+        if len(episode_seeds) != self.ppo.episodes_per_iteration:
+            raise ValueError(f"need {self.ppo.episodes_per_iteration} episode seeds, got "
+                             f"{len(episode_seeds)}")
+        rows = self._world_rows(world)
+        own_all = world.num_uavs == self.num_clients and np.array_equal(rows, np.arange(len(rows)))
+        active = None
+        actions = np.zeros((world.num_uavs, 2), dtype=np.float32)
+        if not own_all:
+            active = np.zeros(world.num_uavs, dtype=bool)
+            active[rows] = True
+        for seed in episode_seeds:
+            obs = world.reset(int(seed))
+            done = False
+            while not done:
+                if own_all:
+                    actions = self.act(obs)
+                else:
+                    actions[rows] = self.act(obs[rows])
+                result = world.step(actions, active)
+                done = bool(result.done)
+                self.observe(result.reward if own_all else result.reward[rows], done)
+                obs = result.obs
+        return self.update()
+
+    def _world_rows(self, world) -> np.ndarray:
+        """World row of each client. Client ids are 0-based UAV indices; a FleetWorld names
+        its rows by 1-based ``uav_ids`` (UAV j+1 of eqs 1-3), other worlds by row number."""
+        ids = getattr(world, "uav_ids", None)
+        if ids is None:
+            row_of = {j: j for j in range(world.num_uavs)}
+        else:
+            row_of = {int(uav_id) - 1: row for row, uav_id in enumerate(ids)}
+        missing = [j for j in self.client_ids if j not in row_of]
+        if missing:
+            raise ValueError(f"the world holds no UAV for client ids {missing}")
+        return np.asarray([row_of[j] for j in self.client_ids])
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        """Method state that persists across rounds (beta, sigma, rng streams), plain values."""
+        return {
+            "client_ids": list(self.client_ids),
+            "seed": self.seed,
+            "beta": self.beta.tolist(),
+            "method_name": self.method.name,
+            "method": self.method.state_dict(),
+            "rng_states": [rng.bit_generator.state for rng in self.rngs],
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if list(state["client_ids"]) != list(self.client_ids):
+            raise ValueError(f"state is for clients {state['client_ids']}, this trainer holds "
+                             f"{list(self.client_ids)}")
+        if state["method_name"] != self.method.name:
+            raise ValueError(f"state is for method {state['method_name']!r}, this trainer runs "
+                             f"{self.method.name!r}")
+        beta = np.asarray(state["beta"], dtype=np.float64)
+        if beta.shape != (self.num_clients,):
+            raise ValueError(f"beta has shape {beta.shape}, expected ({self.num_clients},)")
+        self.beta = beta
+        self.method.load_state_dict(state["method"])
+        for rng, rng_state in zip(self.rngs, state["rng_states"]):
+            rng.bit_generator.state = rng_state
+        self._scaled_noise = self._scaled_noise[:, :0]   # noise from the old stream is dropped
+
+
+def episode_seeds_for(cfg: ExperimentConfig, round_index: int, iteration: int) -> list[int]:
+    """World seeds of a local iteration: episode e = (round * I + iteration) * E + k, with
+    ``feddpr_sim.world.episode_seed(fl.seed, e)`` (E = episodes_per_iteration; E = 1 gives the
+    architecture's e = round * I + iteration)."""
+    from feddpr_sim.world import episode_seed
+    per_iter = cfg.ppo.episodes_per_iteration
+    first = (round_index * cfg.fl.local_iterations + iteration) * per_iter
+    return [int(episode_seed(cfg.fl.seed, first + k)) for k in range(per_iter)]

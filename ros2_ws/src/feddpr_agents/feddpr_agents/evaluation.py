@@ -1,0 +1,71 @@
+"""Deterministic evaluation of a global model (or one model per UAV) on held-out layouts.
+
+Every UAV acts with its policy's mean action (no noise); all J UAVs run as one batched
+forward pass per step. Metrics are the world's ``episode_metrics()`` after each full
+episode, averaged over the seeds (fl.eval_seed + k in the trainer, never used in training).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+
+from feddpr_sim.config import ExperimentConfig
+
+from feddpr_agents.networks import BatchedModel, ModelLayout
+
+
+def _as_tree(metrics: Any) -> Any:
+    """NamedTuple / dict / number / array -> nested dicts of float or float arrays."""
+    if hasattr(metrics, "_asdict"):
+        metrics = metrics._asdict()
+    if isinstance(metrics, dict):
+        return {k: _as_tree(v) for k, v in metrics.items()}
+    return np.asarray(metrics, dtype=np.float64)
+
+
+def _mean_tree(trees: list) -> Any:
+    if isinstance(trees[0], dict):
+        return {k: _mean_tree([t[k] for t in trees]) for k in trees[0]}
+    mean = np.mean(np.stack(trees), axis=0)
+    return float(mean) if mean.ndim == 0 else mean
+
+
+def evaluate(cfg: ExperimentConfig, layout: ModelLayout, params: np.ndarray,
+             seeds: Sequence[int], world=None) -> dict[str, Any]:
+    """params (P,) global model for every UAV, or (J, P) one per UAV. Returns the world's
+    episode metrics averaged over ``seeds`` (for FleetWorld: ``per_uav`` arrays (J,) and
+    ``fleet`` scalars of energy efficiency [Kbits/J], average AoI [s], cumulative reward, ...)
+    plus ``num_episodes``. ``world`` defaults to a fresh ``FleetWorld(cfg.env)``."""
+    if world is None:
+        from feddpr_sim.world import FleetWorld
+        world = FleetWorld(cfg.env)
+    if len(seeds) == 0:
+        raise ValueError("evaluate needs at least one seed")
+    params = np.asarray(params, dtype=np.float32)
+    j = world.num_uavs
+    if params.shape == (layout.total_size,):
+        params = np.broadcast_to(params, (j, layout.total_size))
+    if params.shape != (j, layout.total_size):
+        raise ValueError(f"params must be ({layout.total_size},) or ({j}, {layout.total_size}), "
+                         f"got {params.shape}")
+    model = BatchedModel(layout)
+    theta = torch.from_numpy(np.ascontiguousarray(params))
+    policy = model.layers(model.split(theta), "policy")
+    obs_t = torch.zeros(j, 1, layout.obs_dim)
+    results = []
+    with torch.inference_mode():
+        for seed in seeds:
+            obs = world.reset(int(seed))
+            done = False
+            while not done:
+                obs_t.copy_(torch.from_numpy(np.asarray(obs, dtype=np.float32)).unsqueeze(1))
+                action = np.clip(model.mlp(obs_t, policy)[:, 0].numpy(), -1.0, 1.0)
+                result = world.step(action)
+                obs, done = result.obs, bool(result.done)
+            results.append(_as_tree(world.episode_metrics()))
+    summary = _mean_tree(results)
+    summary["num_episodes"] = len(results)
+    return summary

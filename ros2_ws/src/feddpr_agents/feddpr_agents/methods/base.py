@@ -1,0 +1,87 @@
+"""What an FL method may change in local training (think of a Flower strategy, client side).
+
+A method says which PPO policy objective it uses ("penalty" or "clip"), may add per-client
+loss terms on each minibatch (distribution-space terms through autograd; parameter-space
+proximal terms mu/2 ||theta - ref||^2 as (mu, ref) anchors whose exact gradient
+mu * (theta - ref) the trainer adds to the flat gradient, which is the same math at a
+fraction of the cost of back-propagating through a (C, P) square), may scale each SGD step,
+and may adapt its own coefficients after each local iteration. All tensors carry a leading
+client axis C.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from feddpr_sim.config import ExperimentConfig
+
+
+@dataclass
+class MinibatchContext:
+    """What a method sees on one SGD step."""
+
+    theta: torch.Tensor            # (C, P) current parameters (values; not differentiable)
+    theta_old: torch.Tensor        # (C, P) parameters before this local iteration
+    theta_global: torch.Tensor     # (C, P) the global model received this round
+    round_index: int
+    obs: torch.Tensor              # (C, B, obs_dim) minibatch states
+    mean: torch.Tensor             # (C, B, A) current policy mean (differentiable)
+    log_std: torch.Tensor          # (C, 1, A) current policy log-std (differentiable)
+    global_mean: torch.Tensor | None = None     # (C, B, A) pi_global on the same states
+    global_log_std: torch.Tensor | None = None  # (C, 1, A)
+
+
+def proximal_term(theta: torch.Tensor, reference: torch.Tensor, mu: float) -> torch.Tensor:
+    """mu / 2 * ||theta - reference||^2 per client (C,), over the whole federated vector
+    (policy and value network)."""
+    return 0.5 * mu * ((theta - reference) ** 2).sum(1)
+
+
+def add_proximal_gradient(grad: torch.Tensor, theta: torch.Tensor, reference: torch.Tensor,
+                          mu: float, scratch: torch.Tensor | None = None) -> None:
+    """grad += d/dtheta [mu / 2 ||theta - reference||^2] = mu * (theta - reference), in place
+    (``scratch``, shaped like theta, avoids allocating the difference)."""
+    if mu != 0.0:
+        diff = torch.sub(theta, reference, out=scratch) if scratch is not None else theta - reference
+        grad.add_(diff, alpha=mu)
+
+
+class FLMethod:
+    name = "base"
+    policy_objective = "penalty"     # "penalty" (PPO-Penalty) or "clip" (PPO-Clip)
+    needs_global_policy = False      # True: the trainer fills global_mean/global_log_std
+
+    def __init__(self, cfg: ExperimentConfig, num_clients: int):
+        self.cfg = cfg
+        self.num_clients = num_clients
+        self.mu_global = 0.0
+
+    def start_round(self, round_index: int, mu_global: float) -> None:
+        self.mu_global = float(mu_global)
+
+    def extra_loss(self, ctx: MinibatchContext) -> torch.Tensor | None:
+        """Per-client extra loss (C,) added to the PPO loss, or None."""
+        return None
+
+    def proximal_anchors(self, ctx: MinibatchContext) -> list[tuple[float, torch.Tensor]]:
+        """Parameter-space terms mu/2 ||theta - ref||^2 as [(mu, ref (C, P)), ...]."""
+        return []
+
+    def step_scale(self, step_in_round: int) -> float:
+        """Multiplier of the k-th SGD step of the round (k from 0)."""
+        return 1.0
+
+    def after_iteration(self, measures: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Adapt coefficients after a local iteration; returns stats to report."""
+        return {}
+
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if state:
+            raise ValueError(f"method {self.name} has no state, got keys {sorted(state)}")

@@ -1,0 +1,110 @@
+import numpy as np
+import pytest
+import torch
+
+from feddpr_sim.config import ConfigError
+from feddpr_agents.client import LocalTrainer
+from feddpr_agents.methods import available_methods, get_method
+from feddpr_agents.methods.base import MinibatchContext, proximal_term
+from feddpr_agents.methods.fedkl import SQRT_EPS
+from feddpr_agents.networks import build_layout, init_parameters
+from feddpr_agents.ppo import diag_gaussian_kl
+
+from helpers import TOY_OBS_DIM, toy_config, train_rounds
+
+
+def test_registry_lists_names_on_unknown():
+    assert available_methods() == ["fedavg", "feddpr", "fedkl", "fedprox", "fmarl"]
+    with pytest.raises(ConfigError) as err:
+        get_method("fedsgd")
+    for name in available_methods():
+        assert name in str(err.value)
+    assert get_method("fmarl").policy_objective == "clip"
+    assert all(get_method(n).policy_objective == "penalty" for n in ("fedavg", "fedprox", "fedkl",
+                                                                      "feddpr"))
+
+
+def test_proximal_term_gradient_is_mu_times_difference():
+    g = torch.Generator().manual_seed(0)
+    theta = torch.randn(3, 50, generator=g, requires_grad=True)
+    ref = torch.randn(3, 50, generator=g)
+    proximal_term(theta, ref, 0.7).sum().backward()
+    torch.testing.assert_close(theta.grad, 0.7 * (theta.detach() - ref))
+
+
+def _random_trainer_gradient(method, mu_global=3e-2):
+    cfg = toy_config(method, **{"method.fedprox_mu": 0.05, "method.mu_local": 0.02})
+    layout = build_layout(TOY_OBS_DIM, cfg.ppo)
+    trainer = LocalTrainer(cfg, layout, [0, 1], seed=0)
+    trainer.start_round(0, init_parameters(layout, 1), mu_global)
+    g = torch.Generator().manual_seed(5)
+    # random current, old and global models (all different)
+    trainer.theta.add_(0.1 * torch.randn(trainer.theta.shape, generator=g))
+    trainer.theta_old.copy_(trainer.theta_global + 0.1 * torch.randn(trainer.theta.shape, generator=g))
+    mb = {"obs": torch.randn(2, 8, TOY_OBS_DIM, generator=g),
+          "actions": torch.randn(2, 8, 2, generator=g),
+          "old_mean": torch.randn(2, 8, 2, generator=g) * 0.1,
+          "old_logp": torch.randn(2, 8, generator=g),
+          "adv": torch.randn(2, 8, generator=g), "returns": torch.randn(2, 8, generator=g),
+          "old_log_std": torch.zeros(2, 1, 2)}
+    trainer.minibatch_gradient(mb, torch.tensor([1.0, 0.5]))
+    return trainer, trainer.theta_grad.clone()
+
+
+def test_fedprox_and_feddpr_gradients_equal_their_formulas():
+    base, grad_avg = _random_trainer_gradient("fedavg")
+    prox, grad_prox = _random_trainer_gradient("fedprox")
+    dpr, grad_dpr = _random_trainer_gradient("feddpr", mu_global=3e-2)
+    theta = base.theta
+    torch.testing.assert_close(grad_prox - grad_avg, 0.05 * (theta - base.theta_global),
+                               rtol=1e-4, atol=1e-7)
+    expected = 0.02 * (theta - dpr.theta_old) + 3e-2 * (theta - base.theta_global)
+    torch.testing.assert_close(grad_dpr - grad_avg, expected, rtol=1e-4, atol=1e-7)
+    assert expected.abs().max() > 1e-3   # the check is not vacuous
+
+
+def test_fedkl_extra_loss_is_sigma_mean_sqrt_kl_with_finite_gradient():
+    cfg = toy_config("fedkl")
+    method = get_method("fedkl")(cfg, 2)
+    method.sigma = np.array([0.5, 2.0])
+    g = torch.Generator().manual_seed(2)
+    mean = torch.randn(2, 6, 2, generator=g, requires_grad=True)
+    log_std = torch.zeros(2, 1, 2, requires_grad=True)
+    gmean = torch.randn(2, 6, 2, generator=g)
+    ctx = MinibatchContext(None, None, None, 0, None, mean, log_std, gmean, torch.zeros(2, 1, 2))
+    loss = method.extra_loss(ctx)
+    kl = diag_gaussian_kl(gmean, torch.zeros(2, 1, 2), mean, log_std)
+    expected = torch.tensor([0.5, 2.0]) * torch.sqrt(kl.clamp(min=0) + SQRT_EPS).mean(1)
+    torch.testing.assert_close(loss, expected)
+    ctx.mean = gmean.clone().requires_grad_(True)      # pi_theta == pi_global
+    method.extra_loss(ctx).sum().backward()
+    assert torch.isfinite(ctx.mean.grad).all()
+
+
+def test_fmarl_decay_per_sgd_step_and_reset_each_round():
+    cfg = toy_config("fmarl", steps=40, **{"fl.local_iterations": 2})  # 40 samples: 1 minibatch
+    trainer, _ = train_rounds(cfg, [0], rounds=1)
+    per_iteration = cfg.ppo.epochs * 1
+    assert trainer.sgd_steps == 2 * per_iteration
+    np.testing.assert_allclose(trainer.last_step_scales,
+                               0.98 ** np.arange(per_iteration, 2 * per_iteration))
+    trainer, _ = train_rounds(cfg, [0], rounds=1, trainer=trainer, start_round=1)
+    assert trainer.sgd_steps == 2 * per_iteration      # counter restarted at round 1
+
+
+def test_fmarl_step_is_scaled_by_decay_power():
+    cfg = toy_config("fmarl", steps=40, **{"ppo.epochs": 1, "fl.local_iterations": 1})
+    deltas = []
+    for k in (0, 5):
+        layout = build_layout(TOY_OBS_DIM, cfg.ppo)
+        trainer = LocalTrainer(cfg, layout, [0], seed=0)
+        g = init_parameters(layout, 1)
+        trainer.start_round(0, g, 0.0)
+        trainer.sgd_steps = k
+        from feddpr_agents.toy_env import PointMassFleet
+        trainer.collect_and_update(PointMassFleet(1, 40, TOY_OBS_DIM), [3])
+        deltas.append(trainer.local_params()[0] - g)
+    # float32 theta + delta - theta is exact only to ~1e-8, hence the norm ratio
+    assert np.linalg.norm(deltas[1]) / np.linalg.norm(deltas[0]) == pytest.approx(0.98 ** 5, rel=1e-3)
+    np.testing.assert_allclose(deltas[1], 0.98 ** 5 * deltas[0], atol=2e-7)
+    assert np.abs(deltas[0]).max() > 0

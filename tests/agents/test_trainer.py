@@ -1,0 +1,97 @@
+import numpy as np
+import pytest
+
+from feddpr_agents.client import LocalTrainer
+from feddpr_agents.evaluation import evaluate
+from feddpr_agents.networks import build_layout, init_parameters
+from feddpr_agents.toy_env import PointMassFleet
+
+from helpers import TOY_OBS_DIM, toy_config, train_rounds
+
+METHODS = ["fedavg", "fedprox", "fedkl", "fmarl", "feddpr"]
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_batched_equals_alone_bitwise(method):
+    cfg = toy_config(method)
+    batched, _ = train_rounds(cfg, [0, 1, 2], rounds=2)
+    together = batched.local_params()
+    for j in range(3):
+        alone, _ = train_rounds(cfg, [j], rounds=2)
+        assert alone.local_params()[0].tobytes() == together[j].tobytes(), f"client {j}"
+
+
+def test_same_seed_same_parameters_and_seed_matters():
+    cfg = toy_config("feddpr")
+    a, _ = train_rounds(cfg, [0, 1], rounds=2, seed=3)
+    b, _ = train_rounds(cfg, [0, 1], rounds=2, seed=3)
+    c, _ = train_rounds(cfg, [0, 1], rounds=2, seed=4)
+    assert a.local_params().tobytes() == b.local_params().tobytes()
+    assert a.local_params().tobytes() != c.local_params().tobytes()
+    assert a.num_samples().tolist() == [3 * 20, 3 * 20]
+
+
+@pytest.mark.parametrize("method", ["fedkl", "feddpr"])
+def test_state_dict_round_trip_resumes_exactly(method):
+    cfg = toy_config(method)
+    straight, _ = train_rounds(cfg, [0, 1], rounds=2)
+    first, _ = train_rounds(cfg, [0, 1], rounds=1)
+    state = first.state_dict()
+    assert set(state) >= {"beta", "method", "rng_states"}
+    if method == "fedkl":
+        assert len(state["method"]["sigma"]) == 2
+    layout = build_layout(TOY_OBS_DIM, cfg.ppo)
+    resumed = LocalTrainer(cfg, layout, [0, 1], seed=0)
+    resumed.load_state_dict(state)
+    resumed, _ = train_rounds(cfg, [0, 1], rounds=1, trainer=resumed, start_round=1)
+    assert resumed.local_params().tobytes() == straight.local_params().tobytes()
+    with pytest.raises(ValueError):
+        LocalTrainer(cfg, layout, [0, 2], seed=0).load_state_dict(state)
+
+
+def test_beta_stays_bounded_and_adapts():
+    cfg = toy_config("fedavg")
+    trainer, stats = train_rounds(cfg, [0, 1], rounds=2)
+    betas = np.array([s["beta"] for s in stats])
+    assert np.all(betas >= cfg.ppo.kl_beta_min) and np.all(betas <= cfg.ppo.kl_beta_max)
+    assert betas[-1].max() < cfg.ppo.kl_beta_init      # tiny SGD KL pushes beta down
+
+
+def _learning_run(cfg, iterations, clients=(0, 1)):
+    layout = build_layout(TOY_OBS_DIM, cfg.ppo)
+    world = PointMassFleet(len(clients), cfg.env.episode_steps, TOY_OBS_DIM)
+    params = init_parameters(layout, 0)
+    seeds = [900_001, 900_002, 900_003]
+    before = evaluate(cfg, layout, params, seeds, world=world)["fleet"]["cumulative_reward"]
+    trainer = LocalTrainer(cfg, layout, clients, seed=0)
+    trainer.start_round(0, params, 0.0)
+    for it in range(iterations):
+        trainer.collect_and_update(world, [it])
+    after = evaluate(cfg, layout, trainer.local_params().mean(0), seeds, world=world)
+    return before, after["fleet"]["cumulative_reward"]
+
+
+LEARN = {"env.episode_steps": 40, "ppo.learning_rate": 0.05, "ppo.gamma": 0.9,
+         "ppo.gae_lambda": 0.9, "ppo.reward_scale": 0.01}
+
+
+@pytest.mark.parametrize("method", ["fedavg", "fmarl"])
+def test_ppo_raises_the_return_on_the_toy_task(method):
+    cfg = toy_config(method, **LEARN, **({"method.fmarl_decay": 1.0} if method == "fmarl" else {}))
+    before, after = _learning_run(cfg, iterations=100)
+    # staying put (the initial policy) scores `before`; learning must close much of the gap
+    assert before < -100 and after > 0.5 * before, (before, after)
+
+
+def test_evaluate_shapes_and_per_uav_params():
+    cfg = toy_config("fedavg")
+    layout = build_layout(TOY_OBS_DIM, cfg.ppo)
+    world = PointMassFleet(3, 20, TOY_OBS_DIM)
+    params = init_parameters(layout, 0)
+    out = evaluate(cfg, layout, params, [1, 2], world=world)
+    assert out["num_episodes"] == 2 and out["per_uav"]["cumulative_reward"].shape == (3,)
+    same = evaluate(cfg, layout, np.stack([params] * 3), [1, 2], world=world)
+    np.testing.assert_array_equal(out["per_uav"]["cumulative_reward"],
+                                  same["per_uav"]["cumulative_reward"])
+    with pytest.raises(ValueError):
+        evaluate(cfg, layout, np.stack([params] * 2), [1], world=world)

@@ -1,0 +1,169 @@
+"""In-process Algorithm 1: determinism, resume bit for bit, outputs, every method."""
+import json
+
+import numpy as np
+import pytest
+
+from feddpr_server.checkpoint import load_checkpoint, load_model
+from feddpr_server.metrics import SUMMARY_KEYS, metrics_columns, read_metrics_csv
+from feddpr_server.trainer import Progress, StopTraining, TrainingError, run_training
+from feddpr_sim.config import load_config
+from feddpr_sim.hashing import model_hash
+
+TINY = [
+    "env.num_uavs=2", "fl.min_clients=2", "env.num_ues=10", "env.episode_steps=20",
+    "env.obstacles_min=2", "env.obstacles_max=4", "fl.rounds=3", "fl.local_iterations=2",
+    "fl.eval_interval=2", "ppo.policy_hidden=[16,8]", "ppo.value_hidden=[16]",
+    "ppo.batch_size=16", "ppo.epochs=2",
+]
+
+
+def tiny(*extra):
+    return load_config(overrides=[*TINY, *extra])
+
+
+def test_same_seed_same_model_and_outputs_valid(tmp_path):
+    cfg = tiny()
+    seen = []
+    a = run_training(cfg, tmp_path / "a", progress=seen.append)
+    b = run_training(cfg, tmp_path / "b")
+    assert a["complete"] and b["complete"]
+    assert a["final_model_sha256"] == b["final_model_sha256"]
+    assert (tmp_path / "a/metrics.csv").read_bytes() == (tmp_path / "b/metrics.csv").read_bytes()
+
+    run = tmp_path / "a"
+    for name in ("config.yaml", "metrics.csv", "summary.json", "checkpoint.npz",
+                 "models/global.npz", "models/uav0.npz", "models/uav1.npz"):
+        assert (run / name).is_file(), name
+    summary = json.loads((run / "summary.json").read_text())
+    assert set(SUMMARY_KEYS) <= set(summary) and summary["rounds_completed"] == 3
+    assert load_config(run / "config.yaml") == cfg
+    params, info = load_model(run / "models/global.npz")
+    assert model_hash(params) == summary["final_model_sha256"] == info["sha256"]
+    assert params.size == summary["param_count"] == len(params)
+    copy = 4 * summary["param_count"]
+    assert summary["bytes_down"] == summary["bytes_up"] == 3 * 2 * copy
+
+    rows = read_metrics_csv(run / "metrics.csv")
+    assert list(rows[0]) == list(metrics_columns(2))
+    assert [int(r["round"]) for r in rows] == [0, 1, 2, 3]
+    evals = [r["round"] for r in rows if r["eval_reward"] != ""]
+    assert evals == ["0", "2", "3"]                        # round 0, every 2, the end
+    assert rows[3]["train_reward"] == "" and rows[1]["eval_ee_uav1"] == ""
+    assert rows[0]["participants"] == "0 1" and int(rows[0]["bytes_up"]) == 2 * copy
+    assert float(rows[0]["mu_global"]) == pytest.approx(5e-3)
+    assert all(np.isfinite(float(rows[r]["train_reward"])) for r in range(3))
+    assert summary["final_eval"]["reward"] == pytest.approx(float(rows[3]["eval_reward"]))
+
+    assert [p.round for p in seen] == [0, 1, 2]
+    assert isinstance(seen[0], Progress) and seen[0].eval_reward is not None
+    assert seen[1].eval_reward is None and seen[-1].eta_s == 0.0
+
+
+def test_resume_after_round_1_is_bit_identical(tmp_path):
+    cfg = tiny("method.mu_global_schedule=variance_adaptive")
+    full = run_training(cfg, tmp_path / "full")
+
+    def stop_after_round_1(p):
+        if p.round == 1:
+            raise StopTraining
+
+    partial = run_training(cfg, tmp_path / "resumed", progress=stop_after_round_1)
+    assert not partial["complete"] and partial["rounds_completed"] == 2
+    on_disk = json.loads((tmp_path / "resumed/summary.json").read_text())
+    assert on_disk["complete"] is False
+    assert load_checkpoint(tmp_path / "resumed/checkpoint.npz")["next_round"] == 2
+    assert not (tmp_path / "resumed/models").exists()
+
+    resumed = run_training(cfg, tmp_path / "resumed")
+    assert resumed["complete"]
+    assert resumed["final_model_sha256"] == full["final_model_sha256"]
+    assert resumed["uav_model_sha256"] == full["uav_model_sha256"]
+    assert resumed["bytes_total"] == full["bytes_total"]
+    assert ((tmp_path / "resumed/metrics.csv").read_bytes()
+            == (tmp_path / "full/metrics.csv").read_bytes())
+    # a finished run is returned as is; a different config is refused
+    assert run_training(cfg, tmp_path / "resumed")["wall_time_s"] == resumed["wall_time_s"]
+    with pytest.raises(TrainingError, match="different configuration"):
+        run_training(tiny("fl.seed=1"), tmp_path / "resumed")
+    restarted = run_training(tiny("fl.seed=1"), tmp_path / "resumed", resume=False)
+    assert restarted["complete"] and restarted["final_model_sha256"] != full["final_model_sha256"]
+
+
+@pytest.mark.parametrize("method", ["fedavg", "fedprox", "fedkl", "fmarl"])
+def test_every_method_runs(tmp_path, method):
+    cfg = tiny(f"method.name={method}", "fl.rounds=2")
+    summary = run_training(cfg, tmp_path / method)
+    assert summary["complete"] and summary["method"] == method
+    params, _ = load_model(tmp_path / method / "models/global.npz")
+    assert np.all(np.isfinite(params))
+
+
+def test_different_seed_different_model(tmp_path):
+    a = run_training(tiny("fl.rounds=1"), tmp_path / "a")
+    b = run_training(tiny("fl.rounds=1", "fl.seed=7"), tmp_path / "b")
+    assert a["final_model_sha256"] != b["final_model_sha256"]
+
+
+def test_crash_mid_round_resumes_bit_identical(tmp_path, monkeypatch):
+    from feddpr_agents.client import LocalTrainer
+
+    cfg = tiny()
+    full = run_training(cfg, tmp_path / "full")
+    real_update = LocalTrainer.update
+    calls = {"n": 0}
+
+    def crashing_update(self):
+        calls["n"] += 1
+        result = real_update(self)   # the clients' state has moved on when the crash comes
+        if calls["n"] == 2 * cfg.fl.local_iterations + 1:   # round 2, first iteration
+            raise RuntimeError("power cut")
+        return result
+
+    monkeypatch.setattr(LocalTrainer, "update", crashing_update)
+    with pytest.raises(RuntimeError, match="power cut"):
+        run_training(cfg, tmp_path / "crashed")
+    monkeypatch.undo()
+    assert json.loads((tmp_path / "crashed/summary.json").read_text())["complete"] is False
+    assert len(read_metrics_csv(tmp_path / "crashed/metrics.csv")) == 2
+    resumed = run_training(cfg, tmp_path / "crashed")
+    assert resumed["final_model_sha256"] == full["final_model_sha256"]
+    assert ((tmp_path / "crashed/metrics.csv").read_bytes()
+            == (tmp_path / "full/metrics.csv").read_bytes())
+
+
+def _poison_uav1(monkeypatch):
+    from feddpr_agents.client import LocalTrainer
+
+    real = LocalTrainer.local_params
+
+    def poisoned(self):
+        params = real(self)
+        params[1, 0] = np.nan
+        return params
+
+    monkeypatch.setattr(LocalTrainer, "local_params", poisoned)
+
+
+def test_refused_upload_closes_partial_round_or_fails_below_min_clients(tmp_path, monkeypatch):
+    _poison_uav1(monkeypatch)
+    summary = run_training(tiny("fl.min_clients=1", "fl.rounds=2"), tmp_path / "partial")
+    assert summary["complete"]
+    assert [(f["round"], f["uav"]) for f in summary["refused_uploads"]] == [(0, 1), (1, 1)]
+    assert all(f["reason"].startswith("non_finite") for f in summary["refused_uploads"])
+    rows = read_metrics_csv(tmp_path / "partial/metrics.csv")
+    assert rows[0]["participants"] == "0"
+    assert summary["bytes_up"] == 2 * 4 * summary["param_count"]   # one upload per round
+    with pytest.raises(TrainingError, match="fl.min_clients is 2"):
+        run_training(tiny("fl.rounds=2"), tmp_path / "strict")
+
+
+def test_cli_runs(tmp_path, capsys):
+    from feddpr_server.trainer import main
+
+    args = ["--out", str(tmp_path / "cli")]
+    for item in TINY + ["fl.rounds=1"]:
+        args += ["--set", item]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "round 1/1" in out and "complete: final model" in out
