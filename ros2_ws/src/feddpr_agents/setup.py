@@ -22,6 +22,7 @@ setup(
     entry_points={
         "console_scripts": [
             "agent_node = feddpr_agents.agent_node:main",
+            "agents = feddpr_agents.agent_node:main_fleet",
         ],
     },
 )

@@ -14,6 +14,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ModelParameters.msg"
   "msg/RoundStatus.msg"
   "msg/EvaluationMetrics.msg"
+  "msg/EpisodeMetrics.msg"
   "srv/GetGlobalModel.srv"
   "srv/UploadUpdate.srv"
   "srv/ResetEpisode.srv"

@@ -12,4 +12,8 @@ uint64 bytes_down                   # byte, model bytes sent to clients in the l
 uint64 bytes_up                     # byte, model bytes received from clients in the last round
 uint64 bytes_total                  # byte, all model bytes exchanged since round 0
 float64 round_duration              # s, wall time of the last round
+float64 train_energy_efficiency     # kbit/J, fleet, mean over the last round's local episodes
+float64 train_average_aoi           # s, same episodes
+float64 train_cumulative_reward     # dimensionless, same episodes
+bool finished                       # true once round == total_rounds and the run is written
 string global_model_checksum        # SHA-256 hex of the new global model

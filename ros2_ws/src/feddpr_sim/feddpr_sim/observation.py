@@ -133,38 +133,36 @@ class ObservationBuilder:
         self._rel = view[:, f["ue_relative_position"].slice]
         self._aoi = view[:, f["ue_aoi"].slice]
         self._cov = view[:, f["ue_in_coverage"].slice]
-        self._obst = view[:, f["obstacles"].slice].reshape(j, self._k, 3)
-        assert np.shares_memory(self._obst, self._buffer) or self._k == 0
+        slots = view[:, f["obstacles"].slice].reshape(j, self._k, 3)
+        assert self._k == 0 or np.shares_memory(slots, self._buffer)
+        self._obst_slots = slots
+        self._obst_xy = slots[..., :2]
+        self._obst_radius = slots[..., 2]
         self._row_offsets = None
-        self._table = None
         self._pad_mask = None
 
     def set_obstacles(self, centers_m: np.ndarray, radii_m: np.ndarray) -> None:
         """Take a new set of padded no-fly zones (J, M, 2) and (J, M) (radius 0 = padding)."""
         j, m = radii_m.shape
-        # Per zone: centre / L and the radius feature, gathered by one ``take`` per step.
-        table = np.empty((j, m, 3))
-        table[..., :2] = centers_m * self._inv_map_m
-        table[..., 2] = np.minimum(radii_m * self._inv_radius_m, 1.0)
-        self._table = table.reshape(j * m, 3)
+        self._centers_c = centers_m.view(np.complex128)[..., 0].copy()
+        self._radius_feature = np.minimum(radii_m * self._inv_radius_m, 1.0).ravel()
         self._row_offsets = (np.arange(j) * m)[:, None]
         # The sort key adds -inf to the distance of a padded slot so that it comes last.
         self._sort_radii_m = np.where(radii_m > 0.0, radii_m, -np.inf)
-        self._centers_c = centers_m.view(np.complex128)[..., 0].copy()
         self._take = min(self._k, m)
-        self._obst[:, self._take:] = 0.0
+        self._obst_slots[:, self._take:] = 0.0
         # Zero the features of padded slots only when some area has fewer than K zones.
         real = radii_m > 0.0
         needs_mask = int(real.sum(axis=1).min()) < self._k
-        self._pad_mask = real.reshape(j * m, 1).astype(np.float64) if needs_mask else None
+        self._pad_mask = real.ravel().astype(np.float64) if needs_mask else None
 
     def build(self, *, position_c: np.ndarray, velocity_c: np.ndarray, step_index: int,
               ue_relative_c: np.ndarray, ue_aoi_s: np.ndarray,
               ue_in_coverage: np.ndarray) -> np.ndarray:
         """(J, obs_dim) float32, a new array owned by the caller."""
         j = self.num_uavs
-        position_xy = position_c.view(np.float64).reshape(j, 2)
-        np.multiply(position_xy, 2.0 * self._inv_map_m, out=self._pos)
+        np.multiply(position_c.view(np.float64).reshape(j, 2), 2.0 * self._inv_map_m,
+                    out=self._pos)
         self._pos -= 1.0
         np.multiply(velocity_c.view(np.float64).reshape(j, 2), self._inv_speed_mps,
                     out=self._vel)
@@ -173,17 +171,19 @@ class ObservationBuilder:
         np.multiply(ue_aoi_s, self._inv_aoi_s, out=self._aoi)
         self._cov[:] = ue_in_coverage
         if self._k:
-            self._write_obstacles(position_c, position_xy)
+            self._write_obstacles(position_c)
         return self._buffer.astype(np.float32)
 
-    def _write_obstacles(self, position_c: np.ndarray, position_xy: np.ndarray) -> None:
+    def _write_obstacles(self, position_c: np.ndarray) -> None:
         """The K no-fly zones nearest by edge distance: (c - p) / L, r / r_max; zeros pad."""
-        edge_m = np.abs(self._centers_c - position_c[:, None])
-        edge_m -= self._sort_radii_m
-        order = np.argsort(edge_m, axis=1, kind="stable")[:, :self._take]
-        order += self._row_offsets
-        chosen = self._obst[:, :self._take]
-        np.take(self._table, order, axis=0, out=chosen, mode="clip")  # indices are valid
-        chosen[..., :2] -= (position_xy * self._inv_map_m)[:, None, :]
+        offset_c = self._centers_c - position_c[:, None]
+        edge_m = np.abs(offset_c)
+        edge_m -= self._sort_radii_m             # padded slots: +inf, sorted last
+        order = edge_m.argsort(axis=1, kind="stable")[:, :self._take]
+        order += self._row_offsets               # flat indices into the (J * M) zones
+        take = self._take
+        np.multiply(offset_c.ravel()[order][..., None].view(np.float64), self._inv_map_m,
+                    out=self._obst_xy[:, :take])
+        self._obst_radius[:, :take] = self._radius_feature[order]
         if self._pad_mask is not None:
-            chosen *= np.take(self._pad_mask, order, axis=0)
+            self._obst_slots[:, :take] *= self._pad_mask[order][..., None]

@@ -2,6 +2,7 @@
 
 Topics (relative names; the node lives in the ``/feddpr`` namespace by default):
   publishes  fleet_state            feddpr_msgs/FleetState   reliable, depth 10
+             episode_metrics        feddpr_msgs/EpisodeMetrics reliable, transient-local, 100
              uav_<j>/state          feddpr_msgs/UavState     reliable, transient-local, depth 4
              uav_<j>/odom           nav_msgs/Odometry        sensor data (best effort)
              uav_<j>/aoi            feddpr_msgs/AoiReport    sensor data
@@ -34,7 +35,7 @@ from rclpy.qos import (DurabilityPolicy, QoSProfile, ReliabilityPolicy, HistoryP
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
-from feddpr_msgs.msg import AoiReport, FleetState, UavAction, UavState
+from feddpr_msgs.msg import AoiReport, EpisodeMetrics, FleetState, UavAction, UavState
 from feddpr_msgs.srv import ResetEpisode
 
 from .config import ConfigError
@@ -48,6 +49,9 @@ LOCKSTEP_STATE_QOS = QoSProfile(depth=4, reliability=ReliabilityPolicy.RELIABLE,
                                 durability=DurabilityPolicy.TRANSIENT_LOCAL,
                                 history=HistoryPolicy.KEEP_LAST)
 RELIABLE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+# A restarted server must still get the metrics of the episodes of its open round.
+EPISODE_METRICS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def uav_namespace(uav_id: int) -> str:
@@ -99,6 +103,8 @@ class SimNode(Node):
         self.drops = DropCounter(self.get_logger())
 
         self.fleet_pub = self.create_publisher(FleetState, "fleet_state", RELIABLE_QOS)
+        self.episode_pub = self.create_publisher(EpisodeMetrics, "episode_metrics",
+                                                 EPISODE_METRICS_QOS)
         self.state_pubs, self.odom_pubs, self.aoi_pubs, self.marker_pubs = [], [], [], []
         for row, uav_id in enumerate(self.uav_ids):
             ns = uav_namespace(uav_id)
@@ -236,6 +242,24 @@ class SimNode(Node):
         if self.mode == "lockstep":
             self.pending[:] = 0.0
         self.publish_state()
+        if result.done:
+            self.publish_episode_metrics()
+
+    def publish_episode_metrics(self) -> None:
+        metrics = self.world.episode_metrics()
+        fleet, per_uav = metrics.fleet, metrics.per_uav
+        msg = EpisodeMetrics(episode=self.episode,
+                             energy_efficiency=float(fleet.energy_efficiency_kbits_per_j),
+                             average_aoi=float(fleet.avg_aoi_s),
+                             average_aoi_all=float(fleet.avg_aoi_all_s),
+                             cumulative_reward=float(fleet.cumulative_reward),
+                             uav_ids=self.uav_ids, uav_active=self.active.tolist(),
+                             uav_energy_efficiency=per_uav.energy_efficiency_kbits_per_j.tolist(),
+                             uav_average_aoi=per_uav.avg_aoi_s.tolist(),
+                             uav_cumulative_reward=per_uav.cumulative_reward.tolist())
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = self.world_frame
+        self.episode_pub.publish(msg)
 
     # ------------------------------------------------------------------ publishing
     def publish_state(self) -> None:

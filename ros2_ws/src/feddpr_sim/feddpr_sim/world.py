@@ -152,6 +152,7 @@ class FleetWorld:
         self._blade_coeff = 3.0 * physics.BLADE_PROFILE_POWER_W / physics.ROTOR_TIP_SPEED_MPS ** 2
         self._induced_coeff = 1.0 / (2.0 * physics.MEAN_ROTOR_INDUCED_VELOCITY_MPS ** 2)
         self._rows_col = np.arange(j)[:, None]
+        self._backlog_rule = env_cfg.service_rule == "backlog"
 
         n = env_cfg.num_ues
         layout = np.empty((j, n, 2))
@@ -217,7 +218,8 @@ class FleetWorld:
 
     @property
     def ue_backlog_kb(self) -> np.ndarray:
-        """(J, N) data generated and not yet processed (tracked under both service rules)."""
+        """(J, N) data generated and not yet processed; tracked under service_rule "backlog"
+        only (all zeros under "paper", where every service is credited 50 KB)."""
         return _readonly(self._require_episode()._backlog_kb)
 
     @property
@@ -406,20 +408,21 @@ class FleetWorld:
         num_served = in_cov.sum(axis=1)
         if max(num_served.tolist()) > cfg.k_max:
             # Stable sort on -AoI with uncovered UEs last: ties go to the lower UE index.
-            order = np.argsort(np.where(in_cov, -self._aoi_s, 1.0), axis=1,
-                               kind="stable")[:, :cfg.k_max]
-            served = np.zeros_like(in_cov)
+            order = np.where(in_cov, -self._aoi_s, 1.0).argsort(axis=1,
+                                                                 kind="stable")[:, :cfg.k_max]
+            served = np.zeros(in_cov.shape, dtype=bool)
             served[self._rows_col, order] = in_cov[self._rows_col, order]
             num_served = served.sum(axis=1)
         else:
             served = in_cov
 
-        backlog = self._backlog_kb
-        backlog += cfg.ue_data_per_step_kb
-        processed = backlog.copy()
-        processed *= served
-        backlog -= processed
-        if cfg.service_rule == "backlog":
+        if self._backlog_rule:
+            # Generation first, then a served UE yields at most what it has queued.
+            backlog = self._backlog_kb
+            backlog += cfg.ue_data_per_step_kb
+            processed = np.minimum(backlog, cfg.data_per_service_kb)
+            processed *= served
+            backlog -= processed
             data_kb = processed.sum(axis=1)
         else:
             data_kb = num_served * cfg.data_per_service_kb

@@ -1,0 +1,285 @@
+"""The federated server node: a thin ROS adapter around ``FederatedRun`` and ``RoundState``.
+
+Services (relative names; the node lives in ``/feddpr`` by default):
+  get_global_model   feddpr_msgs/GetGlobalModel   one chunk of theta_global(r) and mu_global(r)
+  upload_update      feddpr_msgs/UploadUpdate     one chunk of (n_j, theta_j); the last chunk
+                                                  goes through RoundState.submit's validation
+Topics:
+  publishes  round_status     feddpr_msgs/RoundStatus        reliable, transient-local, depth 1
+             evaluation       feddpr_msgs/EvaluationMetrics  reliable, transient-local, depth 10
+  subscribes episode_metrics  feddpr_msgs/EpisodeMetrics     (from the sim: training curve)
+
+A round closes when every client uploaded and the sim reported the round's episodes, or at
+``fl.round_deadline_s`` with at least ``fl.min_clients`` uploads (partial, logged). After every
+aggregation the run directory gets the same files as the in-process trainer (metrics CSV,
+summary, checkpoint written atomically), so a server killed at any moment and restarted
+resumes at the last completed round with the same global model.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import rclpy
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+from feddpr_msgs.msg import EpisodeMetrics, EvaluationMetrics, RoundStatus
+from feddpr_msgs.srv import GetGlobalModel, UploadUpdate
+from feddpr_sim.config import ConfigError
+from feddpr_sim.ros_params import declare_experiment_parameters, require
+
+from feddpr_agents.model_transfer import DEFAULT_CHUNK_SIZE, ChunkAssembler, chunk_message
+
+from .trainer import FederatedRun, TrainingError
+
+DEFAULT_NAMESPACE = "feddpr"
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+LATCHED_HISTORY = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+EPISODE_METRICS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+class ServerNode(Node):
+    def __init__(self, **kwargs):
+        kwargs.setdefault("namespace", DEFAULT_NAMESPACE)
+        super().__init__("fl_server", **kwargs)
+        self.cfg = declare_experiment_parameters(self, sections=("env", "ppo", "fl", "method"))
+        out_dir = self.declare_parameter("out_dir", "runs/graph").value
+        resume = bool(self.declare_parameter("resume", True).value)
+        self.chunk_size = int(self.declare_parameter("chunk_size", DEFAULT_CHUNK_SIZE).value)
+        require(bool(out_dir), "out_dir", "must name the run directory")
+        require(self.chunk_size >= 1, "chunk_size", "must be >= 1 float")
+
+        self.run = FederatedRun(self.cfg, Path(out_dir), progress=None)
+        self.rounds = self.run.rounds
+        self.num_uavs = self.cfg.env.num_uavs
+        self.episodes_per_round = self.cfg.fl.local_iterations * self.cfg.ppo.episodes_per_iteration
+        self.assemblers = {uav: ChunkAssembler(self.rounds.param_count)
+                           for uav in range(self.num_uavs)}
+        self.uploaded_params: dict[int, np.ndarray] = {}
+        self.episode_metrics: dict[int, SimpleNamespace] = {}
+        self.current_eval = None
+        self.round_opened_wall = time.monotonic()
+
+        self.status_pub = self.create_publisher(RoundStatus, "round_status", LATCHED)
+        self.eval_pub = self.create_publisher(EvaluationMetrics, "evaluation", LATCHED_HISTORY)
+        self.create_subscription(EpisodeMetrics, "episode_metrics", self.on_episode_metrics,
+                                 EPISODE_METRICS_QOS)
+        self.create_service(GetGlobalModel, "get_global_model", self.on_get_global_model)
+        self.create_service(UploadUpdate, "upload_update", self.on_upload)
+
+        finished = self.run.begin(resume)
+        self.finished = finished is not None or self.run.next_round >= self.cfg.fl.rounds
+        if finished is None and self.finished:
+            finished = self.run.finish()
+        if self.finished:
+            self.get_logger().info(f"run in {out_dir} is complete "
+                                   f"(final model {finished['final_model_sha256'][:12]})")
+            self.publish_status(None, finished=True)
+        else:
+            if self.run.next_round:
+                self.get_logger().info(f"resumed {out_dir} at round {self.run.next_round}")
+            self.open_round()
+        self.create_timer(0.02, self.on_timer)
+        self.get_logger().info(
+            f"{self.cfg.method.name}: {self.num_uavs} clients, {self.cfg.fl.rounds} rounds, "
+            f"{self.rounds.param_count} parameters in chunks of {self.chunk_size}")
+
+    # ------------------------------------------------------------------ rounds
+    def open_round(self) -> None:
+        r = self.run.next_round
+        self.current_eval = self.run.evaluation_for(r)
+        if self.current_eval is not None:
+            self.publish_evaluation(r, self.current_eval)
+        self.rounds.mark_opened(time.monotonic())
+        self.round_opened_wall = time.monotonic()
+        self.uploaded_params = {}
+
+    def round_episodes(self, r: int) -> list[int]:
+        first = r * self.episodes_per_round
+        return list(range(first, first + self.episodes_per_round))
+
+    def on_timer(self) -> None:
+        if self.finished:
+            return
+        now = time.monotonic()
+        r = self.run.next_round
+        have_episodes = all(e in self.episode_metrics for e in self.round_episodes(r))
+        deadline = self.rounds.deadline_passed(now)
+        if not self.rounds.ready_to_close(now if deadline else None):
+            return
+        if not have_episodes and not deadline:
+            return  # the sim's report of the round's last episode is still on its way
+        missing = self.rounds.missing_clients
+        if missing:
+            self.get_logger().warning(
+                f"round {r} closes at its deadline without UAVs {[u + 1 for u in missing]} "
+                f"({len(self.rounds.uploaded_clients)} of {self.num_uavs} uploaded)")
+        result = self.rounds.close_round(now if missing else None)
+        episodes = [self.episode_metrics[e] for e in self.round_episodes(r)
+                    if e in self.episode_metrics]
+        train = (FederatedRun.train_metrics(episodes) if episodes
+                 else {"ee": float("nan"), "aoi": float("nan"), "reward": float("nan")})
+        local = np.stack([self.uploaded_params.get(u, result.global_params)
+                          for u in range(self.num_uavs)])
+        self.run.record_round(r, result, train, self.current_eval, local)
+        duration = now - self.round_opened_wall
+        self.get_logger().info(
+            f"round {r + 1}/{self.cfg.fl.rounds} aggregated from UAVs "
+            f"{[u + 1 for u in result.participants]}, mu_global {result.mu_global:.2e}, "
+            f"train EE {train['ee']:.3f} Kbit/J AoI {train['aoi']:.2f} s "
+            f"reward {train['reward']:.1f}, {duration:.1f} s")
+        for e in self.round_episodes(r):
+            self.episode_metrics.pop(e, None)
+        if self.run.next_round >= self.cfg.fl.rounds:
+            summary = self.run.finish()
+            self.publish_evaluation(self.cfg.fl.rounds, summary["final_eval"])
+            self.finished = True
+            self.publish_status(result, train=train, duration=duration, finished=True)
+            self.get_logger().info(f"training complete: final model "
+                                   f"{summary['final_model_sha256']}")
+            return
+        self.publish_status(result, train=train, duration=duration)
+        self.open_round()
+
+    # ------------------------------------------------------------------ services
+    def client_index(self, uav_id: int) -> int | None:
+        index = int(uav_id) - 1
+        return index if index in self.rounds.expected_clients else None
+
+    def on_get_global_model(self, request, response):
+        response.total_rounds = self.cfg.fl.rounds
+        response.round = self.rounds.round_index
+        response.mu_global = float(self.rounds.mu_global)
+        uav = self.client_index(request.uav_id)
+        if uav is None:
+            response.available = False
+            response.reason = (f"unknown_uav: UAV {request.uav_id} is not a client of this run "
+                               f"(1..{self.num_uavs})")
+            return response
+        if self.finished:
+            response.available = False
+            response.reason = "finished: training is over"
+            return response
+        if self.rounds.round_index < request.min_round:
+            response.available = False
+            response.reason = (f"waiting: round {self.rounds.round_index} is still open, "
+                               f"round {request.min_round} not yet")
+            return response
+        try:
+            if request.chunk_index == 0:
+                self.rounds.offer_global(uav)   # one model copy down per request
+            params = self.rounds.global_params
+            response.model = chunk_message(params, request.chunk_index, self.chunk_size,
+                                           self.rounds.global_checksum, self.run.layout)
+        except ValueError as exc:
+            response.available, response.reason = False, f"bad_chunk: {exc}"
+            return response
+        response.available, response.reason = True, "ok"
+        return response
+
+    def on_upload(self, request, response):
+        response.complete = False
+        uav = self.client_index(request.uav_id)
+        if uav is None:
+            response.accepted = False
+            response.reason = (f"unknown_uav: UAV {request.uav_id} is not a client of this run "
+                               f"(1..{self.num_uavs})")
+            return response
+        if self.finished:
+            response.accepted, response.reason = False, "finished: training is over"
+            return response
+        if request.round != self.rounds.round_index:
+            # Refuse early: no point assembling chunks of a round that cannot be accepted.
+            kind = "stale_round" if request.round < self.rounds.round_index else "future_round"
+            response.accepted = False
+            response.reason = (f"{kind}: upload for round {request.round} but the server is in "
+                               f"round {self.rounds.round_index}")
+            return response
+        vector, error = self.assemblers[uav].add(request.model, key=request.round,
+                                                 verify_checksum=False)
+        if error:
+            response.accepted, response.reason = False, error
+            return response
+        if vector is None:
+            response.accepted = True
+            response.reason = f"chunk {request.model.chunk_index + 1} of {request.model.num_chunks}"
+            return response
+        accepted, reason = self.rounds.submit(uav, int(request.round), int(request.num_samples),
+                                              vector, request.model.checksum)
+        if accepted:
+            self.uploaded_params[uav] = vector
+        else:
+            self.get_logger().warning(f"refused upload of UAV {request.uav_id}: {reason}")
+        response.accepted, response.reason, response.complete = accepted, reason, accepted
+        return response
+
+    def on_episode_metrics(self, msg: EpisodeMetrics) -> None:
+        self.episode_metrics[int(msg.episode)] = SimpleNamespace(
+            energy_efficiency_kbits_per_j=msg.energy_efficiency, avg_aoi_s=msg.average_aoi,
+            avg_aoi_all_s=msg.average_aoi_all, cumulative_reward=msg.cumulative_reward)
+
+    # ------------------------------------------------------------------ publishing
+    def publish_status(self, result, train=None, duration=0.0, finished=False) -> None:
+        rounds = self.rounds
+        msg = RoundStatus(round=rounds.round_index, total_rounds=self.cfg.fl.rounds,
+                          method=self.cfg.method.name, mu_global=float(rounds.mu_global),
+                          num_expected=self.num_uavs, finished=finished,
+                          bytes_total=int(rounds.total_bytes_down + rounds.total_bytes_up),
+                          round_duration=float(duration),
+                          global_model_checksum=rounds.global_checksum)
+        msg.header.stamp = self.get_clock().now().to_msg()
+        if result is not None:
+            msg.participants = [u + 1 for u in result.participants]
+            msg.partial = bool(result.partial)
+            msg.bytes_down, msg.bytes_up = int(result.bytes_down), int(result.bytes_up)
+        if train is not None:
+            msg.train_energy_efficiency = float(train["ee"])
+            msg.train_average_aoi = float(train["aoi"])
+            msg.train_cumulative_reward = float(train["reward"])
+        self.status_pub.publish(msg)
+
+    def publish_evaluation(self, r: int, evaluation: dict) -> None:
+        msg = EvaluationMetrics(round=r, method=self.cfg.method.name,
+                                energy_efficiency=float(evaluation["ee"]),
+                                average_aoi=float(evaluation["aoi"]),
+                                average_aoi_all=float(evaluation["aoi_all"]),
+                                cumulative_reward=float(evaluation["reward"]),
+                                uav_ids=list(range(1, self.num_uavs + 1)),
+                                uav_energy_efficiency=[float(v) for v in evaluation["ee_per_uav"]],
+                                uav_average_aoi=[float(v) for v in evaluation["aoi_per_uav"]],
+                                uav_cumulative_reward=[float(v)
+                                                       for v in evaluation["reward_per_uav"]])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.eval_pub.publish(msg)
+        self.get_logger().info(f"evaluation of round {r}: EE {msg.energy_efficiency:.3f} Kbit/J, "
+                               f"AoI {msg.average_aoi:.2f} s, reward {msg.cumulative_reward:.1f}")
+
+
+def main(args=None) -> int:
+    rclpy.init(args=args)
+    try:
+        node = ServerNode()
+    except (ConfigError, TrainingError) as exc:
+        print(f"[fl_server] {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,251 @@
+"""Start the feddpr node graph for one training run and watch it to the end.
+
+``run_graph(cfg, out_dir)`` starts the federated server, the sim node in lockstep mode and one
+agent node per UAV (each in its own process, or ``agents_per_process`` of them on one
+executor), on an isolated ROS_DOMAIN_ID with localhost-only discovery unless told otherwise.
+It waits for discovery by checking the graph, shows progress from the server's round status,
+writes one log per node under ``<out_dir>/logs/``, and on completion, on Ctrl-C and when any
+node dies it stops every process it started (process groups) and says which node failed and
+where its log is. The run directory then holds what the in-process trainer writes.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+INSTALL = REPO / "ros2_ws" / "install"
+NAMESPACE = "/feddpr"
+DISCOVERY_TIMEOUT_S = 120.0
+
+
+class GraphError(RuntimeError):
+    """A node failed or the graph did not come up; the message names the node and its log."""
+
+
+def executable(package: str, name: str) -> Path:
+    path = INSTALL / package / "lib" / package / name
+    if not path.exists():
+        raise GraphError(f"{path} is missing: build the workspace (scripts/feddpr setup)")
+    return path
+
+
+@dataclass
+class NodeProcess:
+    name: str
+    cmd: list[str]
+    log_path: Path
+    proc: subprocess.Popen | None = None
+
+    def start(self, env: dict) -> None:
+        self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.log_path, "w") as log:
+            self.proc = subprocess.Popen(self.cmd, stdout=log, stderr=subprocess.STDOUT,
+                                         env=env, cwd=REPO, start_new_session=True)
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def stop(self, grace_s: float = 5.0) -> None:
+        if not self.alive():
+            return
+        try:
+            os.killpg(self.proc.pid, signal.SIGINT)
+            self.proc.wait(timeout=grace_s)
+        except subprocess.TimeoutExpired:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait()
+        except ProcessLookupError:
+            pass
+
+    def tail(self, lines: int = 8) -> str:
+        try:
+            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
+        except OSError:
+            return ""
+
+
+@dataclass
+class GraphOptions:
+    agents_per_process: int = 1
+    domain_id: int | None = None               # default: a random one of 1..101
+    discovery_range: str = "LOCALHOST"          # SUBNET to run the same graph across hosts
+    monitoring_every_steps: int = 10           # odom/AoI/markers cadence (0 = off)
+    step_deadline_s: float = 5.0
+    extra_env: dict = field(default_factory=dict)
+
+
+def graph_environment(options: GraphOptions) -> dict:
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(options.domain_id if options.domain_id is not None
+                               else random.SystemRandom().randint(1, 101))
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = options.discovery_range
+    env["OMP_NUM_THREADS"] = "1"
+    env["PYTHONUNBUFFERED"] = "1"
+    env.update(options.extra_env)
+    return env
+
+
+def write_params_file(cfg, out_dir: Path) -> Path:
+    """One ROS parameters file for every node: the config's dotted keys under /**."""
+    from feddpr_sim.config import to_nested_dict
+
+    path = out_dir / "graph_params.yaml"
+    path.write_text(yaml.safe_dump({"/**": {"ros__parameters": to_nested_dict(cfg)}},
+                                   sort_keys=False))
+    return path
+
+
+def plan_nodes(cfg, out_dir: Path, params: Path, options: GraphOptions) -> list[NodeProcess]:
+    logs = out_dir / "logs"
+    ros = ["--ros-args", "--params-file", str(params)]
+    nodes = [
+        NodeProcess("fl_server", [str(executable("feddpr_server", "server_node")), *ros,
+                                  "-p", f"out_dir:={out_dir}"], logs / "fl_server.log"),
+        NodeProcess("uav_mec_sim", [str(executable("feddpr_sim", "sim_node")), *ros,
+                                    "-p", "mode:=lockstep",
+                                    "-p", f"monitoring_every_steps:={options.monitoring_every_steps}",
+                                    "-p", f"step_deadline_s:={options.step_deadline_s}"],
+                    logs / "uav_mec_sim.log"),
+    ]
+    ids = list(range(1, cfg.env.num_uavs + 1))
+    if options.agents_per_process <= 1:
+        for j in ids:
+            nodes.append(NodeProcess(
+                f"uav_{j}/agent",
+                [str(executable("feddpr_agents", "agent_node")), *ros, "-p", f"uav_id:={j}",
+                 "-r", f"__ns:={NAMESPACE}/uav_{j}"], logs / f"agent_uav_{j}.log"))
+    else:
+        k = options.agents_per_process
+        for first in range(0, len(ids), k):
+            group = ids[first:first + k]
+            label = ",".join(map(str, group))
+            nodes.append(NodeProcess(
+                f"agents {label}",
+                [str(executable("feddpr_agents", "agents")), "--uav-ids", label, *ros],
+                logs / f"agents_{'_'.join(map(str, group))}.log"))
+    return nodes
+
+
+def expected_node_names(cfg) -> set[tuple[str, str]]:
+    names = {("fl_server", NAMESPACE), ("uav_mec_sim", NAMESPACE)}
+    names |= {("agent", f"{NAMESPACE}/uav_{j}") for j in range(1, cfg.env.num_uavs + 1)}
+    return names
+
+
+def format_progress(status, started_at: float, rounds_at_start: int) -> str:
+    done = status.round - rounds_at_start
+    elapsed = time.monotonic() - started_at
+    eta = elapsed / done * (status.total_rounds - status.round) if done > 0 else float("nan")
+    return (f"round {status.round}/{status.total_rounds} mu_global {status.mu_global:.2e} | "
+            f"train EE {status.train_energy_efficiency:.3f} Kbit/J AoI "
+            f"{status.train_average_aoi:.2f} s reward {status.train_cumulative_reward:.1f} | "
+            f"{elapsed:.0f} s, ETA {eta:.0f} s")
+
+
+def run_graph(cfg, out_dir: Path, options: GraphOptions | None = None,
+              say: Callable[[str], None] = print) -> dict:
+    """Train cfg over the node graph into out_dir; returns the server's summary."""
+    import rclpy
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    from feddpr_msgs.msg import EvaluationMetrics, RoundStatus
+    from feddpr_server.metrics import read_summary
+
+    options = options or GraphOptions()
+    out_dir = Path(out_dir).resolve()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    env = graph_environment(options)
+    params = write_params_file(cfg, out_dir)
+    nodes = plan_nodes(cfg, out_dir, params, options)
+    say(f"starting {len(nodes)} processes on ROS_DOMAIN_ID {env['ROS_DOMAIN_ID']} "
+        f"({options.discovery_range}); logs in {out_dir / 'logs'}")
+
+    # The launcher's own node joins the same domain to watch the graph.
+    saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
+    os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    watcher = rclpy.create_node("graph_launcher", namespace=NAMESPACE, context=context)
+    from rclpy.executors import SingleThreadedExecutor
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(watcher)
+    latest: dict = {"status": None}
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    watcher.create_subscription(RoundStatus, f"{NAMESPACE}/round_status",
+                                lambda m: latest.__setitem__("status", m), latched)
+    evaluations: list = []
+    watcher.create_subscription(
+        EvaluationMetrics, f"{NAMESPACE}/evaluation", evaluations.append,
+        QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                   durability=DurabilityPolicy.TRANSIENT_LOCAL))
+
+    def check_alive() -> None:
+        for node in nodes:
+            if not node.alive():
+                code = node.proc.returncode if node.proc else None
+                raise GraphError(f"node {node.name} exited (code {code}); its log is "
+                                 f"{node.log_path}:\n{node.tail()}")
+
+    try:
+        for node in nodes:
+            node.start(env)
+        expected = expected_node_names(cfg)
+        deadline = time.monotonic() + DISCOVERY_TIMEOUT_S
+        while True:
+            check_alive()
+            present = set(watcher.get_node_names_and_namespaces())
+            if expected <= present:
+                break
+            if time.monotonic() > deadline:
+                missing = sorted(f"{ns}/{n}" for n, ns in expected - present)
+                raise GraphError(f"graph incomplete after {DISCOVERY_TIMEOUT_S:.0f} s; missing "
+                                 f"nodes {missing}; logs in {out_dir / 'logs'}")
+            executor.spin_once(timeout_sec=0.1)
+        say(f"graph up: {len(expected)} nodes discovered")
+        started_at, shown, first_round = time.monotonic(), -1, None
+        shown_evals = 0
+        while True:
+            check_alive()
+            executor.spin_once(timeout_sec=0.1)
+            status = latest["status"]
+            if status is not None and first_round is None:
+                first_round = status.round
+            if status is not None and status.round != shown and status.round > 0:
+                shown = status.round
+                say(format_progress(status, started_at, first_round or 0))
+            while shown_evals < len(evaluations):
+                m = evaluations[shown_evals]
+                shown_evals += 1
+                say(f"  eval round {m.round}: EE {m.energy_efficiency:.3f} Kbit/J, AoI "
+                    f"{m.average_aoi:.2f} s, reward {m.cumulative_reward:.1f}")
+            if status is not None and status.finished:
+                break
+        summary = read_summary(out_dir / "summary.json")
+        if not summary.get("complete"):
+            raise GraphError(f"the server reported completion but {out_dir}/summary.json is "
+                             "not complete")
+        return summary
+    finally:
+        for node in reversed(nodes):
+            node.stop()
+        executor.shutdown()
+        watcher.destroy_node()
+        context.try_shutdown()
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
