@@ -83,6 +83,7 @@ class GraphOptions:
     monitoring_every_steps: int = 10           # odom/AoI/markers cadence (0 = off)
     step_deadline_s: float = 5.0
     extra_env: dict = field(default_factory=dict)
+    processes: list = field(default_factory=list)  # filled by run_graph: what it started
 
 
 def graph_environment(options: GraphOptions) -> dict:
@@ -168,6 +169,7 @@ def run_graph(cfg, out_dir: Path, options: GraphOptions | None = None,
     env = graph_environment(options)
     params = write_params_file(cfg, out_dir)
     nodes = plan_nodes(cfg, out_dir, params, options)
+    options.processes = nodes
     say(f"starting {len(nodes)} processes on ROS_DOMAIN_ID {env['ROS_DOMAIN_ID']} "
         f"({options.discovery_range}); logs in {out_dir / 'logs'}")
 

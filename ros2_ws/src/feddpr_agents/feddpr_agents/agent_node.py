@@ -82,6 +82,7 @@ class AgentNode(Node):
         self.recording = False         # this episode's transitions go to the trainer
         self.episodes_trained = 0      # episodes of the current round fed to the trainer
         self.pending_upload: dict | None = None
+        self.last_upload: dict | None = None   # kept until a later round's model arrives
         self.call: dict | None = None  # the service call in flight
         self.finished = False
         self.download = ChunkAssembler(self.layout.total_size)
@@ -165,6 +166,13 @@ class AgentNode(Node):
             if response.reason.startswith("finished"):
                 self.get_logger().info("the server says training is over")
                 self.finished = True
+            elif (self.last_upload is not None and response.round == self.last_upload["round"]
+                  and not response.holds_upload):
+                # A restarted server lost our accepted upload with its open round: resend it.
+                self.get_logger().warning(f"server lost the upload of round {response.round}; "
+                                          "sending it again")
+                self.pending_upload = {**self.last_upload, "chunk": 0}
+                self.send_upload_chunk()
             else:  # the server is still in an earlier round (or restarting): poll
                 self.issue(self.model_client, self.model_request(), self.on_model_chunk,
                            "download", delay_s=self.retry_s)
@@ -181,6 +189,7 @@ class AgentNode(Node):
         self.trainer.start_round(int(response.round), vector, float(response.mu_global))
         self.model_round = int(response.round)
         self.episodes_trained = 0
+        self.last_upload = None
         self.process()
 
     def send_upload_chunk(self) -> None:
@@ -199,7 +208,7 @@ class AgentNode(Node):
                                       f"{response.reason}")
             self.pending_upload = None
         elif response.complete:
-            self.pending_upload = None
+            self.last_upload, self.pending_upload = upload, None
         else:
             upload["chunk"] += 1
             self.send_upload_chunk()

@@ -168,6 +168,7 @@ class ServerNode(Node):
             response.available = False
             response.reason = "finished: training is over"
             return response
+        response.holds_upload = uav in self.rounds.uploaded_clients
         if self.rounds.round_index < request.min_round:
             response.available = False
             response.reason = (f"waiting: round {self.rounds.round_index} is still open, "

@@ -128,6 +128,7 @@ class SimNode(Node):
         self.pending = np.zeros((j, 2), dtype=np.float32)   # actions for the current step
         self.has_action = np.zeros(j, dtype=bool)
         self.active = np.ones(j, dtype=bool)
+        self.agents_seen = np.zeros(j, dtype=bool)
         self.last_reward = np.zeros(j)
         self.last_info = None
         self.episode = 0
@@ -186,7 +187,17 @@ class SimNode(Node):
             self.try_advance()
 
     def agent_alive(self) -> np.ndarray:
-        return np.array([self.count_publishers(t) > 0 for t in self.action_topics])
+        alive = np.array([self.count_publishers(t) > 0 for t in self.action_topics])
+        if self.started:
+            for row in np.flatnonzero(alive != self.agents_seen):
+                uav_id = self.uav_ids[row]
+                if alive[row]:
+                    self.get_logger().info(f"UAV {uav_id}'s agent is back on the graph")
+                else:
+                    self.get_logger().warning(f"UAV {uav_id}'s agent is gone from the graph: "
+                                              "the UAV hovers, reported inactive")
+        self.agents_seen = alive
+        return alive
 
     def try_advance(self, deadline_passed: bool = False) -> None:
         if self.finished or self.world.done:

@@ -1,0 +1,273 @@
+"""Training over the node graph: same numbers as in process, what a ROS user sees, faults.
+
+Every graph here runs on this test run's own ROS_DOMAIN_ID with localhost discovery, waits
+on the graph (never on fixed sleeps) and ends only the processes it started.
+"""
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ros_testing import REPO, ros_node, wait_until
+
+sys.path.insert(0, str(REPO / "scripts"))
+import feddpr_graph  # noqa: E402
+from feddpr_graph import GraphOptions, NodeProcess, graph_environment, plan_nodes  # noqa: E402
+
+SMALL = {"env.num_uavs": 3, "env.episode_steps": 20, "fl.rounds": 3, "fl.min_clients": 3,
+         "fl.eval_interval": 2, "env.num_ues": 30}
+GRAPH_S = 120.0
+
+
+def small_config(**extra):
+    from feddpr_sim.config import load_config
+
+    return load_config(overrides={**SMALL, **extra})
+
+
+def options(**kwargs) -> GraphOptions:
+    return GraphOptions(domain_id=int(os.environ["ROS_DOMAIN_ID"]), **kwargs)
+
+
+def in_process_hash(cfg, out_dir):
+    from feddpr_server.trainer import run_training
+
+    return run_training(cfg, out_dir, resume=False)["final_model_sha256"]
+
+
+def assert_all_stopped(processes):
+    for node in processes:
+        assert node.proc is not None and node.proc.poll() is not None, f"{node.name} still runs"
+        with pytest.raises(ProcessLookupError):
+            os.killpg(node.proc.pid, 0)  # its whole process group is gone too
+
+
+@pytest.mark.parametrize("agents_per_process", [1, 3], ids=["process-per-agent", "one-executor"])
+def test_graph_run_equals_in_process_run_file_for_file(tmp_path, agents_per_process):
+    cfg = small_config()
+    opts = options(agents_per_process=agents_per_process)
+    summary = feddpr_graph.run_graph(cfg, tmp_path / "graph", opts, say=lambda _: None)
+    assert summary["complete"]
+    assert summary["final_model_sha256"] == in_process_hash(cfg, tmp_path / "inproc")
+    for name in ("metrics.csv", "models/global.npz", "models/uav0.npz"):
+        assert (tmp_path / "graph" / name).read_bytes() == \
+            (tmp_path / "inproc" / name).read_bytes(), name
+    assert_all_stopped(opts.processes)
+
+
+def test_live_graph_as_a_ros_user_sees_it(tmp_path):
+    """Node, topic and service names with types while training runs, and a plain subscriber
+    (default QoS) receives the fleet state."""
+    from feddpr_msgs.msg import FleetState
+
+    cfg = small_config(**{"fl.rounds": 6})
+    opts = options()
+    outcome = {}
+    runner = threading.Thread(target=lambda: outcome.update(
+        feddpr_graph.run_graph(cfg, tmp_path / "graph", opts, say=lambda _: None)))
+    runner.start()
+    try:
+        with ros_node("graph_test_observer") as node:
+            received = []
+            node.create_subscription(FleetState, "/feddpr/fleet_state", received.append, 10)
+            expected_nodes = {("fl_server", "/feddpr"), ("uav_mec_sim", "/feddpr")} | {
+                ("agent", f"/feddpr/uav_{j}") for j in (1, 2, 3)}
+            wait_until(lambda: expected_nodes <= set(node.get_node_names_and_namespaces()),
+                       GRAPH_S, node.spin_once, "every node of the graph")
+            wait_until(lambda: len(received) >= 5, GRAPH_S, node.spin_once,
+                       "fleet states during training")
+            topics = dict(node.get_topic_names_and_types())
+            services = dict(node.get_service_names_and_types())
+    finally:
+        runner.join(timeout=GRAPH_S)
+    assert outcome.get("complete"), "the graph run did not complete"
+    assert_all_stopped(opts.processes)
+    expected_topics = {
+        "/feddpr/fleet_state": "feddpr_msgs/msg/FleetState",
+        "/feddpr/episode_metrics": "feddpr_msgs/msg/EpisodeMetrics",
+        "/feddpr/round_status": "feddpr_msgs/msg/RoundStatus",
+        "/feddpr/evaluation": "feddpr_msgs/msg/EvaluationMetrics",
+        "/feddpr/uav_2/state": "feddpr_msgs/msg/UavState",
+        "/feddpr/uav_2/action": "feddpr_msgs/msg/UavAction",
+        "/feddpr/uav_2/odom": "nav_msgs/msg/Odometry",
+        "/feddpr/uav_2/aoi": "feddpr_msgs/msg/AoiReport",
+        "/feddpr/uav_2/markers": "visualization_msgs/msg/MarkerArray",
+    }
+    for name, type_name in expected_topics.items():
+        assert topics.get(name) == [type_name], name
+    for name, type_name in {"/feddpr/get_global_model": "feddpr_msgs/srv/GetGlobalModel",
+                            "/feddpr/upload_update": "feddpr_msgs/srv/UploadUpdate",
+                            "/feddpr/reset_episode": "feddpr_msgs/srv/ResetEpisode"}.items():
+        assert services.get(name) == [type_name], name
+    assert {len(m.uavs) for m in received} == {3}
+
+
+# ---------------------------------------------------------------- a graph started by hand
+class HandStartedGraph:
+    """The launcher's processes, started one by one so a test can kill and restart them."""
+
+    def __init__(self, cfg, out_dir: Path, **kw):
+        self.cfg, self.out_dir = cfg, out_dir
+        self.opts = options(**kw)
+        self.env = graph_environment(self.opts)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        params = feddpr_graph.write_params_file(cfg, out_dir)
+        self.nodes = {n.name: n for n in plan_nodes(cfg, out_dir, params, self.opts)}
+
+    def start(self, name):
+        self.nodes[name].start(self.env)
+
+    def kill(self, name):
+        node = self.nodes[name]
+        os.killpg(node.proc.pid, signal.SIGKILL)
+        node.proc.wait()
+
+    def restart(self, name):
+        node = self.nodes[name]
+        node.log_path = node.log_path.with_suffix(".restarted.log")
+        node.start(self.env)
+
+    def stop_all(self):
+        for node in self.nodes.values():
+            node.stop()
+
+
+def watch_rounds(node, statuses):
+    from feddpr_msgs.msg import RoundStatus
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    node.create_subscription(RoundStatus, "/feddpr/round_status", statuses.append, qos)
+
+
+def test_server_killed_and_restarted_resumes_with_no_lost_round(tmp_path):
+    cfg = small_config(**{"fl.rounds": 5})
+    graph = HandStartedGraph(cfg, tmp_path / "graph")
+    statuses = []
+    try:
+        for name in graph.nodes:
+            graph.start(name)
+        with ros_node("server_fault_observer") as node:
+            watch_rounds(node, statuses)
+            wait_until(lambda: any(s.round >= 2 for s in statuses), GRAPH_S, node.spin_once,
+                       "round 2 to be aggregated")
+            graph.kill("fl_server")
+            graph.restart("fl_server")
+            wait_until(lambda: any(s.finished for s in statuses), GRAPH_S, node.spin_once,
+                       "training to finish after the restart")
+        for name, proc in graph.nodes.items():
+            assert proc.alive() or name == "fl_server", f"{name} died: {proc.tail()}"
+    finally:
+        graph.stop_all()
+    from feddpr_server.metrics import read_summary
+
+    summary = read_summary(tmp_path / "graph" / "summary.json")
+    assert summary["complete"] and summary["rounds_completed"] == 5
+    assert "resumed" in graph.nodes["fl_server"].log_path.read_text()
+    # No round lost or repeated: the run ends exactly where an uninterrupted one does.
+    assert summary["final_model_sha256"] == in_process_hash(cfg, tmp_path / "inproc")
+
+
+def test_killed_agent_hovers_round_closes_at_deadline_and_restarted_agent_rejoins(tmp_path):
+    cfg = small_config(**{"fl.rounds": 6, "fl.min_clients": 2, "fl.round_deadline_s": 4.0})
+    graph = HandStartedGraph(cfg, tmp_path / "graph", step_deadline_s=1.0)
+    statuses = []
+    try:
+        for name in graph.nodes:
+            graph.start(name)
+        with ros_node("agent_fault_observer") as node:
+            watch_rounds(node, statuses)
+            wait_until(lambda: any(s.round >= 1 for s in statuses), GRAPH_S, node.spin_once,
+                       "round 1 to be aggregated")
+            graph.kill("uav_2/agent")
+            wait_until(lambda: any(s.partial for s in statuses), GRAPH_S, node.spin_once,
+                       "a round closed at its deadline without UAV 2")
+            graph.restart("uav_2/agent")
+            partial_round = next(s.round for s in statuses if s.partial)
+            wait_until(lambda: any(s.round > partial_round and list(s.participants) == [1, 2, 3]
+                                   for s in statuses), GRAPH_S, node.spin_once,
+                       "UAV 2 back among the participants")
+            wait_until(lambda: any(s.finished for s in statuses), GRAPH_S, node.spin_once,
+                       "training to finish")
+    finally:
+        graph.stop_all()
+    partial = [s for s in statuses if s.partial]
+    assert partial and all(2 not in s.participants for s in partial)
+    sim_log = graph.nodes["uav_mec_sim"].log_path.read_text()
+    assert "hover" in sim_log or "inactive" in sim_log
+    server_log = graph.nodes["fl_server"].log_path.read_text()
+    assert "without UAVs [2]" in server_log
+
+
+def test_bad_uploads_are_refused_with_a_reason_and_change_nothing(tmp_path):
+    from feddpr_msgs.srv import GetGlobalModel, UploadUpdate
+    from feddpr_agents.model_transfer import chunk_message
+    from feddpr_sim.hashing import param_checksum
+
+    cfg = small_config(**{"env.num_uavs": 2, "fl.min_clients": 2})
+    graph = HandStartedGraph(cfg, tmp_path / "graph")
+    graph.start("fl_server")
+    try:
+        with ros_node("upload_test_client") as node:
+            get = node.create_client(GetGlobalModel, "/feddpr/get_global_model")
+            upload = node.create_client(UploadUpdate, "/feddpr/upload_update")
+            wait_until(lambda: get.service_is_ready() and upload.service_is_ready(), GRAPH_S,
+                       node.spin_once, "the server's services")
+
+            def call(client, request):
+                future = client.call_async(request)
+                wait_until(future.done, GRAPH_S, node.spin_once, "a service reply")
+                return future.result()
+
+            def global_model():
+                chunks, k = [], 0
+                while True:
+                    reply = call(get, GetGlobalModel.Request(uav_id=1, chunk_index=k))
+                    chunks.append(np.asarray(reply.model.data, np.float32))
+                    k += 1
+                    if k == reply.model.num_chunks:
+                        return reply, np.concatenate(chunks)
+
+            before, theta = global_model()
+            good = theta + np.float32(0.01)
+
+            def send(uav_id, params, round_index=0, checksum=None, num_samples=20):
+                request = UploadUpdate.Request(uav_id=uav_id, round=round_index,
+                                               num_samples=num_samples)
+                request.model = chunk_message(params, 0, params.size,
+                                              checksum or param_checksum(params))
+                return call(upload, request)
+
+            bad_nan = good.copy()
+            bad_nan[3] = np.nan
+            refusals = {
+                "wrong_length": send(1, good[:-5]),
+                "non_finite": send(1, bad_nan),
+                "bad_checksum": send(1, good, checksum="0" * 64),
+                "unknown_uav": send(9, good),
+                "future_round": send(1, good, round_index=4),
+            }
+            for code, reply in refusals.items():
+                assert not reply.accepted and reply.reason.startswith(code), (code, reply.reason)
+            after, theta_after = global_model()
+            assert after.round == before.round == 0
+            assert after.model.checksum == before.model.checksum
+            np.testing.assert_array_equal(theta_after, theta)
+
+            first = send(1, good)
+            assert first.accepted and first.complete
+            duplicate = send(1, good)
+            assert not duplicate.accepted and duplicate.reason.startswith("duplicate_upload")
+            assert send(2, good).complete  # the round can now close ...
+            # ... once the sim has reported the round's episodes, or at its deadline: no sim
+            # runs here, so the round stays open and a late upload is still a duplicate.
+            assert send(2, good).reason.startswith("duplicate_upload")
+        assert graph.nodes["fl_server"].alive()
+    finally:
+        graph.stop_all()
