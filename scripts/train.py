@@ -1,0 +1,142 @@
+"""The main job: train one FL method (FedDPR by default) with the paper's configuration.
+
+    scripts/feddpr train                          FedDPR, Table 2, over the ROS 2 node graph
+    scripts/feddpr train --in-process             the same run in one process (same numbers)
+    scripts/feddpr train --method fedkl --rounds 50 --uavs 4 --seed 3 --out runs/try
+
+Leaves in a fresh run directory (default runs/<method>-<time>): metrics.csv, summary.json,
+config.yaml (the config actually used), models/ (global and per-UAV), checkpoint.npz, per-node
+logs (graph mode) and learning-curve plots (PNG) of energy efficiency, AoI and cumulative
+reward against rounds, as in the paper's Fig. 3. An interrupted run resumes with --out DIR.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import math
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "scripts"))
+
+
+def parse_args(argv):
+    parser = argparse.ArgumentParser(prog="scripts/feddpr train", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--method", help="feddpr (default), fedavg, fedprox, fedkl, fmarl")
+    parser.add_argument("--rounds", type=int, help="FL rounds R (default 300)")
+    parser.add_argument("--uavs", type=int, help="UAVs J (default 10)")
+    parser.add_argument("--seed", type=int, help="run seed (default 0)")
+    parser.add_argument("--config", type=Path, help="YAML merged over the paper's Table 2")
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        metavar="KEY=VALUE", help="any config key, e.g. --set env.k_max=12")
+    parser.add_argument("--out", type=Path, help="run directory (default runs/<method>-<time>)")
+    parser.add_argument("--in-process", action="store_true",
+                        help="run Algorithm 1 in one process instead of over the node graph")
+    parser.add_argument("--agents-per-process", type=int, default=1,
+                        help="graph mode: agent nodes sharing one process (default 1)")
+    parser.add_argument("--domain-id", type=int, help="graph mode: ROS_DOMAIN_ID (default random)")
+    parser.add_argument("--discovery-range", default="LOCALHOST",
+                        choices=["LOCALHOST", "SUBNET", "SYSTEM_DEFAULT"],
+                        help="graph mode: ROS_AUTOMATIC_DISCOVERY_RANGE (default LOCALHOST)")
+    parser.add_argument("--fresh", action="store_true", help="start over even if --out holds a run")
+    return parser.parse_args(argv)
+
+
+def build_config(args):
+    from feddpr_agents.methods.registry import get_method
+    from feddpr_sim.config import load_config
+
+    overrides = list(args.overrides)
+    if args.method:
+        overrides.append(f"method.name={args.method}")
+    if args.rounds is not None:
+        overrides.append(f"fl.rounds={args.rounds}")
+    if args.uavs is not None:
+        overrides.insert(0, f"env.num_uavs={args.uavs}")
+        if not any(o.startswith("fl.min_clients=") for o in args.overrides):
+            overrides.insert(1, f"fl.min_clients={args.uavs}")  # Table 2: full participation
+    if args.seed is not None:
+        overrides.append(f"fl.seed={args.seed}")
+    cfg = load_config(args.config, overrides)
+    get_method(cfg.method.name)   # unknown method: refused before anything starts
+    return cfg
+
+
+def print_progress(p) -> None:
+    evaluation = "" if p.eval_reward is None else (
+        f" | eval EE {p.eval_ee:.3f} AoI {p.eval_aoi:.2f} s R {p.eval_reward:.1f}")
+    eta = "" if math.isnan(p.eta_s) else f", ETA {p.eta_s:.0f} s"
+    print(f"round {p.round + 1}/{p.rounds_total} mu_global {p.mu_global:.2e} | train EE "
+          f"{p.ee:.3f} Kbit/J AoI {p.aoi:.2f} s R {p.reward:.1f}{evaluation} | "
+          f"{p.elapsed_s:.0f} s{eta}", flush=True)
+
+
+def make_plots(out_dir: Path, method: str) -> list[Path]:
+    from feddpr_plots import plot_learning_curves
+
+    written = [plot_learning_curves({method: out_dir}, out_dir / "learning_curves.png",
+                                    f"{method}: training rollouts", source="train")]
+    written.append(plot_learning_curves({method: out_dir}, out_dir / "evaluation_curves.png",
+                                        f"{method}: global policy on held-out layouts",
+                                        source="eval"))
+    return written
+
+
+def main(argv=None) -> int:
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    from feddpr_sim.config import ConfigError
+
+    try:
+        cfg = build_config(args)
+    except ConfigError as exc:
+        print(f"feddpr train: {exc}", file=sys.stderr)
+        return 2
+    stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    out_dir = (args.out or REPO / "runs" / f"{cfg.method.name}-{stamp}").resolve()
+    mode = "in process" if args.in_process else "over the ROS 2 node graph"
+    print(f"training {cfg.method.name} with {cfg.env.num_uavs} UAVs for {cfg.fl.rounds} rounds "
+          f"(I={cfg.fl.local_iterations}, seed {cfg.fl.seed}) {mode}; results in {out_dir}",
+          flush=True)
+    start = time.monotonic()
+    try:
+        if args.in_process:
+            from feddpr_server.trainer import run_training
+            summary = run_training(cfg, out_dir, resume=not args.fresh, progress=print_progress)
+        else:
+            from feddpr_graph import GraphError, GraphOptions, run_graph
+            if args.fresh and (out_dir / "checkpoint.npz").exists():
+                (out_dir / "checkpoint.npz").unlink()
+            options = GraphOptions(agents_per_process=args.agents_per_process,
+                                   domain_id=args.domain_id,
+                                   discovery_range=args.discovery_range)
+            try:
+                summary = run_graph(cfg, out_dir, options, say=lambda m: print(m, flush=True))
+            except GraphError as exc:
+                print(f"feddpr train: {exc}", file=sys.stderr)
+                return 1
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: {out_dir} is resumable (summary.json says complete: false); "
+              f"run again with --out {out_dir}", file=sys.stderr)
+        return 130
+    plots = make_plots(out_dir, cfg.method.name)
+    final = summary.get("final_eval") or {}
+    first = summary.get("initial_eval") or {}
+    train = summary.get("train_last_rounds") or {}
+    print(f"\nresults: {out_dir}  (plots: {', '.join(p.name for p in plots)})")
+    print(f"  global policy, held-out layouts: EE {final.get('ee', float('nan')):.3f} Kbit/J, "
+          f"AoI {final.get('aoi', float('nan')):.2f} s, reward "
+          f"{final.get('reward', float('nan')):.1f} (round 0: {first.get('reward', float('nan')):.1f})")
+    print(f"  training, last {train.get('rounds', 0)} rounds: EE {train.get('ee') or float('nan'):.3f} "
+          f"Kbit/J, AoI {train.get('aoi') or float('nan'):.2f} s, reward "
+          f"{train.get('reward') or float('nan'):.1f}")
+    print(f"  {summary['param_count']} parameters, {summary['bytes_total'] / 1e9:.3f} GB exchanged, "
+          f"{time.monotonic() - start:.0f} s, final model {summary['final_model_sha256'][:16]}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
