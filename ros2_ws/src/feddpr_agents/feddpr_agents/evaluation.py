@@ -1,7 +1,9 @@
 """Deterministic evaluation of a global model (or one model per UAV) on held-out layouts.
 
-Every UAV acts with its policy's mean action (no noise); all J UAVs run as one batched
-forward pass per step. Metrics are the world's ``episode_metrics()`` after each full
+``ppo.eval_action`` picks the action: "sample" (default) draws a ~ N(mu(s), std^2) as in
+training, with noise from a generator seeded by the evaluation seed alone (so an evaluation
+is a pure function of the model and the seeds); "mean" acts with mu(s) (no noise). All J UAVs
+run as one batched forward pass per step. Metrics are the world's ``episode_metrics()`` after each full
 episode, averaged over the seeds (fl.eval_seed + k in the trainer, never used in training).
 """
 
@@ -33,12 +35,19 @@ def _mean_tree(trees: list) -> Any:
     return float(mean) if mean.ndim == 0 else mean
 
 
+EVAL_NOISE_STREAM = 0xE7A1    # spawn key of the evaluation noise: SeedSequence([seed, this])
+
+
 def evaluate(cfg: ExperimentConfig, layout: ModelLayout, params: np.ndarray,
-             seeds: Sequence[int], world=None) -> dict[str, Any]:
+             seeds: Sequence[int], world=None, action: str | None = None) -> dict[str, Any]:
     """params (P,) global model for every UAV, or (J, P) one per UAV. Returns the world's
     episode metrics averaged over ``seeds`` (for FleetWorld: ``per_uav`` arrays (J,) and
     ``fleet`` scalars of energy efficiency [Kbits/J], average AoI [s], cumulative reward, ...)
-    plus ``num_episodes``. ``world`` defaults to a fresh ``FleetWorld(cfg.env)``."""
+    plus ``num_episodes``. ``world`` defaults to a fresh ``FleetWorld(cfg.env)``; ``action``
+("sample" | "mean") overrides ``cfg.ppo.eval_action``."""
+    action_mode = cfg.ppo.eval_action if action is None else action
+    if action_mode not in ("sample", "mean"):
+        raise ValueError(f"unknown evaluation action {action_mode!r}")
     if world is None:
         from feddpr_sim.world import FleetWorld
         world = FleetWorld(cfg.env)
@@ -53,16 +62,22 @@ def evaluate(cfg: ExperimentConfig, layout: ModelLayout, params: np.ndarray,
                          f"got {params.shape}")
     model = BatchedModel(layout)
     theta = torch.from_numpy(np.ascontiguousarray(params))
-    policy = model.layers(model.split(theta), "policy")
+    tensors = model.split(theta)
+    policy = model.layers(tensors, "policy")
+    std = torch.exp(model.log_std(tensors)[:, 0]).numpy()          # (J, 2)
     obs_t = torch.zeros(j, 1, layout.obs_dim)
     results = []
     with torch.inference_mode():
         for seed in seeds:
             obs = world.reset(int(seed))
+            rng = np.random.default_rng(np.random.SeedSequence([int(seed), EVAL_NOISE_STREAM]))
             done = False
             while not done:
                 obs_t.copy_(torch.from_numpy(np.asarray(obs, dtype=np.float32)).unsqueeze(1))
-                action = np.clip(model.mlp(obs_t, policy)[:, 0].numpy(), -1.0, 1.0)
+                action = model.mlp(obs_t, policy)[:, 0].numpy()
+                if action_mode == "sample":
+                    action = action + std * rng.standard_normal(action.shape, dtype=np.float32)
+                action = np.clip(action, -1.0, 1.0)
                 result = world.step(action)
                 obs, done = result.obs, bool(result.done)
             results.append(_as_tree(world.episode_metrics()))

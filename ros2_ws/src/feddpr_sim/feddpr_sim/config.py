@@ -95,7 +95,7 @@ class PPOConfig:
 
     policy_hidden: tuple[int, ...] = (100, 50, 25)
     value_hidden: tuple[int, ...] = (64, 64)
-    learning_rate: float = 5e-4          # plain SGD
+    learning_rate: float = 2e-2          # plain SGD (paper: 5e-4; see docs/learning.md)
     batch_size: int = 64
     epochs: int = 5
     gamma: float = 0.99
@@ -112,13 +112,17 @@ class PPOConfig:
     kl_beta_min: float = 1e-8            # bounds as in FedKL's code
     kl_beta_max: float = 20.0
     clip_ratio: float = 0.2              # PPO-Clip (FMARL)
-    initial_log_std: float = 0.0
+    initial_log_std: float = -0.5
     episodes_per_iteration: int = 1
     # Rewards are multiplied by this before GAE, so the value net fits returns of order 1-10
     # instead of ~10^4 (ours; 1.0 is the literal setting). Reported returns stay unscaled.
-    reward_scale: float = 1.0
+    reward_scale: float = 1e-3
+    # Evaluation action: "sample" from the Gaussian policy with seeded noise (ours, default)
+    # or its "mean" (deterministic; a mean policy gets stuck pushing into no-fly zones).
+    eval_action: str = "sample"
 
     GRAD_CLIP_MODES = ("separate", "joint")
+    EVAL_ACTIONS = ("sample", "mean")
 
     def __post_init__(self) -> None:
         _require(len(self.policy_hidden) >= 1 and all(h >= 1 for h in self.policy_hidden),
@@ -141,6 +145,8 @@ class PPOConfig:
         _require(0 < self.clip_ratio < 1, "ppo.clip_ratio", "must be in (0, 1)")
         _require(self.episodes_per_iteration >= 1, "ppo.episodes_per_iteration", "must be >= 1")
         _require(self.reward_scale > 0, "ppo.reward_scale", "must be > 0")
+        _require(self.eval_action in self.EVAL_ACTIONS, "ppo.eval_action",
+                 f"{self.eval_action!r} is not one of {list(self.EVAL_ACTIONS)}")
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,7 @@ env:
 ppo:
   policy_hidden: [100, 50, 25]
   value_hidden: [64, 64]
-  learning_rate: 0.0005        # SGD
+  learning_rate: 0.02          # SGD; ours (paper 5e-4: KL ~5e-6/iter, no learning). docs/learning.md
   batch_size: 64
   epochs: 5
   gamma: 0.99
@@ -41,9 +41,10 @@ ppo:
   kl_beta_min: 1.0e-8
   kl_beta_max: 20.0
   clip_ratio: 0.2
-  initial_log_std: 0.0
+  initial_log_std: -0.5        # ours (unspecified in the paper): std 0.61; 0.0 wanders more
   episodes_per_iteration: 1
-  reward_scale: 1.0            # ours: rewards x this before GAE (value targets); 1.0 = literal
+  reward_scale: 0.001          # ours: rewards x this before GAE (value targets only); 1.0 = literal
+  eval_action: sample          # ours: sample (seeded noise) | mean
 fl:
   rounds: 300                  # R
   local_iterations: 3          # I
