@@ -1,0 +1,201 @@
+"""report.py on synthetic runs written in the trainer's own format, with known numbers."""
+import csv
+import json
+import math
+
+import matplotlib.image
+import pytest
+
+from feddpr_server.metrics import MetricsLog, SUMMARY_KEYS, write_summary
+
+import feddpr_plots
+import report
+
+R, J, EVAL_INTERVAL, P = 6, 3, 2, 1000
+SEEDS = (0, 1, 2)
+# Last-window (rounds 4-5) training EE / AoI per method, before the per-seed offsets.
+EE = {"feddpr": 11.7, "fedprox": 11.2, "fedavg": 11.7, "fedkl": 7.0, "fmarl": 8.0}
+AOI = {"feddpr": 30.0, "fedprox": 31.0, "fedavg": 30.0, "fedkl": 60.0, "fmarl": 40.0}
+EE_OFFSET = {"feddpr": (-0.1, 0.0, 0.1), "fedprox": (-0.12, 0.02, 0.1),
+             "fedavg": (0.3, -0.4, 0.2), "fedkl": (-0.1, 0.05, 0.1),
+             "fmarl": (-0.2, 0.0, 0.2)}
+AOI_OFFSET = {"feddpr": (-0.2, 0.0, 0.2), "fedprox": (0.1, -0.1, 0.0),
+              "fedavg": (0.5, -0.5, 0.1), "fedkl": (-0.5, 0.0, 0.6),
+              "fmarl": (0.0, 1.0, -1.0)}
+
+
+def train_ee(method, seed, r):
+    value = EE[method] + EE_OFFSET[method][seed]
+    if method == "feddpr" and r < 2:          # lags FedProx before R/3 = round 2 ...
+        value = EE["fedprox"] + EE_OFFSET["fedprox"][seed] - 1.0 - 0.1 * seed
+    return value                               # ... and is ahead afterwards
+
+
+def write_run(root, job_id, method, seed, complete=True):
+    run = root / "runs" / job_id
+    log = MetricsLog(run / "metrics.csv", J)
+    rounds = R if complete else 3
+    for r in range(rounds):
+        ee, aoi = train_ee(method, seed, r), AOI[method] + AOI_OFFSET[method][seed]
+        row = {"round": r, "mu_global": 1e-3, "participants": [0, 1, 2],
+               "bytes_down": J * 4 * P, "bytes_up": J * 4 * P, "train_ee": ee,
+               "train_aoi": aoi, "train_reward": 10.0 * ee}
+        if r % EVAL_INTERVAL == 0:
+            row.update(eval_ee=ee - 1.0, eval_aoi=aoi + 1.0, eval_aoi_all=aoi + 5.0,
+                       eval_reward=10.0 * ee - 10.0)
+        log.append(row)
+    if complete:   # the final-model row R: the same evaluation as round 4's
+        ee, aoi = train_ee(method, seed, R - 1), AOI[method] + AOI_OFFSET[method][seed]
+        log.append({"round": R, "eval_ee": ee - 1.0, "eval_aoi": aoi + 1.0,
+                    "eval_aoi_all": aoi + 5.0, "eval_reward": 10.0 * ee - 10.0})
+    log.write()
+    summary = {k: None for k in SUMMARY_KEYS}
+    summary.update(complete=complete, method=method, seed=seed, config_hash="x" * 64,
+                   param_count=P, num_uavs=J, rounds_total=R, rounds_completed=rounds,
+                   bytes_down=rounds * J * 4 * P, bytes_up=rounds * J * 4 * P,
+                   bytes_total=2 * rounds * J * 4 * P, bytes_per_model_copy=4 * P,
+                   wall_time_s=1.0, train_last_rounds={})
+    write_summary(run / "summary.json", summary)
+    (run / "config.yaml").write_text(f"fl:\n  eval_interval: {EVAL_INTERVAL}\n")
+
+
+def job(job_id, method, seed, experiments, k=10, variant="paper"):
+    return {"id": job_id, "kind": "train", "overrides": {}, "config_hash": "x" * 64,
+            "experiments": experiments,
+            "attrs": {"method": method, "variant": variant, "k_max": k, "map_size_m": 300.0,
+                      "alpha": 0.03, "seed": seed, "rounds": R}}
+
+
+@pytest.fixture(scope="module")
+def results_dir(tmp_path_factory):
+    root = tmp_path_factory.mktemp("results")
+    jobs = []
+    for method in EE:
+        for seed in SEEDS:
+            job_id = f"{method}-s{seed}"
+            write_run(root, job_id, method, seed)
+            jobs.append(job(job_id, method, seed, ["fig3", "kmax"]))
+    write_run(root, "stopped-s0", "feddpr", 0, complete=False)
+    jobs.append(job("stopped-s0", "feddpr", 0, ["kmax"], k=4))
+    for seed in SEEDS:
+        floor_id = f"floor-hover-s{seed}"
+        (root / "runs" / floor_id).mkdir(parents=True)
+        (root / "runs" / floor_id / "floor.json").write_text(json.dumps(
+            {"complete": True, "policy": "hover", "eval_ee": 0.5, "eval_aoi": 0.0,
+             "eval_reward": -7.0}))
+        jobs.append({"id": floor_id, "kind": "floor", "overrides": {}, "config_hash": "",
+                     "experiments": ["floors"],
+                     "attrs": {"policy": "hover", "method": "floor:hover", "variant": "floor",
+                               "k_max": 10, "map_size_m": 300.0, "alpha": 0.03,
+                               "seed": seed}})
+    (root / "manifest.json").write_text(json.dumps({
+        "status": "complete", "command": "scripts/feddpr reproduce --test-fixture",
+        "git_commit": "0123456789abcdef", "git_dirty": False, "started_utc": "t0",
+        "updated_utc": "t1", "machine": {"hostname": "fixture"},
+        "sizes": {"name": "fixture", "seeds": list(SEEDS)}, "jobs": jobs}))
+    report.generate_report(root)
+    return root
+
+
+def read_csv(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def claims(root):
+    return {row["id"]: row for row in read_csv(root / "tables" / "claims.csv")}
+
+
+def test_method_table_numbers(results_dir):
+    rows = {r["method"]: r for r in read_csv(results_dir / "tables" / "fig3_methods.csv")}
+    dpr = rows["feddpr"]
+    half = 4.302653 * 0.1 / math.sqrt(3)       # EE 11.6, 11.7, 11.8: sd 0.1, t_{.975,2}
+    assert float(dpr["train_ee_mean"]) == pytest.approx(11.7)
+    assert float(dpr["train_ee_ci_lo"]) == pytest.approx(11.7 - half, abs=1e-5)
+    assert float(dpr["train_ee_ci_hi"]) == pytest.approx(11.7 + half, abs=1e-5)
+    assert int(dpr["train_ee_n"]) == 3
+    # eval window = rows 4 and 6, both EE - 1
+    assert float(dpr["eval_ee_mean"]) == pytest.approx(10.7)
+    assert float(rows["fedkl"]["train_aoi_mean"]) == pytest.approx(60.0 + 0.1 / 3)
+    assert float(rows["floor:hover"]["eval_ee_mean"]) == pytest.approx(0.5)
+    assert rows["floor:hover"]["train_ee_mean"] == ""
+
+
+def test_paired_table(results_dir):
+    rows = read_csv(results_dir / "tables" / "paired_tests.csv")
+    prox = next(r for r in rows if r["other_method"] == "fedprox" and r["metric"] == "train_ee")
+    assert float(prox["mean_diff"]) == pytest.approx(0.5)    # d = 0.52, 0.48, 0.50
+    assert int(prox["n_pairs"]) == 3
+    half = 4.302653 * 0.02 / math.sqrt(3)
+    assert float(prox["ci_lo"]) == pytest.approx(0.5 - half, abs=1e-5)
+    assert float(prox["p_sign_flip"]) == pytest.approx(2 / 8)
+
+
+def test_claim_verdicts(results_dir):
+    c = claims(results_dir)
+    assert c["C1"]["verdict_train"] == "holds"            # 11.7 [11.45, 11.95] in 11.7 +- 10%
+    assert c["C2"]["verdict_train"] == "holds"            # 11.2 within [10.53, 12.87]
+    assert c["C3"]["verdict_train"] == "does not hold"    # FMARL 8.0, band [9, 11]
+    assert c["C4"]["verdict_train"] == "holds"            # FedKL 7.0 < 7.5
+    assert c["C5"]["verdict_train"] == "holds"
+    assert c["C8"]["verdict_train"] == "inconclusive"     # FedAvg ties FedDPR
+    assert c["C9"]["verdict_train"] == "inconclusive"
+    assert c["C10"]["verdict_train"] == "holds"           # 11.7/7.0 - 1 = +67%, within 61 +- 10
+    assert c["C11"]["verdict_train"] == "holds"           # 30/60 - 1 = -50%
+    assert c["C12"]["verdict_train"] == "holds"           # lags before round 2, ahead after
+    assert c["C14"]["verdict_train"] == "does not hold"   # FedKL 60 s, not > 64 s
+    assert c["C15"]["verdict_train"] == "does not hold"   # FedDPR 30 s, not < 29 s
+    assert c["C16"]["verdict_train"] == "inconclusive"    # ratio CI straddles 2.0
+    assert c["C17"]["verdict_train"] == "inconclusive"    # no map-size runs
+    # per-seed 11.6/6.9, 11.7/7.05, 11.8/7.1 - 1 -> mean +66.8%
+    assert c["C10"]["ours_train"].startswith("+66.8%")
+
+
+def test_report_text_and_incomplete_runs(results_dir):
+    text = (results_dir / "report.md").read_text()
+    assert "0123456789abcdef" in text and "scripts/feddpr reproduce --test-fixture" in text
+    assert "1 incomplete, excluded" in text and "stopped-s0" in text
+    assert "| C1 | FedDPR reaches ≈ 11.7 Kbits/J | 11.7 | 11.70 [11.45, 11.95] | **holds** |" \
+        in text
+    comm = read_csv(results_dir / "tables" / "communication.csv")
+    paper_both = next(r for r in comm if r["what"].startswith("paper: both"))
+    assert int(paper_both["bytes"]) == 2 * 10 * 300 * 489_016
+    ours = next(r for r in comm if r["what"].startswith("ours: measured bytes_total"))
+    assert float(ours["bytes"]) == 2 * R * J * 4 * P
+    assert "equal the formula" in text
+
+
+def test_figures_are_valid_pngs(results_dir):
+    for name in ("fig3_learning_curves.png", "fig3_eval_curves.png", "fig4_kmax.png"):
+        path = results_dir / "figures" / name
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert matplotlib.image.imread(path).shape[0] > 100
+    assert not list((results_dir / "figures").glob("*.tmp"))
+
+
+def test_plot_learning_curves_accepts_single_paths_and_lists(results_dir, tmp_path):
+    runs = results_dir / "runs"
+    out = feddpr_plots.plot_learning_curves(
+        {"FedDPR": runs / "feddpr-s0" / "metrics.csv",
+         "FedProx": [runs / f"fedprox-s{s}" for s in SEEDS]}, tmp_path / "c.png", "curves")
+    assert out.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_report_without_manifest_is_refused(tmp_path, capsys):
+    assert report.main(["--out", str(tmp_path)]) == 2
+    assert "manifest.json" in capsys.readouterr().err
+
+
+def test_column_mapping_is_defensive(tmp_path):
+    """An aliased column is found, a missing one reads as 'no values', blanks are NaN."""
+    import feddpr_results
+
+    (tmp_path / "metrics.csv").write_text(
+        "round,train_energy_efficiency,train_aoi\n0,1.5,3.0\n1,2.5,\n2,,\n")
+    run = feddpr_results.load_run(tmp_path / "metrics.csv")
+    rounds, ee = run.train("ee")
+    assert rounds.tolist() == [0, 1] and ee.tolist() == [1.5, 2.5]
+    assert run.train("aoi")[1].tolist() == [3.0]
+    assert run.eval("ee")[0].size == 0 and run.rounds_total == 2 and not run.complete
+    means = feddpr_results.window_means(run)          # R = 2: window of 1 round (round 1)
+    assert means["train_ee"] == 2.5 and math.isnan(means["train_aoi"])

@@ -1,0 +1,118 @@
+"""reproduce.py: input refused before anything starts, resume, and the --quick run end to end."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from feddpr_server.trainer import StopTraining, run_training
+from feddpr_sim.config import load_config
+
+import feddpr_results
+import reproduce
+
+SCRIPT = Path(reproduce.__file__)
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["--methods", "feddpr", "fedfoo"], ["method.name", "fedfoo", "fedavg", "fmarl"]),
+    (["--set", "env.k_max=0"], ["env.k_max", ">= 1"]),
+    (["--set", "env.kmax=3"], ["env.kmax", "env.k_max"]),
+    (["--set", "method.mu_global_schedule=cosine"], ["mu_global_schedule", "variance_adaptive"]),
+    (["--set", "env.k_max"], ["section.key=value"]),
+    (["--set", "fl.seed=3"], ["fl.seed", "--seeds"]),
+    (["--seeds", "0", "-1"], ["fl.seed", ">= 0"]),
+    (["--seeds", "1", "1"], ["--seeds", "twice"]),
+    (["--jobs", "0"], ["--jobs", ">= 1"]),
+    (["--only", "fig9"], ["fig9", "fig3", "kmax"]),
+    (["--config", "/nonexistent/x.yaml"], ["/nonexistent/x.yaml"]),
+])
+def test_bad_input_refused_before_anything_starts(tmp_path, capsys, args, expected):
+    out = tmp_path / "results"
+    assert reproduce.main(["--quick", "--out", str(out), *args]) == 2
+    err = capsys.readouterr().err
+    assert "refused" in err
+    for text in expected:
+        assert text in err
+    assert not out.exists()          # nothing was created, nothing ran
+
+
+def test_malformed_config_file_refused(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("env: [1, 2\n")
+    assert reproduce.main(["--quick", "--out", str(tmp_path / "o"), "--config", str(bad)]) == 2
+    assert "not valid YAML" in capsys.readouterr().err
+
+
+def test_plan_deduplicates_shared_points():
+    args = reproduce.parse_args(["--quick"])
+    _, _, jobs = reproduce.validate(args)
+    train = [j for j in jobs if j.kind == "train"]
+    assert len({j.config_hash for j in train}) == len(train)
+    base = next(j for j in train if j.attrs["method"] == "feddpr" and j.attrs["seed"] == 0
+                and j.attrs["k_max"] == 10 and j.attrs["map_size_m"] == 300.0
+                and j.attrs["alpha"] == 0.03 and j.attrs["variant"] == "paper")
+    assert set(base.experiments) == {"fig3", "kmax", "mapsize", "ablation", "heterogeneity"}
+    # 5 methods x 2 seeds (fig3) + 1 new K point + 1 new L point (x 5 x 2) + 3 variants x 2
+    # + 2 new alphas x 2 methods x 2 seeds
+    assert len(train) == 10 + 10 + 10 + 6 + 8
+
+
+def test_interrupted_run_resumes(tmp_path, capsys):
+    argv = ["--quick", "--only", "fig3", "--methods", "feddpr", "--seeds", "0",
+            "--out", str(tmp_path / "res"), "--jobs", "1", "--no-report"]
+    (job,) = reproduce.validate(reproduce.parse_args(argv))[2]
+    cfg = load_config(None, job.overrides)
+
+    def stop_after_round_1(progress):
+        if progress.round == 1:
+            raise StopTraining
+
+    run_dir = job.run_dir(tmp_path / "res")
+    run_training(cfg, run_dir, progress=stop_after_round_1)
+    assert not feddpr_results.is_complete(run_dir)
+    assert reproduce.main(argv) == 0
+    assert "0 already complete (skipped), 1 to run" in capsys.readouterr().out
+    resumed = feddpr_results.read_summary(run_dir)
+    straight = run_training(cfg, tmp_path / "straight")
+    assert resumed["complete"] and resumed["rounds_completed"] == cfg.fl.rounds
+    assert resumed["final_model_sha256"] == straight["final_model_sha256"]
+
+
+def test_quick_reproduction_end_to_end(tmp_path):
+    out = tmp_path / "results"
+    cmd = [sys.executable, str(SCRIPT), "--quick", "--out", str(out), "--jobs", "2"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    first = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+    assert first.returncode == 0, first.stdout[-3000:] + first.stderr[-3000:]
+
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["status"] == "complete" and manifest["counts"]["failed"] == 0
+    assert manifest["command"].startswith("scripts/feddpr reproduce --quick")
+    assert manifest["git_commit"] and manifest["machine"]["cpu_count"] >= 1
+    assert manifest["sizes"]["name"] == "quick"
+    jobs = manifest["jobs"]
+    for job in jobs:
+        run_dir = out / "runs" / job["id"]
+        if job["kind"] == "train":
+            assert feddpr_results.is_complete(run_dir), job["id"]
+            assert (run_dir / "metrics.csv").exists()
+        else:
+            assert json.loads((run_dir / "floor.json").read_text())["complete"]
+    for name in ("fig3_learning_curves", "fig3_eval_curves", "fig4_kmax", "fig4_kmax_eval",
+                 "fig5_mapsize", "fig5_mapsize_eval", "ablations", "heterogeneity"):
+        assert (out / "figures" / f"{name}.png").read_bytes()[:4] == b"\x89PNG", name
+    for name in ("claims", "fig3_methods", "paired_tests", "kmax_sweep", "mapsize_sweep",
+                 "ablations", "heterogeneity", "communication"):
+        assert (out / "tables" / f"{name}.csv").stat().st_size > 0, name
+    text = (out / "report.md").read_text()
+    assert manifest["git_commit"] in text and "## Verdicts on the paper's claims" in text
+    assert not list(out.rglob("*.tmp"))
+
+    summaries = {p: p.stat().st_mtime_ns for p in out.glob("runs/*/summary.json")}
+    second = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert second.returncode == 0, second.stderr[-3000:]
+    assert f"{len(jobs)} jobs: {len(jobs)} already complete (skipped), 0 to run" in second.stdout
+    assert {p: p.stat().st_mtime_ns for p in out.glob("runs/*/summary.json")} == summaries
