@@ -34,7 +34,7 @@ from feddpr_msgs.srv import GetGlobalModel, UploadUpdate
 from feddpr_sim.config import ConfigError
 from feddpr_sim.hashing import param_checksum
 from feddpr_sim.observation import ObservationLayout
-from feddpr_sim.ros_params import declare_experiment_parameters, require
+from feddpr_sim.ros_params import declare_experiment_parameters, require, spin_nodes
 
 from .client import LocalTrainer
 from .model_transfer import DEFAULT_CHUNK_SIZE, ChunkAssembler, chunk_message
@@ -270,23 +270,6 @@ def _uav_id_from_args() -> int | None:
     return None
 
 
-def _spin(nodes, context_args) -> int:
-    from rclpy.executors import SingleThreadedExecutor
-
-    executor = SingleThreadedExecutor()
-    for node in nodes:
-        executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
-        pass
-    finally:
-        for node in nodes:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
-
-
 def main(args=None) -> int:
     """``agent_node --ros-args -p uav_id:=3`` -- one client."""
     rclpy.init(args=args)
@@ -296,7 +279,7 @@ def main(args=None) -> int:
         print(f"[agent] {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
-    return _spin([node], args)
+    return spin_nodes([node])
 
 
 def main_fleet(args=None) -> int:
@@ -320,7 +303,7 @@ def main_fleet(args=None) -> int:
         print(f"[agents] {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
-    return _spin(nodes, argv)
+    return spin_nodes(nodes)
 
 
 if __name__ == "__main__":

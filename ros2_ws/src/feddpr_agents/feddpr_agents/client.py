@@ -56,10 +56,21 @@ class LocalTrainer:
         self.theta_global = torch.zeros(c, p)
         self.theta_old = torch.zeros(c, p)
         self._scratch = torch.zeros(c, p)
+        self._zeros = torch.zeros(c)
         self.params = [view.detach().requires_grad_(True) for view in self.model.split(self.theta)]
         for leaf, grad in zip(self.params, self.model.split(self.theta_grad)):
             leaf.grad = grad
-        self._act_layers = self.model.layers(self.model.split(self.theta), "policy")
+        self._train_policy = self.model.layers(self.params, "policy")
+        self._train_value = self.model.layers(self.params, "value")
+        # act(): per policy layer (bias (C, 1, out), weight^T (C, in, out)), views of theta
+        # made once, and preallocated (C, 1, out) outputs; the last one is the mean.
+        # A width-1 layer (batched_linear's elementwise path) takes the generic BatchedModel.mlp.
+        policy_layers = self.model.layers(self.model.split(self.theta), "policy")
+        self._act_generic = policy_layers if any(w.shape[1] == 1 for w, _ in policy_layers) else None
+        self._act_layers = [(bias.unsqueeze(1), weight.transpose(1, 2))
+                            for weight, bias in policy_layers]
+        self._act_out = [torch.zeros(c, 1, weight.shape[1]) for weight, _ in policy_layers]
+        self._act_mean = self._act_out[-1]
         self._log_std_slice = layout.slice_of("policy.log_std")
         self._global_tensors = self.model.split(self.theta_global)
 
@@ -119,11 +130,21 @@ class LocalTrainer:
         with torch.inference_mode():
             step_obs = self.buffer.obs[:, t:t + 1]
             step_obs.copy_(torch.from_numpy(np.asarray(obs, dtype=np.float32)).view_as(step_obs))
-            mean = self.model.mlp(step_obs, self._act_layers)[:, 0]
+            # BatchedModel.mlp with the layer views and outputs prepared once (same kernels)
+            if self._act_generic is None:
+                x = step_obs
+                for (bias, weight_t), out in zip(self._act_layers, self._act_out):
+                    x = torch.baddbmm(bias, x, weight_t, out=out)
+                    if out is not self._act_mean:
+                        torch.tanh(x, out=x)
+                mean = self._act_mean[:, 0]
+            else:
+                mean = self.model.mlp(step_obs, self._act_generic)[:, 0]
             action = self.buffer.actions[:, t]
             torch.add(mean, self._scaled_noise[:, t], out=action)
+            clipped = torch.clamp(action, -1.0, 1.0)
         self.buffer.pending = True
-        return np.clip(action.numpy(), -1.0, 1.0)
+        return clipped.numpy()
 
     def observe(self, reward: np.ndarray, done: bool) -> None:
         """Reward (C,) of the last action; ``done`` marks the last step of an episode."""
@@ -146,11 +167,20 @@ class LocalTrainer:
     def minibatch_gradient(self, mb: dict, beta: torch.Tensor) -> dict[str, torch.Tensor]:
         """Fill ``theta_grad`` with the gradient of every client's total loss on minibatch
         ``mb`` (dict of (C, B, ...) tensors); returns the per-client loss parts (C,)."""
-        mean = self.model.policy_mean(self.params, mb["obs"])
+        with warnings.catch_warnings():
+            # (C, 1)-shaped leaves are strided views of theta; accumulation is still in place.
+            warnings.filterwarnings("ignore", message="grad and param do not obey")
+            parts = self._minibatch_gradient(mb, beta)
+        return dict(zip(("policy_loss", "value_loss", "extra_loss"), parts))
+
+    def _minibatch_gradient(self, mb: dict, beta: torch.Tensor
+                            ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """minibatch_gradient without the warnings filter (update() sets it once)."""
+        mean = self.model.mlp(mb["obs"], self._train_policy)          # = policy_mean(params)
         log_std = self.model.log_std(self.params)
         policy_loss = self._policy_loss(mb, mean, log_std, beta)
-        v_loss = value_loss(self.model.value(self.params, mb["obs"]), mb["returns"],
-                            self.ppo.value_coef)
+        values = self.model.mlp(mb["obs"], self._train_value).squeeze(-1)   # = value(params)
+        v_loss = value_loss(values, mb["returns"], self.ppo.value_coef)
         ctx = MinibatchContext(self.theta, self.theta_old, self.theta_global, self.round_index,
                                mb["obs"], mean, log_std)
         if self.method.needs_global_policy:
@@ -159,18 +189,14 @@ class LocalTrainer:
         extra = self.method.extra_loss(ctx)
         loss = policy_loss + v_loss if extra is None else policy_loss + v_loss + extra
         self.theta_grad.zero_()
-        with warnings.catch_warnings():
-            # (C, 1)-shaped leaves are strided views of theta; accumulation is still in place.
-            warnings.filterwarnings("ignore", message="grad and param do not obey")
-            loss.sum().backward()   # clients' losses are independent: d(sum)/d(loss_j) = 1
+        loss.sum().backward()   # clients' losses are independent: d(sum)/d(loss_j) = 1
         if self.params[0].grad.data_ptr() != self.theta_grad.data_ptr():
             raise RuntimeError("autograd did not accumulate into the flat gradient")
         with torch.no_grad():
             for mu, reference in self.method.proximal_anchors(ctx):
                 add_proximal_gradient(self.theta_grad, self.theta, reference, mu, self._scratch)
-        zeros = torch.zeros(self.num_clients)
-        return {"policy_loss": policy_loss.detach(), "value_loss": v_loss.detach(),
-                "extra_loss": zeros if extra is None else extra.detach()}
+        return (policy_loss.detach(), v_loss.detach(),
+                self._zeros if extra is None else extra.detach())
 
     def _sgd_step(self) -> tuple[torch.Tensor, torch.Tensor]:
         """theta -= lr * lambda^k * clip(grad); returns pre-clip policy/value grad norms."""
@@ -215,25 +241,42 @@ class LocalTrainer:
             data["adv"] = normalize_per_client(data["adv"])
 
         beta = torch.as_tensor(self.beta, dtype=torch.float32)
-        flat_offset = (torch.arange(c) * n).unsqueeze(1)
-        sums: dict[str, torch.Tensor] = {}
+        flat_offset = (np.arange(c, dtype=np.int64) * n)[:, None]
+        # Each epoch gathers every data tensor once, in minibatch-major order (minibatch k's
+        # rows of client 0, then client 1, ...), so minibatch k is one contiguous (C, B, ...)
+        # block: the same values, layout and alignment as a per-minibatch gather, at a
+        # fraction of the indexing calls.
+        flat = {k: v.reshape(c * n, -1) if v.dim() == 3 else v.reshape(c * n) for k, v in
+                data.items()}
+        gathered = {k: torch.empty_like(v) for k, v in flat.items()}
+        starts = list(range(0, n, ppo.batch_size))   # the last, partial minibatch is kept
+        bounds = [(s, min(s + ppo.batch_size, n)) for s in starts]
+        rows = np.empty(c * n, dtype=np.int64)
+        rows_t = torch.from_numpy(rows)
+        totals = torch.zeros(5, c)
         steps = 0
         self.last_step_scales = []
-        for _ in range(ppo.epochs):
-            order = torch.from_numpy(np.stack([rng.permutation(n) for rng in self.rngs]))
-            for start in range(0, n, ppo.batch_size):   # the last, partial minibatch is kept
-                idx = order[:, start:start + ppo.batch_size]
-                rows = (idx + flat_offset).reshape(-1)
-                b = idx.shape[1]
-                mb = {k: v.reshape(c * n, -1)[rows].view(c, b, -1) if v.dim() == 3
-                      else v.reshape(-1)[rows].view(c, b) for k, v in data.items()}
-                mb["old_log_std"] = old_log_std
-                parts = self.minibatch_gradient(mb, beta)
-                with torch.no_grad():
-                    parts["grad_norm_policy"], parts["grad_norm_value"] = self._sgd_step()
-                for k, v in parts.items():
-                    sums[k] = sums.get(k, 0.0) + v
-                steps += 1
+        with warnings.catch_warnings():
+            # (C, 1)-shaped leaves are strided views of theta; accumulation is still in place.
+            warnings.filterwarnings("ignore", message="grad and param do not obey")
+            for _ in range(ppo.epochs):
+                order = np.stack([rng.permutation(n) for rng in self.rngs])
+                for s, e in bounds:
+                    rows[c * s:c * e] = (order[:, s:e] + flat_offset).reshape(-1)
+                for k, v in flat.items():
+                    torch.index_select(v, 0, rows_t, out=gathered[k])
+                for s, e in bounds:
+                    b = e - s
+                    mb = {k: v[c * s:c * e].view(c, b, -1) if v.dim() == 2
+                          else v[c * s:c * e].view(c, b) for k, v in gathered.items()}
+                    mb["old_log_std"] = old_log_std
+                    parts = self._minibatch_gradient(mb, beta)
+                    with torch.no_grad():
+                        policy_norm, value_norm = self._sgd_step()
+                        totals += torch.stack(parts + (policy_norm, value_norm))
+                    steps += 1
+        sums = dict(zip(("policy_loss", "value_loss", "extra_loss", "grad_norm_policy",
+                         "grad_norm_value"), totals))
 
         with torch.no_grad():
             new_mean = self.model.policy_mean(current, obs)

@@ -55,15 +55,20 @@ def compute_gae(rewards: np.ndarray, values: np.ndarray, episode_end: np.ndarray
     rewards = np.asarray(rewards, dtype=np.float64)
     values = np.asarray(values, dtype=np.float64)
     num_steps = rewards.shape[1]
-    advantages = np.zeros_like(rewards)
     next_value = np.zeros(rewards.shape[0])
     next_advantage = np.zeros(rewards.shape[0])
+    # time-major contiguous copies: the loop reads and writes rows (same arithmetic, in order)
+    rewards_t, values_t = rewards.T.copy(), values.T.copy()
+    advantages_t = np.empty_like(rewards_t)
+    gamma_lam = gamma * lam
+    ends = [bool(e) for e in episode_end[:num_steps]]
     for t in range(num_steps - 1, -1, -1):
-        carry = 0.0 if episode_end[t] else 1.0
-        delta = rewards[:, t] + gamma * next_value * carry - values[:, t]
-        next_advantage = delta + gamma * lam * carry * next_advantage
-        advantages[:, t] = next_advantage
-        next_value = values[:, t]
+        carry = 0.0 if ends[t] else 1.0
+        delta = rewards_t[t] + gamma * next_value * carry - values_t[t]
+        next_advantage = delta + gamma_lam * carry * next_advantage
+        advantages_t[t] = next_advantage
+        next_value = values_t[t]
+    advantages = np.ascontiguousarray(advantages_t.T)
     returns = advantages + values
     return advantages.astype(np.float32), returns.astype(np.float32)
 

@@ -31,7 +31,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from feddpr_msgs.msg import EpisodeMetrics, EvaluationMetrics, RoundStatus
 from feddpr_msgs.srv import GetGlobalModel, UploadUpdate
 from feddpr_sim.config import ConfigError
-from feddpr_sim.ros_params import declare_experiment_parameters, require
+from feddpr_sim.ros_params import declare_experiment_parameters, require, spin_nodes
 
 from feddpr_agents.model_transfer import DEFAULT_CHUNK_SIZE, ChunkAssembler, chunk_message
 
@@ -272,14 +272,7 @@ def main(args=None) -> int:
         print(f"[fl_server] {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return spin_nodes([node])
 
 
 if __name__ == "__main__":

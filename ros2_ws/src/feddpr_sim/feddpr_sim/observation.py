@@ -140,12 +140,23 @@ class ObservationBuilder:
         self._obst_radius = slots[..., 2]
         self._row_offsets = None
         self._pad_mask = None
+        self._offset_for = None  # the position array self._offset_c was computed from
+        # 0-d constants: the same operands as the Python floats, without their conversion.
+        self._c_pos_scale = np.array(2.0 * self._inv_map_m)
+        self._c_one = np.array(1.0)
+        self._c_inv_map = np.array(self._inv_map_m)
+        self._c_inv_speed = np.array(self._inv_speed_mps)
+        self._c_inv_aoi = np.array(self._inv_aoi_s)
 
     def set_obstacles(self, centers_m: np.ndarray, radii_m: np.ndarray) -> None:
         """Take a new set of padded no-fly zones (J, M, 2) and (J, M) (radius 0 = padding)."""
         j, m = radii_m.shape
         self._centers_c = centers_m.view(np.complex128)[..., 0].copy()
-        self._radius_feature = np.minimum(radii_m * self._inv_radius_m, 1.0).ravel()
+        self._offset_c = np.empty((j, m), dtype=np.complex128)
+        self._offset_xy = self._offset_c.view(np.float64).reshape(j, m, 2)
+        self._offset_for = None
+        self._edge_m = np.empty((j, m))
+        radius_feature = np.minimum(radii_m * self._inv_radius_m, 1.0)
         self._row_offsets = (np.arange(j) * m)[:, None]
         # The sort key adds -inf to the distance of a padded slot so that it comes last.
         self._sort_radii_m = np.where(radii_m > 0.0, radii_m, -np.inf)
@@ -154,36 +165,52 @@ class ObservationBuilder:
         # Zero the features of padded slots only when some area has fewer than K zones.
         real = radii_m > 0.0
         needs_mask = int(real.sum(axis=1).min()) < self._k
-        self._pad_mask = real.ravel().astype(np.float64) if needs_mask else None
+        # Features of every zone, (J * M, 3): (c - p) / L (rewritten each build), r / r_max.
+        # A padded slot's features are multiplied by 0 (as x * 0.0, sign included).
+        self._features = np.zeros((j * m, 3))
+        self._features_xy = self._features.reshape(j, m, 3)[..., :2]
+        if needs_mask:
+            self._pad_mask = real.astype(np.float64)[..., None]
+            self._features[:, 2] = radius_feature.ravel() * self._pad_mask.ravel()
+        else:
+            self._pad_mask = None
+            self._features[:, 2] = radius_feature.ravel()
+
+    def obstacle_offsets_for(self, position_c: np.ndarray) -> np.ndarray | None:
+        """The (J, M) complex ``centres - position_c`` of the last build, if that build used
+        this very position array (else None); the caller may overwrite it (used once)."""
+        if self._offset_for is not position_c:
+            return None
+        self._offset_for = None
+        return self._offset_c
 
     def build(self, *, position_c: np.ndarray, velocity_c: np.ndarray, step_index: int,
               ue_relative_c: np.ndarray, ue_aoi_s: np.ndarray,
               ue_in_coverage: np.ndarray) -> np.ndarray:
         """(J, obs_dim) float32, a new array owned by the caller."""
         j = self.num_uavs
-        np.multiply(position_c.view(np.float64).reshape(j, 2), 2.0 * self._inv_map_m,
-                    out=self._pos)
-        self._pos -= 1.0
-        np.multiply(velocity_c.view(np.float64).reshape(j, 2), self._inv_speed_mps,
+        pos = self._pos
+        np.multiply(position_c.view(np.float64).reshape(j, 2), self._c_pos_scale, out=pos)
+        np.subtract(pos, self._c_one, out=pos)
+        np.multiply(velocity_c.view(np.float64).reshape(j, 2), self._c_inv_speed,
                     out=self._vel)
         self._time[:] = step_index * self._inv_steps
-        np.multiply(ue_relative_c.view(np.float64), self._inv_map_m, out=self._rel)
-        np.multiply(ue_aoi_s, self._inv_aoi_s, out=self._aoi)
-        self._cov[:] = ue_in_coverage
+        np.multiply(ue_relative_c.view(np.float64), self._c_inv_map, out=self._rel)
+        np.multiply(ue_aoi_s, self._c_inv_aoi, out=self._aoi)
+        np.copyto(self._cov, ue_in_coverage)
         if self._k:
             self._write_obstacles(position_c)
         return self._buffer.astype(np.float32)
 
     def _write_obstacles(self, position_c: np.ndarray) -> None:
         """The K no-fly zones nearest by edge distance: (c - p) / L, r / r_max; zeros pad."""
-        offset_c = self._centers_c - position_c[:, None]
-        edge_m = np.abs(offset_c)
+        offset_c = np.subtract(self._centers_c, position_c[:, None], out=self._offset_c)
+        self._offset_for = position_c
+        edge_m = np.abs(offset_c, out=self._edge_m)
         edge_m -= self._sort_radii_m             # padded slots: +inf, sorted last
         order = edge_m.argsort(axis=1, kind="stable")[:, :self._take]
         order += self._row_offsets               # flat indices into the (J * M) zones
-        take = self._take
-        np.multiply(offset_c.ravel()[order][..., None].view(np.float64), self._inv_map_m,
-                    out=self._obst_xy[:, :take])
-        self._obst_radius[:, :take] = self._radius_feature[order]
+        xy = np.multiply(self._offset_xy, self._c_inv_map, out=self._features_xy)
         if self._pad_mask is not None:
-            self._obst_slots[:, :take] *= self._pad_mask[order][..., None]
+            xy *= self._pad_mask
+        self._obst_slots[:, :self._take] = self._features.take(order, axis=0)

@@ -52,3 +52,25 @@ def require(condition: bool, name: str, message: str) -> None:
     """Fail fast on a node-specific parameter."""
     if not condition:
         raise ConfigError(f"invalid parameter '{name}': {message}")
+
+
+def spin_nodes(nodes) -> int:
+    """Spin until Ctrl-C / shutdown, then destroy the nodes; the exit code of main()."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    # rclpy's EventsExecutor halves lockstep latency in isolation, but with it our server and
+    # agent nodes never showed up in the graph here, so the default executor it is.
+    executor = SingleThreadedExecutor()
+    for node in nodes:
+        executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

@@ -1,7 +1,8 @@
 """The simulation node: a thin ROS adapter around ``feddpr_sim.world.FleetWorld``.
 
 Topics (relative names; the node lives in the ``/feddpr`` namespace by default):
-  publishes  fleet_state            feddpr_msgs/FleetState   reliable, depth 10
+  publishes  fleet_state            feddpr_msgs/FleetState   reliable, depth 10 (at reset, at
+                                     the end and every monitoring_every_steps steps)
              episode_metrics        feddpr_msgs/EpisodeMetrics reliable, transient-local, 100
              uav_<j>/state          feddpr_msgs/UavState     reliable, transient-local, depth 4
              uav_<j>/odom           nav_msgs/Odometry        sensor data (best effort)
@@ -39,7 +40,7 @@ from feddpr_msgs.msg import AoiReport, EpisodeMetrics, FleetState, UavAction, Ua
 from feddpr_msgs.srv import ResetEpisode
 
 from .config import ConfigError
-from .ros_params import declare_experiment_parameters, require
+from .ros_params import declare_experiment_parameters, require, spin_nodes
 from .world import FleetWorld, episode_seed
 
 DEFAULT_NAMESPACE = "feddpr"
@@ -186,7 +187,9 @@ class SimNode(Node):
         if self.mode == "lockstep":
             self.try_advance()
 
-    def agent_alive(self) -> np.ndarray:
+    def refresh_agents(self) -> np.ndarray:
+        """Which agents are on the graph (a publisher on their action topic). Queried from the
+        timer, not per action: ten graph queries per incoming action cost milliseconds."""
         alive = np.array([self.count_publishers(t) > 0 for t in self.action_topics])
         if self.started:
             for row in np.flatnonzero(alive != self.agents_seen):
@@ -202,7 +205,7 @@ class SimNode(Node):
     def try_advance(self, deadline_passed: bool = False) -> None:
         if self.finished or self.world.done:
             return
-        alive = self.agent_alive()
+        alive = self.agents_seen
         if not self.started:
             # Episode 0 waits for every agent, so no UAV starts the run hovering.
             if not alive.all():
@@ -222,6 +225,7 @@ class SimNode(Node):
     def on_lockstep_timer(self) -> None:
         if self.finished:
             return
+        self.refresh_agents()
         if self.world.done:
             self.next_episode()
             return
@@ -277,11 +281,9 @@ class SimNode(Node):
         now = self.get_clock().now().to_msg()
         world, info, env = self.world, self.last_info, self.cfg.env
         step, done = world.step_index, world.done
-        fleet = FleetState(episode=self.episode, step=step, episode_steps=env.episode_steps,
-                           step_duration=env.step_s, done=done)
-        fleet.header.stamp, fleet.header.frame_id = now, self.world_frame
         position, velocity = world.position_m, world.velocity_mps
         hw = world.hardware
+        states = []
         for row, uav_id in enumerate(self.uav_ids):
             state = UavState(uav_id=uav_id, episode=self.episode, step=step, done=done,
                              active=bool(self.active[row]), area_size=env.map_size_m,
@@ -304,12 +306,16 @@ class SimNode(Node):
                 state.mean_aoi_all = float(info.aoi_all_mean_s[row])
                 state.collision = bool(info.collision[row])
             state.observation = self.obs[row]
-            fleet.uavs.append(state)
+            states.append(state)
             self.state_pubs[row].publish(state)
-        self.fleet_pub.publish(fleet)
         self.step_published_at = time.monotonic()
-        if self.monitoring_every and step % self.monitoring_every == 0:
-            self.publish_monitoring(fleet)
+        if step == 0 or done or (self.monitoring_every and step % self.monitoring_every == 0):
+            fleet = FleetState(episode=self.episode, step=step, episode_steps=env.episode_steps,
+                               step_duration=env.step_s, done=done, uavs=states)
+            fleet.header.stamp, fleet.header.frame_id = now, self.world_frame
+            self.fleet_pub.publish(fleet)
+            if self.monitoring_every:
+                self.publish_monitoring(fleet)
 
     def publish_monitoring(self, fleet: FleetState) -> None:
         world = self.world
@@ -400,14 +406,7 @@ def main(args=None) -> int:
         print(f"[uav_mec_sim] {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return spin_nodes([node])
 
 
 if __name__ == "__main__":

@@ -161,6 +161,52 @@ class FleetWorld:
                 0.0, env_cfg.map_size_m, size=(n, 2))
         self._ue_c = layout.view(np.complex128)[..., 0].copy()
         self._has_episode = False
+        self._init_step_constants()
+
+    def _init_step_constants(self) -> None:
+        """0-d arrays of the step's scalar constants and persistent work buffers.
+
+        A 0-d float64 array gives a ufunc the same operand (and so the same bits) as the Python
+        float it replaces, without numpy's per-call conversion of a Python scalar.
+        """
+        cfg, j, n = self.cfg, self.num_uavs, self.cfg.num_ues
+
+        def c(value, dtype=np.float64):
+            return np.array(value, dtype=dtype)
+
+        self._c_zero, self._c_one, self._c_minus_one = c(0.0), c(1.0), c(-1.0)
+        self._c_one_int = c(1, np.int64)
+        self._c_dt = c(cfg.step_s)
+        self._c_max_speed = c(cfg.max_speed_mps)
+        self._c_map_size = c(cfg.map_size_m)
+        self._c_tiny_move = c(1e-30)
+        self._c_induced_coeff = c(self._induced_coeff)
+        self._c_blade_coeff = c(self._blade_coeff)
+        self._c_induced_w = c(physics.INDUCED_POWER_W)
+        self._c_blade_w = c(physics.BLADE_PROFILE_POWER_W)
+        self._c_ue_data = c(cfg.ue_data_per_step_kb)
+        self._c_service_kb = c(cfg.data_per_service_kb)
+        self._c_inv_num_ues = c(1.0 / cfg.num_ues)
+        self._c_w_task = c(cfg.reward_task_weight)
+        self._c_w_energy = c(cfg.reward_energy_weight)
+        self._c_w_aoi = c(cfg.reward_aoi_weight)
+        self._c_w_collision = c(cfg.reward_collision_weight)
+        self._unit_dt = cfg.step_s == 1.0
+        self._k_max = cfg.k_max
+        self._episode_steps = cfg.episode_steps
+        self._action_shape = (j, 2)
+        # Work buffers (never handed out).
+        self._w_speed = np.empty(j)
+        self._w_tmp = np.empty(j)
+        self._w_tmp2 = np.empty(j)
+        self._w_move = np.empty(j, dtype=np.complex128)
+        self._w_move_col = self._w_move[:, None]
+        self._w_move_len = np.empty(j)
+        self._w_move_len_col = self._w_move_len[:, None]
+        self._w_ue_rel = np.empty((j, n), dtype=np.complex128)
+        self._w_ue_dist = np.empty((j, n))
+        self._w_ue_cov = np.empty((j, n), dtype=bool)
+        self._w_backlog = np.empty((j, n))
 
     # ----------------------------------------------------------------- read-only state
     def _points(self, complex_array: np.ndarray) -> np.ndarray:
@@ -264,11 +310,10 @@ class FleetWorld:
         self._served_ever = np.zeros((j, n), dtype=bool)
         self._backlog_kb = np.zeros((j, n))
         self._step_index = 0
-        self._sum_energy_j = np.zeros(j)
-        self._sum_data_kb = np.zeros(j)
-        self._sum_aoi_served_s = np.zeros(j)
-        self._sum_aoi_all_s = np.zeros(j)
-        self._sum_reward = np.zeros(j)
+        # Episode sums, one row each, added to by one operation per step (see ``step``).
+        self._sums = np.zeros((5, j))
+        (self._sum_energy_j, self._sum_data_kb, self._sum_aoi_served_s, self._sum_aoi_all_s,
+         self._sum_reward) = self._sums
         self._num_collisions = np.zeros(j, dtype=np.int64)
         self._has_episode = True
         return self.observe()
@@ -308,6 +353,10 @@ class FleetWorld:
         self._obst_c = centers_m.view(np.complex128)[..., 0].copy()
         self._obst_r = radii_m
         self._obst_count = counts
+        self._w_frame = np.empty(self._obst_c.shape, dtype=np.complex128)
+        self._w_along = np.empty(radii_m.shape)
+        self._w_frame_dist = np.empty(radii_m.shape)
+        self._w_hit = np.empty(radii_m.shape, dtype=bool)
         self._builder.set_obstacles(centers_m, radii_m)
 
     def _require_episode(self) -> "FleetWorld":
@@ -318,8 +367,10 @@ class FleetWorld:
     def observe(self) -> np.ndarray:
         """Observation (J, obs_dim) float32 of the current state (what reset/step return)."""
         self._require_episode()
-        ue_rel = self._ue_c - self._pos_c[:, None]
-        return self._observation(ue_rel, np.abs(ue_rel) <= self._coverage_col_m)
+        ue_rel = np.subtract(self._ue_c, self._pos_c[:, None], out=self._w_ue_rel)
+        in_cov = np.less_equal(np.abs(ue_rel, out=self._w_ue_dist), self._coverage_col_m,
+                               out=self._w_ue_cov)
+        return self._observation(ue_rel, in_cov)
 
     def _observation(self, ue_rel_c: np.ndarray, in_coverage: np.ndarray) -> np.ndarray:
         return self._builder.build(
@@ -335,22 +386,28 @@ class FleetWorld:
                 + speed_sq * (self._blade_coeff + self._parasite_coeff * speed_mps))
 
     def step(self, actions, active=None) -> StepResult:
-        """Advance every UAV by one step; see the module docstring for the order."""
-        self._require_episode()
-        cfg = self.cfg
-        if self._step_index >= cfg.episode_steps:
-            raise RuntimeError(f"episode is done after {cfg.episode_steps} steps; "
+        """Advance every UAV by one step; see the module docstring for the order.
+
+        Hot path: scalar constants are cached 0-d arrays and temporaries live in persistent
+        buffers (``out=``); every operation, operand and order is the reference one, so the
+        numbers are bit-for-bit those of the plain expressions in the comments.
+        """
+        if not self._has_episode:
+            raise RuntimeError("no episode: call reset(seed) first")
+        if self._step_index >= self._episode_steps:
+            raise RuntimeError(f"episode is done after {self._episode_steps} steps; "
                                f"call reset(seed) before stepping again")
-        dt, j = cfg.step_s, self.num_uavs
+        j = self.num_uavs
+        one, zero = self._c_one, self._c_zero
 
         # 1. Action: a C-ordered float64 copy (the caller's array is untouched), made finite.
         action = np.array(actions, dtype=np.float64, order="C")
-        if action.shape != (j, 2):
+        if action.shape != self._action_shape:
             raise ValueError(f"actions must have shape ({j}, 2), got {action.shape}")
-        if not math.isfinite(action.sum()):  # NaN or inf somewhere
+        if not math.isfinite(np.add.reduce(action, axis=None)):  # NaN or inf somewhere
             np.nan_to_num(action, copy=False, nan=0.0, posinf=1.0, neginf=-1.0)
-        np.maximum(action, -1.0, out=action)
-        np.minimum(action, 1.0, out=action)
+        np.maximum(action, self._c_minus_one, out=action)
+        np.minimum(action, one, out=action)
         accel = action.view(np.complex128)[:, 0]
         accel *= self._max_accel_mps2
 
@@ -363,19 +420,25 @@ class FleetWorld:
                 raise ValueError(f"active must have shape ({j},), got {active_mask.shape}")
             if not active_mask.all():
                 # Brake towards hover: the acceleration that stops in one step, capped at a_j.
-                brake = velocity * (-1.0 / dt)
+                brake = velocity * (-1.0 / self.cfg.step_s)
                 brake *= self._max_accel_mps2 / np.maximum(np.abs(brake), self._max_accel_mps2)
                 accel = np.where(active_mask, accel, brake)
 
-        # 2. Eq. (4): velocity update; the norm of the velocity is capped at V_max.
-        new_velocity = velocity + (accel if dt == 1.0 else accel * dt)
-        new_velocity *= cfg.max_speed_mps / np.maximum(np.abs(new_velocity), cfg.max_speed_mps)
+        # 2. Eq. (4): velocity update; the norm of the velocity is capped at V_max:
+        #    v' = v + a dt;  v' *= V_max / max(|v'|, V_max)
+        new_velocity = velocity + (accel if self._unit_dt else accel * self._c_dt)
+        cap = np.abs(new_velocity, out=self._w_speed)
+        np.maximum(cap, self._c_max_speed, out=cap)
+        np.divide(self._c_max_speed, cap, out=cap)
+        new_velocity *= cap
 
         # 3. Eq. (5): position clipped to the area; an outward velocity component dies there.
         old_position = self._pos_c
-        new_position = old_position + (new_velocity if dt == 1.0 else new_velocity * dt)
+        new_position = old_position + (new_velocity if self._unit_dt
+                                       else new_velocity * self._c_dt)
         flat_position = new_position.view(np.float64)
-        clipped = np.minimum(np.maximum(flat_position, 0.0), cfg.map_size_m)
+        clipped = np.maximum(flat_position, zero)
+        np.minimum(clipped, self._c_map_size, out=clipped)
         outside = clipped != flat_position
         if True in outside.tolist():  # (for J-sized masks tolist beats a numpy reduction)
             new_velocity.view(np.float64)[outside] = 0.0
@@ -385,31 +448,57 @@ class FleetWorld:
         # In the frame where the segment is [0, 1] on the real axis (divide by the move), the
         # distance to the segment is |z - clip(Re z, 0, 1)| times the move's length. A UAV that
         # does not move gets a 1e-30 m move, which reduces the test to its position.
-        move = new_position - old_position
-        move += 1e-30
-        move_len = np.abs(move)
-        frame = self._obst_c - old_position[:, None]
-        frame /= move[:, None]
-        along = np.minimum(np.maximum(frame.real, 0.0), 1.0)
-        frame.real -= along
-        frame_dist = np.abs(frame)
-        frame_dist *= move_len[:, None]
-        collision = (frame_dist < self._obst_r).any(axis=1)
+        move = np.subtract(new_position, old_position, out=self._w_move)
+        move += self._c_tiny_move
+        move_len = np.abs(move, out=self._w_move_len)
+        # frame = (centres - old position) / move; the observation of the previous step
+        # computed centres - old position already (same operands, same bits).
+        frame = self._builder.obstacle_offsets_for(old_position)
+        if frame is None:
+            frame = np.subtract(self._obst_c, old_position[:, None], out=self._w_frame)
+        frame /= self._w_move_col
+        frame_real = frame.real
+        along = np.maximum(frame_real, zero, out=self._w_along)
+        np.minimum(along, one, out=along)
+        frame_real -= along
+        frame_dist = np.abs(frame, out=self._w_frame_dist)
+        frame_dist *= self._w_move_len_col
+        collision = np.logical_or.reduce(
+            np.less(frame_dist, self._obst_r, out=self._w_hit), axis=1)
         if True in collision.tolist():
             new_position[collision] = old_position[collision]
             new_velocity[collision] = 0.0
 
-        # 5. Eq. (6): energy of the step from the speed after the update.
-        energy_j = self._power_w(np.abs(new_velocity)) * dt
+        # Per-UAV outputs of the step, one row each, so the episode sums take one addition.
+        rows = np.empty((5, j))
+        energy_j, data_kb, aoi_served_mean, aoi_all_mean, reward = rows
+
+        # 5. Eq. (6): energy of the step from the speed after the update (see _power_w):
+        #    E = (P_b + P_i sqrt(1 / (hypot(1, x) + x)) + V^2 (c_b + c_p V)) dt, x = V^2 c_i
+        speed = np.abs(new_velocity, out=self._w_speed)
+        speed_sq = np.multiply(speed, speed, out=self._w_tmp)
+        x = np.multiply(speed_sq, self._c_induced_coeff, out=self._w_tmp2)
+        induced = np.hypot(one, x, out=energy_j)
+        induced += x
+        np.divide(one, induced, out=induced)
+        np.sqrt(induced, out=induced)
+        induced *= self._c_induced_w
+        induced += self._c_blade_w
+        drag = np.multiply(self._parasite_coeff, speed, out=self._w_tmp2)
+        drag += self._c_blade_coeff
+        drag *= speed_sq
+        energy_j += drag
+        if not self._unit_dt:
+            energy_j *= self._c_dt
 
         # 6. Eq. (7): serve the K_max covered UEs with the highest AoI.
-        ue_rel = self._ue_c - new_position[:, None]
-        in_cov = np.abs(ue_rel) <= self._coverage_col_m
-        num_served = in_cov.sum(axis=1)
-        if max(num_served.tolist()) > cfg.k_max:
+        ue_rel = np.subtract(self._ue_c, new_position[:, None], out=self._w_ue_rel)
+        in_cov = np.less_equal(np.abs(ue_rel, out=self._w_ue_dist), self._coverage_col_m)
+        num_served = np.add.reduce(in_cov, axis=1)
+        if max(num_served.tolist()) > self._k_max:
             # Stable sort on -AoI with uncovered UEs last: ties go to the lower UE index.
             order = np.where(in_cov, -self._aoi_s, 1.0).argsort(axis=1,
-                                                                 kind="stable")[:, :cfg.k_max]
+                                                                 kind="stable")[:, :self._k_max]
             served = np.zeros(in_cov.shape, dtype=bool)
             served[self._rows_col, order] = in_cov[self._rows_col, order]
             num_served = served.sum(axis=1)
@@ -419,47 +508,48 @@ class FleetWorld:
         if self._backlog_rule:
             # Generation first, then a served UE yields at most what it has queued.
             backlog = self._backlog_kb
-            backlog += cfg.ue_data_per_step_kb
-            processed = np.minimum(backlog, cfg.data_per_service_kb)
+            backlog += self._c_ue_data
+            processed = np.minimum(backlog, self._c_service_kb, out=self._w_backlog)
             processed *= served
             backlog -= processed
-            data_kb = processed.sum(axis=1)
+            np.add.reduce(processed, axis=1, out=data_kb)
         else:
-            data_kb = num_served * cfg.data_per_service_kb
+            np.multiply(num_served, self._c_service_kb, out=data_kb)
 
         aoi = self._aoi_s
-        aoi += dt
+        aoi += self._c_dt
         np.copyto(aoi, 0.0, where=served)
         served_ever = self._served_ever
-        served_ever |= served
-        aoi_served_mean = (np.add.reduce(aoi, axis=1, where=served_ever)
-                           / np.maximum(served_ever.sum(axis=1), 1))
-        aoi_all_mean = aoi.sum(axis=1) * (1.0 / cfg.num_ues)
+        np.logical_or(served_ever, served, out=served_ever)
+        # mean over the served-at-least-once set: sum(AoI where served_ever) / max(count, 1)
+        np.add.reduce(aoi, axis=1, where=served_ever, out=aoi_served_mean)
+        count = np.add.reduce(served_ever, axis=1)
+        np.maximum(count, self._c_one_int, out=count)
+        aoi_served_mean /= count
+        np.add.reduce(aoi, axis=1, out=aoi_all_mean)
+        aoi_all_mean *= self._c_inv_num_ues
 
-        # 7. Eq. (10): reward.
-        reward = (cfg.reward_task_weight * num_served
-                  - cfg.reward_energy_weight * energy_j
-                  - cfg.reward_aoi_weight * aoi_served_mean
-                  - cfg.reward_collision_weight * collision)
+        # 7. Eq. (10): reward = w_t n - w_E E - w_A AoI - w_c collision (left to right).
+        np.multiply(num_served, self._c_w_task, out=reward)
+        term = np.multiply(energy_j, self._c_w_energy, out=self._w_tmp)
+        reward -= term
+        np.multiply(aoi_served_mean, self._c_w_aoi, out=term)
+        reward -= term
+        np.multiply(collision, self._c_w_collision, out=term)
+        reward -= term
 
         self._pos_c = new_position
         self._vel_c = new_velocity
         self._step_index += 1
-        self._sum_energy_j += energy_j
-        self._sum_data_kb += data_kb
-        self._sum_aoi_served_s += aoi_served_mean
-        self._sum_aoi_all_s += aoi_all_mean
-        self._sum_reward += reward
+        self._sums += rows
         self._num_collisions += collision
 
         obs = self._observation(ue_rel, in_cov)
-        info = StepInfo(energy_j=energy_j, data_kb=data_kb, num_served=num_served,
-                        aoi_served_mean_s=aoi_served_mean, aoi_all_mean_s=aoi_all_mean,
-                        collision=collision,
-                        position_m=new_position[:, None].view(np.float64).copy(),
-                        velocity_mps=new_velocity[:, None].view(np.float64).copy(),
-                        active=active_mask, served_ue_mask=served)
-        return StepResult(obs, reward, self._step_index >= cfg.episode_steps, info)
+        info = StepInfo(energy_j, data_kb, num_served, aoi_served_mean, aoi_all_mean, collision,
+                        new_position.view(np.float64).reshape(j, 2).copy(),
+                        new_velocity.view(np.float64).reshape(j, 2).copy(),
+                        active_mask, served)
+        return StepResult(obs, reward, self._step_index >= self._episode_steps, info)
 
     def episode_metrics(self) -> EpisodeMetrics:
         """Metrics of the episode so far (zeros before the first step)."""
