@@ -13,8 +13,8 @@ update, and after the round's last episode it uploads (n_j, theta_j). All servic
 asynchronous: while one is in flight, incoming states queue up. A lost server is retried
 until it is back; an agent started mid-round rejoins at the next episode start.
 
-``agents --uav-ids 1,2,3`` runs several agent nodes in one process on one executor; each node
-computes exactly what it would alone.
+``agents --uav-ids 1,2,3`` runs several agent nodes in one process on one executor, their
+clients trained as one batched computation; each computes exactly what it would alone.
 """
 
 from __future__ import annotations
@@ -34,7 +34,8 @@ from feddpr_msgs.srv import GetGlobalModel, UploadUpdate
 from feddpr_sim.config import ConfigError
 from feddpr_sim.hashing import param_checksum
 from feddpr_sim.observation import ObservationLayout
-from feddpr_sim.ros_params import declare_experiment_parameters, require, spin_nodes
+from feddpr_sim.ros_params import (declare_experiment_parameters, require, spin_nodes,
+                                   without_qos_events)
 
 from .client import LocalTrainer
 from .model_transfer import DEFAULT_CHUNK_SIZE, ChunkAssembler, chunk_message
@@ -47,13 +48,16 @@ HOVER = np.zeros(2, dtype=np.float32)
 
 
 class AgentNode(Node):
+    """One UAV's agent: its parameters, its state subscription and action publisher. The
+    federated client behind it is a ``ClientGroup`` (of one, or of every agent in the process)."""
+
     def __init__(self, uav_id: int | None = None, **kwargs):
         overrides = kwargs.pop("parameter_overrides", [])
         if uav_id is not None:
             overrides.append(Parameter("uav_id", value=int(uav_id)))
         uav_id = uav_id or _uav_id_from_args()
         kwargs.setdefault("namespace", f"feddpr/uav_{uav_id}" if uav_id else "feddpr")
-        super().__init__("agent", parameter_overrides=overrides, **kwargs)
+        super().__init__("agent", parameter_overrides=overrides, start_parameter_services=False, **kwargs)
         self.uav_id = int(self.declare_parameter("uav_id", 0).value)
         self.cfg = declare_experiment_parameters(self, sections=("env", "ppo", "fl", "method"))
         self.chunk_size = int(self.declare_parameter("chunk_size", DEFAULT_CHUNK_SIZE).value)
@@ -63,83 +67,20 @@ class AgentNode(Node):
                 f"must be in 1..env.num_uavs ({self.cfg.env.num_uavs}), got {self.uav_id}")
         require(self.chunk_size >= 1, "chunk_size", "must be >= 1 float")
         require(self.retry_s > 0 and self.call_timeout_s > 0, "server_timeout_s", "must be > 0")
-
-        obs_dim = ObservationLayout(self.cfg.env).obs_dim
-        self.layout = build_layout(obs_dim, self.cfg.ppo)
-        self.trainer = LocalTrainer(self.cfg, self.layout, [self.uav_id - 1], self.cfg.fl.seed)
-        self.episodes_per_round = self.cfg.fl.local_iterations * self.cfg.ppo.episodes_per_iteration
-
-        base = self.get_namespace().rsplit("/", 1)[0] or "/"
-        server_ns = base.rstrip("/")
-        self.model_client = self.create_client(GetGlobalModel, f"{server_ns}/get_global_model")
-        self.upload_client = self.create_client(UploadUpdate, f"{server_ns}/upload_update")
-        self.action_pub = self.create_publisher(UavAction, "action", ACTION_QOS)
-        self.create_subscription(UavState, "state", self.on_state, STATE_QOS)
-
-        self.queue: deque[UavState] = deque()
+        quiet = without_qos_events()
+        self.action_pub = self.create_publisher(UavAction, "action", ACTION_QOS,
+                                                **quiet["publisher"])
+        self.create_subscription(UavState, "state", self.on_state, STATE_QOS,
+                                 **quiet["subscription"])
+        self.group: ClientGroup | None = None
         self.last_handled = (-1, -1)
-        self.model_round = -1          # round of the global model the trainer started from
-        self.recording = False         # this episode's transitions go to the trainer
-        self.episodes_trained = 0      # episodes of the current round fed to the trainer
-        self.pending_upload: dict | None = None
-        self.last_upload: dict | None = None   # kept until a later round's model arrives
-        self.call: dict | None = None  # the service call in flight
-        self.finished = False
-        self.download = ChunkAssembler(self.layout.total_size)
-        self.wanted = {"round": 0, "chunk": 0}
-        self.create_timer(self.retry_s, self.on_timer)
-        self.get_logger().info(f"UAV {self.uav_id}: {self.cfg.method.name} client, "
-                               f"{self.layout.total_size} parameters")
 
-    # ------------------------------------------------------------------ states
     def on_state(self, msg: UavState) -> None:
         key = (int(msg.episode), int(msg.step))
-        if key <= self.last_handled or msg.uav_id != self.uav_id:
+        if key <= self.last_handled or msg.uav_id != self.uav_id or self.group is None:
             return  # a transient-local replay of a state already answered
         self.last_handled = key
-        self.queue.append(msg)
-        self.process()
-
-    def process(self) -> None:
-        while self.queue and self.call is None and not self.finished:
-            if not self.answer_state(self.queue[0]):
-                return
-            self.queue.popleft()
-
-    def answer_state(self, msg: UavState) -> bool:
-        """Answer one state; False when it has to wait for a service call first."""
-        episode, step = int(msg.episode), int(msg.step)
-        target_round = episode // self.episodes_per_round
-        if step == 0:
-            if self.pending_upload is not None:
-                self.send_upload_chunk()
-                return False
-            if self.model_round < target_round:
-                self.start_download(target_round)
-                return False
-            self.recording = self.model_round == target_round
-        elif self.recording:
-            self.trainer.observe(np.array([msg.reward]), bool(msg.done))
-        if msg.done:
-            if self.recording:
-                self.finish_episode(episode)
-            self.recording = False
-            return True
-        action = self.trainer.act(np.asarray(msg.observation, np.float32)[None])[0] \
-            if self.recording else HOVER  # joined mid-episode: hold position until the next one
-        self.publish_action(episode, step, action)
-        return True
-
-    def finish_episode(self, episode: int) -> None:
-        self.episodes_trained += 1
-        if self.episodes_trained % self.cfg.ppo.episodes_per_iteration == 0:
-            self.trainer.update()
-        if episode % self.episodes_per_round == self.episodes_per_round - 1:
-            params = self.trainer.local_params()[0]
-            self.pending_upload = {"round": self.model_round, "params": params,
-                                   "checksum": param_checksum(params), "chunk": 0,
-                                   "num_samples": int(self.trainer.num_samples()[0])}
-            self.send_upload_chunk()
+        self.group.on_state(self, key, msg)
 
     def publish_action(self, episode: int, step: int, action: np.ndarray) -> None:
         msg = UavAction(uav_id=self.uav_id, episode=episode, step=step)
@@ -148,69 +89,185 @@ class AgentNode(Node):
         msg.acceleration = np.asarray(action, dtype=np.float32)
         self.action_pub.publish(msg)
 
+
+class ClientGroup:
+    """The federated clients of the agent nodes of one process, trained as one batched
+    ``LocalTrainer``: a step is answered once every member's state for it has arrived, with
+    one batched action; each episode ends in one batched update. Client j's numbers are
+    bit-identical to training it alone, so a group changes speed, not results. Every member
+    still downloads and uploads its own model copy (the server counts clients, not processes).
+    """
+
+    def __init__(self, nodes: list[AgentNode]):
+        self.nodes = nodes
+        lead = self.lead = nodes[0]
+        self.cfg, self.retry_s, self.call_timeout_s = lead.cfg, lead.retry_s, lead.call_timeout_s
+        self.chunk_size = lead.chunk_size
+        self.uav_ids = [n.uav_id for n in nodes]
+        obs_dim = ObservationLayout(self.cfg.env).obs_dim
+        self.layout = build_layout(obs_dim, self.cfg.ppo)
+        self.trainer = LocalTrainer(self.cfg, self.layout, [j - 1 for j in self.uav_ids],
+                                    self.cfg.fl.seed)
+        self.episodes_per_round = self.cfg.fl.local_iterations * self.cfg.ppo.episodes_per_iteration
+
+        server_ns = (lead.get_namespace().rsplit("/", 1)[0] or "/").rstrip("/")
+        self.model_client = lead.create_client(GetGlobalModel, f"{server_ns}/get_global_model")
+        self.upload_client = lead.create_client(UploadUpdate, f"{server_ns}/upload_update")
+        self.pending: dict[tuple[int, int], dict[int, UavState]] = {}
+        self.model_round = -1          # round of the global model the trainer started from
+        self.recording = False         # this episode's transitions go to the trainer
+        self.episodes_trained = 0      # episodes of the current round fed to the trainer
+        self.uploads: deque[dict] = deque()          # member uploads still to send
+        self.last_uploads: dict[int, dict] = {}      # kept until a later round's model arrives
+        self.call: dict | None = None  # the one service call in flight
+        self.finished = False
+        self.download = ChunkAssembler(self.layout.total_size)
+        self.wanted = {"round": 0, "chunk": 0, "member": 0}
+        self.downloaded: list[np.ndarray] = []
+        for node in nodes:
+            node.group = self
+        lead.create_timer(self.retry_s, self.on_timer)
+        lead.get_logger().info(f"UAVs {self.uav_ids}: {self.cfg.method.name} clients, "
+                               f"{self.layout.total_size} parameters each")
+
+    @property
+    def logger(self):
+        return self.lead.get_logger()
+
+    # ------------------------------------------------------------------ states
+    def on_state(self, node: AgentNode, key: tuple[int, int], msg: UavState) -> None:
+        self.pending.setdefault(key, {})[self.nodes.index(node)] = msg
+        self.process()
+
+    def process(self) -> None:
+        while self.pending and self.call is None and not self.finished:
+            key = min(self.pending)
+            if len(self.pending[key]) < len(self.nodes):
+                return  # another member's state for this step is still on its way
+            states = [self.pending[key][row] for row in range(len(self.nodes))]
+            if not self.answer(key, states):
+                return
+            del self.pending[key]
+
+    def answer(self, key: tuple[int, int], states: list[UavState]) -> bool:
+        """Answer one step of every member; False when it has to wait for a service call."""
+        episode, step = key
+        target_round = episode // self.episodes_per_round
+        done = bool(states[0].done)
+        if step == 0:
+            if self.uploads:
+                self.send_upload_chunk()
+                return False
+            if self.model_round < target_round:
+                self.start_download(target_round)
+                return False
+            self.recording = self.model_round == target_round
+        elif self.recording:
+            self.trainer.observe(np.array([s.reward for s in states]), done)
+        if done:
+            if self.recording:
+                self.finish_episode(episode)
+            self.recording = False
+            return True
+        if self.recording:
+            obs = np.stack([np.asarray(s.observation, np.float32) for s in states])
+            actions = self.trainer.act(obs)
+        else:  # joined mid-episode: hold position until the next episode starts
+            actions = np.zeros((len(states), 2), dtype=np.float32)
+        for node, action in zip(self.nodes, actions):
+            node.publish_action(episode, step, action)
+        return True
+
+    def finish_episode(self, episode: int) -> None:
+        self.episodes_trained += 1
+        if self.episodes_trained % self.cfg.ppo.episodes_per_iteration == 0:
+            self.trainer.update()
+        if episode % self.episodes_per_round == self.episodes_per_round - 1:
+            params, counts = self.trainer.local_params(), self.trainer.num_samples()
+            for row, uav_id in enumerate(self.uav_ids):
+                self.uploads.append({"uav_id": uav_id, "round": self.model_round,
+                                     "params": params[row], "chunk": 0,
+                                     "checksum": param_checksum(params[row]),
+                                     "num_samples": int(counts[row])})
+            self.send_upload_chunk()
+
     # ------------------------------------------------------------------ server calls
     def start_download(self, target_round: int) -> None:
         self.download.reset()
-        self.wanted = {"round": target_round, "chunk": 0}
+        self.downloaded = []
+        self.wanted = {"round": target_round, "chunk": 0, "member": 0}
         self.request_model_chunk()
 
     def model_request(self):
-        return GetGlobalModel.Request(uav_id=self.uav_id, chunk_index=self.wanted["chunk"],
+        return GetGlobalModel.Request(uav_id=self.uav_ids[self.wanted["member"]],
+                                      chunk_index=self.wanted["chunk"],
                                       min_round=self.wanted["round"])
 
-    def request_model_chunk(self) -> None:
-        self.issue(self.model_client, self.model_request(), self.on_model_chunk, "download")
+    def request_model_chunk(self, delay_s: float = 0.0) -> None:
+        self.issue(self.model_client, self.model_request(), self.on_model_chunk, "download",
+                   delay_s)
 
     def on_model_chunk(self, response) -> None:
+        uav_id = self.uav_ids[self.wanted["member"]]
         if not response.available:
+            lost = self.last_uploads.get(uav_id)
             if response.reason.startswith("finished"):
-                self.get_logger().info("the server says training is over")
+                self.logger.info("the server says training is over")
                 self.finished = True
-            elif (self.last_upload is not None and response.round == self.last_upload["round"]
-                  and not response.holds_upload):
-                # A restarted server lost our accepted upload with its open round: resend it.
-                self.get_logger().warning(f"server lost the upload of round {response.round}; "
-                                          "sending it again")
-                self.pending_upload = {**self.last_upload, "chunk": 0}
+            elif lost is not None and response.round == lost["round"] and not response.holds_upload:
+                # A restarted server lost this accepted upload with its open round: resend it.
+                self.logger.warning(f"server lost UAV {uav_id}'s upload of round "
+                                    f"{response.round}; sending it again")
+                self.uploads.append({**lost, "chunk": 0})
                 self.send_upload_chunk()
             else:  # the server is still in an earlier round (or restarting): poll
-                self.issue(self.model_client, self.model_request(), self.on_model_chunk,
-                           "download", delay_s=self.retry_s)
+                self.request_model_chunk(delay_s=self.retry_s)
             return
-        vector, error = self.download.add(response.model, key=response.round)
+        vector, error = self.download.add(response.model, key=(uav_id, response.round))
         if error:
-            self.get_logger().warning(f"download of round {response.round}: {error}; retrying")
+            self.logger.warning(f"download of round {response.round}: {error}; retrying")
             self.start_download(self.wanted["round"])
             return
         if vector is None:
             self.wanted["chunk"] = response.model.chunk_index + 1
             self.request_model_chunk()
             return
-        self.trainer.start_round(int(response.round), vector, float(response.mu_global))
+        self.downloaded.append(vector.copy())
+        if len(self.downloaded) < len(self.nodes):   # the next member's own copy
+            self.wanted.update(chunk=0, member=self.wanted["member"] + 1)
+            self.request_model_chunk()
+            return
+        if any(not np.array_equal(v, self.downloaded[0]) for v in self.downloaded[1:]):
+            self.logger.warning("members received different global models; downloading again")
+            self.start_download(self.wanted["round"])
+            return
+        self.trainer.start_round(int(response.round), self.downloaded[0],
+                                 float(response.mu_global))
         self.model_round = int(response.round)
         self.episodes_trained = 0
-        self.last_upload = None
+        self.last_uploads = {}
         self.process()
 
     def send_upload_chunk(self) -> None:
-        upload = self.pending_upload
-        request = UploadUpdate.Request(uav_id=self.uav_id, round=upload["round"],
+        upload = self.uploads[0]
+        request = UploadUpdate.Request(uav_id=upload["uav_id"], round=upload["round"],
                                        num_samples=upload["num_samples"])
         request.model = chunk_message(upload["params"], upload["chunk"], self.chunk_size,
                                       upload["checksum"], self.layout)
         self.issue(self.upload_client, request, self.on_upload_reply, "upload")
 
     def on_upload_reply(self, response) -> None:
-        upload = self.pending_upload
+        upload = self.uploads[0]
         if not response.accepted:
             # Refused for good (stale round, duplicate, ...): drop it, log why, carry on.
-            self.get_logger().warning(f"upload of round {upload['round']} refused: "
-                                      f"{response.reason}")
-            self.pending_upload = None
+            self.logger.warning(f"UAV {upload['uav_id']}'s upload of round {upload['round']} "
+                                f"refused: {response.reason}")
+            self.uploads.popleft()
         elif response.complete:
-            self.last_upload, self.pending_upload = upload, None
+            self.last_uploads[upload["uav_id"]] = self.uploads.popleft()
         else:
             upload["chunk"] += 1
+        if self.uploads:
             self.send_upload_chunk()
             return
         self.process()
@@ -251,7 +308,7 @@ class AgentNode(Node):
                 self.send_call()
         elif not call["future"].done() and now - call["sent_at"] > self.call_timeout_s:
             # The server vanished mid-call: forget the reply and ask again.
-            self.get_logger().warning(f"{call['what']}: no reply in {self.call_timeout_s} s, "
+            self.logger.warning(f"{call['what']}: no reply in {self.call_timeout_s} s, "
                                       "retrying")
             call["future"].cancel()
             call["client"].remove_pending_request(call["future"])
@@ -275,6 +332,7 @@ def main(args=None) -> int:
     rclpy.init(args=args)
     try:
         node = AgentNode()
+        ClientGroup([node])
     except ConfigError as exc:
         print(f"[agent] {exc}", file=sys.stderr)
         rclpy.try_shutdown()
@@ -299,6 +357,7 @@ def main_fleet(args=None) -> int:
     rclpy.init(args=argv)
     try:
         nodes = [AgentNode(uav_id=j) for j in ids]
+        ClientGroup(nodes)
     except ConfigError as exc:
         print(f"[agents] {exc}", file=sys.stderr)
         rclpy.try_shutdown()

@@ -48,6 +48,21 @@ def declare_experiment_parameters(node, sections: Iterable[str]) -> ExperimentCo
         raise ConfigError(f"{node.get_fully_qualified_name()}: {exc}") from exc
 
 
+def without_qos_events() -> dict:
+    """Keyword arguments that create a publisher/subscription without QoS-event handlers.
+
+    rclpy rebuilds its wait set from every entity on each spin; with the default
+    incompatible-QoS handlers on the sim node's ~50 per-UAV endpoints that rebuild cost more
+    than a lockstep step itself (profiled). Used on the per-UAV endpoints only; the fleet-wide
+    topics keep rclpy's default warnings.
+    """
+    from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+
+    return {"publisher": {"event_callbacks": PublisherEventCallbacks(use_default_callbacks=False)},
+            "subscription": {"event_callbacks":
+                             SubscriptionEventCallbacks(use_default_callbacks=False)}}
+
+
 def require(condition: bool, name: str, message: str) -> None:
     """Fail fast on a node-specific parameter."""
     if not condition:

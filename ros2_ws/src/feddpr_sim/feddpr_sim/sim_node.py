@@ -40,7 +40,7 @@ from feddpr_msgs.msg import AoiReport, EpisodeMetrics, FleetState, UavAction, Ua
 from feddpr_msgs.srv import ResetEpisode
 
 from .config import ConfigError
-from .ros_params import declare_experiment_parameters, require, spin_nodes
+from .ros_params import declare_experiment_parameters, require, spin_nodes, without_qos_events
 from .world import FleetWorld, episode_seed
 
 DEFAULT_NAMESPACE = "feddpr"
@@ -107,20 +107,22 @@ class SimNode(Node):
         self.episode_pub = self.create_publisher(EpisodeMetrics, "episode_metrics",
                                                  EPISODE_METRICS_QOS)
         self.state_pubs, self.odom_pubs, self.aoi_pubs, self.marker_pubs = [], [], [], []
+        quiet = without_qos_events()
+        pub, sub = quiet["publisher"], quiet["subscription"]
         for row, uav_id in enumerate(self.uav_ids):
             ns = uav_namespace(uav_id)
             self.state_pubs.append(self.create_publisher(UavState, f"{ns}/state",
-                                                         LOCKSTEP_STATE_QOS))
+                                                         LOCKSTEP_STATE_QOS, **pub))
             self.odom_pubs.append(self.create_publisher(Odometry, f"{ns}/odom",
-                                                        qos_profile_sensor_data))
+                                                        qos_profile_sensor_data, **pub))
             self.aoi_pubs.append(self.create_publisher(AoiReport, f"{ns}/aoi",
-                                                       qos_profile_sensor_data))
+                                                       qos_profile_sensor_data, **pub))
             self.marker_pubs.append(self.create_publisher(MarkerArray, f"{ns}/markers",
-                                                          qos_profile_sensor_data))
+                                                          qos_profile_sensor_data, **pub))
             self.create_subscription(UavAction, f"{ns}/action",
                                      lambda msg, row=row: self.on_action(row, msg),
                                      RELIABLE_QOS if self.mode == "lockstep"
-                                     else qos_profile_sensor_data)
+                                     else qos_profile_sensor_data, **sub)
         self.action_topics = [self.resolve_topic_name(f"{uav_namespace(u)}/action")
                               for u in self.uav_ids]
         self.create_service(ResetEpisode, "reset_episode", self.on_reset)
