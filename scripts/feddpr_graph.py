@@ -77,7 +77,7 @@ class NodeProcess:
 
 @dataclass
 class GraphOptions:
-    agents_per_process: int = 1
+    agents_per_process: int = 1                # >1: that many agent nodes per process, batched
     domain_id: int | None = None               # default: a random one of 1..101
     discovery_range: str = "LOCALHOST"          # SUBNET to run the same graph across hosts
     monitoring_every_steps: int = 10           # odom/AoI/markers cadence (0 = off)

@@ -36,8 +36,9 @@ def parse_args(argv):
     parser.add_argument("--out", type=Path, help="run directory (default runs/<method>-<time>)")
     parser.add_argument("--in-process", action="store_true",
                         help="run Algorithm 1 in one process instead of over the node graph")
-    parser.add_argument("--agents-per-process", type=int, default=1,
-                        help="graph mode: agent nodes sharing one process (default 1)")
+    parser.add_argument("--agents-per-process", type=int, default=0,
+                        help="graph mode: agent nodes per process, trained as one batch "
+                             "(default 0 = all in one process; 1 = a process per agent)")
     parser.add_argument("--domain-id", type=int, help="graph mode: ROS_DOMAIN_ID (default random)")
     parser.add_argument("--discovery-range", default="LOCALHOST",
                         choices=["LOCALHOST", "SUBNET", "SYSTEM_DEFAULT"],
@@ -110,7 +111,7 @@ def main(argv=None) -> int:
             from feddpr_graph import GraphError, GraphOptions, run_graph
             if args.fresh and (out_dir / "checkpoint.npz").exists():
                 (out_dir / "checkpoint.npz").unlink()
-            options = GraphOptions(agents_per_process=args.agents_per_process,
+            options = GraphOptions(agents_per_process=args.agents_per_process or cfg.env.num_uavs,
                                    domain_id=args.domain_id,
                                    discovery_range=args.discovery_range)
             try:
