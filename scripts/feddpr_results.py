@@ -10,8 +10,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -157,18 +155,7 @@ def window_means(run: RunData, window: int | None = None) -> dict[str, float]:
 
 # ---- atomic writes: a crash never leaves a half-written output file ---------------------
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write_with(path, lambda fh: fh.write(data))
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:
@@ -192,16 +179,8 @@ def atomic_write_json(path: str | Path, payload: Any) -> None:
 
 
 def atomic_write_with(path: str | Path, writer: Callable[[Any], None]) -> None:
-    """``writer(fh)`` writes a binary file (e.g. matplotlib's savefig) through a temp file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            writer(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """``writer(fh)`` writes a binary file (e.g. matplotlib's savefig) through a temp file,
+    fsynced and renamed into place: the trainer's own atomic write."""
+    from feddpr_server.checkpoint import atomic_write_bytes as write_via_temp_file
+
+    write_via_temp_file(path, writer)

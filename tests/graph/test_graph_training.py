@@ -7,7 +7,6 @@ import os
 import signal
 import sys
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +16,7 @@ from ros_testing import REPO, ros_node, wait_until
 
 sys.path.insert(0, str(REPO / "scripts"))
 import feddpr_graph  # noqa: E402
-from feddpr_graph import GraphOptions, NodeProcess, graph_environment, plan_nodes  # noqa: E402
+from feddpr_graph import GraphOptions, graph_environment, plan_nodes  # noqa: E402
 
 SMALL = {"env.num_uavs": 3, "env.episode_steps": 20, "fl.rounds": 3, "fl.min_clients": 3,
          "fl.eval_interval": 2, "env.num_ues": 30}
@@ -147,7 +146,7 @@ def watch_rounds(node, statuses):
 
 
 def test_server_killed_and_restarted_resumes_with_no_lost_round(tmp_path):
-    cfg = small_config(**{"fl.rounds": 5})
+    cfg = small_config(**{"fl.rounds": 12, "fl.eval_interval": 4})  # rounds left after the kill
     graph = HandStartedGraph(cfg, tmp_path / "graph")
     statuses = []
     try:
@@ -168,14 +167,16 @@ def test_server_killed_and_restarted_resumes_with_no_lost_round(tmp_path):
     from feddpr_server.metrics import read_summary
 
     summary = read_summary(tmp_path / "graph" / "summary.json")
-    assert summary["complete"] and summary["rounds_completed"] == 5
+    assert summary["complete"] and summary["rounds_completed"] == 12
     assert "resumed" in graph.nodes["fl_server"].log_path.read_text()
     # No round lost or repeated: the run ends exactly where an uninterrupted one does.
     assert summary["final_model_sha256"] == in_process_hash(cfg, tmp_path / "inproc")
 
 
 def test_killed_agent_hovers_round_closes_at_deadline_and_restarted_agent_rejoins(tmp_path):
-    cfg = small_config(**{"fl.rounds": 6, "fl.min_clients": 2, "fl.round_deadline_s": 4.0})
+    # Enough rounds that the restarted agent (seconds to start) still finds some left.
+    cfg = small_config(**{"fl.rounds": 30, "fl.min_clients": 2, "fl.round_deadline_s": 4.0,
+                          "fl.eval_interval": 10})
     graph = HandStartedGraph(cfg, tmp_path / "graph", step_deadline_s=1.0)
     statuses = []
     try:

@@ -2,7 +2,6 @@
 parameter validation and real-time mode. The node runs as its installed executable."""
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ros_testing import REPO, python_cmd, ros_node, started_process, wait_until
+from ros_testing import python_cmd, ros_node, started_process, wait_until
 
 PEER = Path(__file__).with_name("dds_peer.py")
 DISCOVERY_S = 30.0

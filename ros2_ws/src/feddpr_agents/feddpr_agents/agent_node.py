@@ -24,17 +24,15 @@ import time
 from collections import deque
 
 import numpy as np
-import rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from feddpr_msgs.msg import UavAction, UavState
 from feddpr_msgs.srv import GetGlobalModel, UploadUpdate
-from feddpr_sim.config import ConfigError
 from feddpr_sim.hashing import param_checksum
 from feddpr_sim.observation import ObservationLayout
-from feddpr_sim.ros_params import (declare_experiment_parameters, require, spin_nodes,
+from feddpr_sim.ros_params import (declare_experiment_parameters, require, run_node,
                                    without_qos_events)
 
 from .client import LocalTrainer
@@ -327,21 +325,18 @@ def _uav_id_from_args() -> int | None:
     return None
 
 
+def grouped(nodes: list[AgentNode]) -> list[AgentNode]:
+    ClientGroup(nodes)
+    return nodes
+
+
 def main(args=None) -> int:
     """``agent_node --ros-args -p uav_id:=3`` -- one client."""
-    rclpy.init(args=args)
-    try:
-        node = AgentNode()
-        ClientGroup([node])
-    except ConfigError as exc:
-        print(f"[agent] {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    return spin_nodes([node])
+    return run_node(lambda: grouped([AgentNode()]), "agent", args)
 
 
 def main_fleet(args=None) -> int:
-    """``agents --uav-ids 1,2,3 [--ros-args ...]`` -- several clients on one executor."""
+    """``agents --uav-ids 1,2,3 [--ros-args ...]`` -- several clients, one batched trainer."""
     argv = list(sys.argv if args is None else args)
     ids: list[int] = []
     if "--uav-ids" in argv:
@@ -354,15 +349,7 @@ def main_fleet(args=None) -> int:
     if not ids:
         print("[agents] usage: agents --uav-ids 1,2,3 [--ros-args ...]", file=sys.stderr)
         return 2
-    rclpy.init(args=argv)
-    try:
-        nodes = [AgentNode(uav_id=j) for j in ids]
-        ClientGroup(nodes)
-    except ConfigError as exc:
-        print(f"[agents] {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    return spin_nodes(nodes)
+    return run_node(lambda: grouped([AgentNode(uav_id=j) for j in ids]), "agents", argv)
 
 
 if __name__ == "__main__":

@@ -24,14 +24,13 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
-import rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from feddpr_msgs.msg import EpisodeMetrics, EvaluationMetrics, RoundStatus
 from feddpr_msgs.srv import GetGlobalModel, UploadUpdate
 from feddpr_sim.config import ConfigError
-from feddpr_sim.ros_params import declare_experiment_parameters, require, spin_nodes
+from feddpr_sim.ros_params import declare_experiment_parameters, require, run_node
 
 from feddpr_agents.model_transfer import DEFAULT_CHUNK_SIZE, ChunkAssembler, chunk_message
 
@@ -154,15 +153,16 @@ class ServerNode(Node):
         index = int(uav_id) - 1
         return index if index in self.rounds.expected_clients else None
 
+    def unknown_uav(self, uav_id: int) -> str:
+        return f"unknown_uav: UAV {uav_id} is not a client of this run (1..{self.num_uavs})"
+
     def on_get_global_model(self, request, response):
         response.total_rounds = self.cfg.fl.rounds
         response.round = self.rounds.round_index
         response.mu_global = float(self.rounds.mu_global)
         uav = self.client_index(request.uav_id)
         if uav is None:
-            response.available = False
-            response.reason = (f"unknown_uav: UAV {request.uav_id} is not a client of this run "
-                               f"(1..{self.num_uavs})")
+            response.available, response.reason = False, self.unknown_uav(request.uav_id)
             return response
         if self.finished:
             response.available = False
@@ -190,9 +190,7 @@ class ServerNode(Node):
         response.complete = False
         uav = self.client_index(request.uav_id)
         if uav is None:
-            response.accepted = False
-            response.reason = (f"unknown_uav: UAV {request.uav_id} is not a client of this run "
-                               f"(1..{self.num_uavs})")
+            response.accepted, response.reason = False, self.unknown_uav(request.uav_id)
             return response
         if self.finished:
             response.accepted, response.reason = False, "finished: training is over"
@@ -265,14 +263,7 @@ class ServerNode(Node):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    try:
-        node = ServerNode()
-    except (ConfigError, TrainingError) as exc:
-        print(f"[fl_server] {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    return spin_nodes([node])
+    return run_node(ServerNode, "fl_server", args, errors=(ConfigError, TrainingError))
 
 
 if __name__ == "__main__":

@@ -89,3 +89,20 @@ def spin_nodes(nodes) -> int:
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def run_node(make_nodes, label: str, args=None, errors=(ConfigError,)) -> int:
+    """main() of a feddpr node: init, build (a refused configuration exits 2 with its
+    message), spin until Ctrl-C. ``make_nodes()`` returns a node or a list of nodes."""
+    import sys
+
+    import rclpy
+
+    rclpy.init(args=args)
+    try:
+        nodes = make_nodes()
+    except errors as exc:
+        print(f"[{label}] {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    return spin_nodes(nodes if isinstance(nodes, list) else [nodes])

@@ -27,7 +27,6 @@ import sys
 import time
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import Point
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
@@ -39,8 +38,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from feddpr_msgs.msg import AoiReport, EpisodeMetrics, FleetState, UavAction, UavState
 from feddpr_msgs.srv import ResetEpisode
 
-from .config import ConfigError
-from .ros_params import declare_experiment_parameters, require, spin_nodes, without_qos_events
+from .ros_params import declare_experiment_parameters, require, run_node, without_qos_events
 from .world import FleetWorld, episode_seed
 
 DEFAULT_NAMESPACE = "feddpr"
@@ -401,14 +399,7 @@ class SimNode(Node):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    try:
-        node = SimNode()
-    except ConfigError as exc:
-        print(f"[uav_mec_sim] {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    return spin_nodes([node])
+    return run_node(SimNode, "uav_mec_sim", args)
 
 
 if __name__ == "__main__":

@@ -450,7 +450,7 @@ class FleetWorld:
         # does not move gets a 1e-30 m move, which reduces the test to its position.
         move = np.subtract(new_position, old_position, out=self._w_move)
         move += self._c_tiny_move
-        move_len = np.abs(move, out=self._w_move_len)
+        np.abs(move, out=self._w_move_len)   # read below through _w_move_len_col
         # frame = (centres - old position) / move; the observation of the previous step
         # computed centres - old position already (same operands, same bits).
         frame = self._builder.obstacle_offsets_for(old_position)
