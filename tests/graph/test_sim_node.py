@@ -129,5 +129,6 @@ def test_realtime_mode_steps_on_its_own_holding_the_last_action(tmp_path):
         node.create_subscription(FleetState, "/feddpr/fleet_state", received.append, 10)
         wait_until(lambda: len({(m.episode, m.step) for m in received}) >= 2 * STEPS,
                    DISCOVERY_S, node.spin_once, "two real-time episodes")
-    assert {m.episode for m in received} >= {1}
+    # It resets on its own (it may have stepped before this subscriber was discovered).
+    assert len({m.episode for m in received}) >= 2
     assert not any(u.active is False for m in received for u in m.uavs)
