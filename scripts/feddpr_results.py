@@ -162,20 +162,11 @@ def atomic_write_text(path: str | Path, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
-def _json_safe(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 def atomic_write_json(path: str | Path, payload: Any) -> None:
-    atomic_write_text(path, json.dumps(_json_safe(payload), indent=2, sort_keys=True) + "\n")
+    """JSON (numpy values made plain, non-finite floats as null), written like a summary."""
+    from feddpr_server.metrics import write_json_atomic
+
+    write_json_atomic(path, payload)
 
 
 def atomic_write_with(path: str | Path, writer: Callable[[Any], None]) -> None:
