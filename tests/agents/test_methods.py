@@ -5,7 +5,8 @@ import torch
 from feddpr_sim.config import ConfigError
 from feddpr_agents.client import LocalTrainer
 from feddpr_agents.methods import available_methods, get_method
-from feddpr_agents.methods.base import MinibatchContext, proximal_term
+from feddpr_agents.methods.base import (MinibatchContext, add_proximal_gradient,
+                                         add_proximal_gradients, proximal_term)
 from feddpr_agents.methods.fedkl import SQRT_EPS
 from feddpr_agents.networks import build_layout, init_parameters
 from feddpr_agents.ppo import diag_gaussian_kl
@@ -30,6 +31,21 @@ def test_proximal_term_gradient_is_mu_times_difference():
     ref = torch.randn(3, 50, generator=g)
     proximal_term(theta, ref, 0.7).sum().backward()
     torch.testing.assert_close(theta.grad, 0.7 * (theta.detach() - ref))
+
+
+def test_blocked_proximal_gradients_match_anchor_by_anchor_bit_for_bit():
+    # FedDPR's two anchors, 5 clients (blocks of 2, 2, 1): the cache-blocked version must
+    # give exactly the bits of whole-tensor passes, so runs stay reproducible across versions
+    g = torch.Generator().manual_seed(1)
+    theta, old, glob, grad = (torch.randn(5, 997, generator=g) for _ in range(4))
+    anchors = [(1e-3, old), (0.0, theta), (5e-3, glob)]
+    expected = grad.clone()
+    for mu, ref in anchors:
+        add_proximal_gradient(expected, theta, ref, mu)
+    blocked = grad.clone()
+    add_proximal_gradients(blocked, theta, anchors, torch.empty(2, 997))
+    assert torch.equal(blocked, expected)
+    torch.testing.assert_close(blocked - grad, 1e-3 * (theta - old) + 5e-3 * (theta - glob))
 
 
 def _random_trainer_gradient(method, mu_global=3e-2):

@@ -24,7 +24,8 @@ import torch
 
 from feddpr_sim.config import ExperimentConfig
 
-from feddpr_agents.methods.base import MinibatchContext, add_proximal_gradient, proximal_term
+from feddpr_agents.methods.base import (PROXIMAL_BLOCK_ROWS, MinibatchContext,
+                                         add_proximal_gradients, proximal_term)
 from feddpr_agents.methods.registry import get_method
 from feddpr_agents.networks import BatchedModel, ModelLayout
 from feddpr_agents.ppo import (RolloutBuffer, adapt_beta, clip_coefficients, clip_policy_loss,
@@ -55,7 +56,7 @@ class LocalTrainer:
         self.theta_grad = torch.zeros(c, p)
         self.theta_global = torch.zeros(c, p)
         self.theta_old = torch.zeros(c, p)
-        self._scratch = torch.zeros(c, p)
+        self._scratch = torch.zeros(min(c, PROXIMAL_BLOCK_ROWS), p)
         self._zeros = torch.zeros(c)
         self.params = [view.detach().requires_grad_(True) for view in self.model.split(self.theta)]
         for leaf, grad in zip(self.params, self.model.split(self.theta_grad)):
@@ -193,8 +194,8 @@ class LocalTrainer:
         if self.params[0].grad.data_ptr() != self.theta_grad.data_ptr():
             raise RuntimeError("autograd did not accumulate into the flat gradient")
         with torch.no_grad():
-            for mu, reference in self.method.proximal_anchors(ctx):
-                add_proximal_gradient(self.theta_grad, self.theta, reference, mu, self._scratch)
+            add_proximal_gradients(self.theta_grad, self.theta, self.method.proximal_anchors(ctx),
+                                   self._scratch)
         return (policy_loss.detach(), v_loss.detach(),
                 self._zeros if extra is None else extra.detach())
 

@@ -50,6 +50,33 @@ def add_proximal_gradient(grad: torch.Tensor, theta: torch.Tensor, reference: to
         grad.add_(diff, alpha=mu)
 
 
+# Rows (clients) per block in add_proximal_gradients: two rows of a 47k-parameter model
+# (~380 KB per tensor) keep theta, grad and the scratch in L2 across the anchors.
+PROXIMAL_BLOCK_ROWS = 2
+
+
+def add_proximal_gradients(grad: torch.Tensor, theta: torch.Tensor,
+                           anchors: list[tuple[float, torch.Tensor]],
+                           scratch: torch.Tensor) -> None:
+    """add_proximal_gradient for every (mu, reference) anchor, a block of clients at a time.
+
+    Each element gets exactly the same operations in the same order as anchor-by-anchor
+    calls over the whole (C, P) tensor (so the result is bit-identical), but a block's rows
+    stay in cache between the anchors' passes; on this 2-core VM that halves the cost
+    (~1.0 -> 0.5 ms per FedDPR minibatch, memory-bound). ``scratch`` has >= block rows."""
+    anchors = [(mu, ref) for mu, ref in anchors if mu != 0.0]
+    if not anchors:
+        return
+    rows = grad.shape[0]
+    for start in range(0, rows, PROXIMAL_BLOCK_ROWS):
+        stop = min(start + PROXIMAL_BLOCK_ROWS, rows)
+        block_theta, block_grad = theta[start:stop], grad[start:stop]
+        block_scratch = scratch[:stop - start]
+        for mu, reference in anchors:
+            torch.sub(block_theta, reference[start:stop], out=block_scratch)
+            block_grad.add_(block_scratch, alpha=mu)
+
+
 class FLMethod:
     name = "base"
     policy_objective = "penalty"     # "penalty" (PPO-Penalty) or "clip" (PPO-Clip)
