@@ -71,3 +71,33 @@ def test_batched_linear_is_bitwise_independent_of_batch(out_features):
     full = batched_linear(x, w, b)
     for c in range(6):
         assert torch.equal(batched_linear(x[c:c + 1], w[c:c + 1], b[c:c + 1]), full[c:c + 1])
+
+
+@pytest.mark.parametrize("net, clients, batch", [("policy", 3, 64), ("value", 3, 64),
+                                                  ("policy", 1, 22), ("value", 10, 22)])
+def test_hand_written_backward_gives_autograds_bits(net, clients, batch):
+    # the trainer back-propagates through the MLPs by hand; a user would notice any change
+    # as runs that no longer reproduce earlier results, so the bits must be autograd's
+    layout = build_layout(223, PPOConfig())
+    model = BatchedModel(layout)
+    g = torch.Generator().manual_seed(3)
+    theta = torch.from_numpy(np.stack([init_parameters(layout, s) for s in range(clients)]))
+    theta += 0.05 * torch.randn(theta.shape, generator=g)
+    obs = torch.randn(clients, batch, 223, generator=g)
+    out_dim = 2 if net == "policy" else 1
+    upstream = torch.randn(clients, batch, out_dim, generator=g)
+
+    leaves = [v.detach().requires_grad_(True) for v in model.split(theta.clone())]
+    out = model.mlp(obs, model.layers(leaves, net))
+    out.backward(upstream)
+    expected = model.layers([leaf.grad if leaf.grad is not None else torch.zeros_like(leaf)
+                             for leaf in leaves], net)
+
+    grad_flat = torch.full_like(theta, float("nan"))
+    layers = model.layers(model.split(theta), net)
+    with torch.no_grad():
+        acts = model.mlp_with_activations(obs, layers)
+        assert torch.equal(acts[-1], out.detach())
+        model.mlp_backward(upstream, acts, layers, model.layers(model.split(grad_flat), net))
+    for (gw, gb), (ew, eb) in zip(model.layers(model.split(grad_flat), net), expected):
+        assert torch.equal(gw, ew) and torch.equal(gb, eb)

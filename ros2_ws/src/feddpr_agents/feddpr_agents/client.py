@@ -48,9 +48,10 @@ class LocalTrainer:
                      for j in self.client_ids]
         self.beta = np.full(c, self.ppo.kl_beta_init, dtype=np.float64)
 
-        # theta lives in one flat (C, P) tensor; the autograd leaves are views of it and their
-        # .grad are views of one flat gradient, so proximal terms, clipping and the SGD step
-        # are single (C, P) operations and nothing is ever copied between the two forms.
+        # theta lives in one flat (C, P) tensor and its gradient in another; per-tensor views
+        # of both (and the autograd leaf of the log-std, whose .grad is a view of theta_grad)
+        # mean proximal terms, clipping and the SGD step are single (C, P) operations and
+        # nothing is ever copied between the two forms.
         p = layout.total_size
         self.theta = torch.zeros(c, p)
         self.theta_grad = torch.zeros(c, p)
@@ -61,8 +62,13 @@ class LocalTrainer:
         self.params = [view.detach().requires_grad_(True) for view in self.model.split(self.theta)]
         for leaf, grad in zip(self.params, self.model.split(self.theta_grad)):
             leaf.grad = grad
-        self._train_policy = self.model.layers(self.params, "policy")
-        self._train_value = self.model.layers(self.params, "value")
+        # training forward/backward: layer views of theta and of theta_grad (the same strides
+        # as the leaves, so the same BLAS paths); log-std is the one autograd leaf in use
+        self._theta_policy = self.model.layers(self.model.split(self.theta), "policy")
+        self._theta_value = self.model.layers(self.model.split(self.theta), "value")
+        self._grad_policy = self.model.layers(self.model.split(self.theta_grad), "policy")
+        self._grad_value = self.model.layers(self.model.split(self.theta_grad), "value")
+        self._log_std_grad = self.theta_grad[:, layout.slice_of("policy.log_std")]
         # act(): per policy layer (bias (C, 1, out), weight^T (C, in, out)), views of theta
         # made once, and preallocated (C, 1, out) outputs; the last one is the mean.
         # A width-1 layer (batched_linear's elementwise path) takes the generic BatchedModel.mlp.
@@ -176,11 +182,19 @@ class LocalTrainer:
 
     def _minibatch_gradient(self, mb: dict, beta: torch.Tensor
                             ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """minibatch_gradient without the warnings filter (update() sets it once)."""
-        mean = self.model.mlp(mb["obs"], self._train_policy)          # = policy_mean(params)
+        """minibatch_gradient without the warnings filter (update() sets it once).
+
+        The MLPs run forward without autograd (keeping their activations); autograd only
+        sees the loss head, from leaf means / values / log-std, and the MLP gradients are
+        back-propagated by hand (BatchedModel.mlp_backward) straight into theta_grad."""
+        with torch.no_grad():
+            policy_acts = self.model.mlp_with_activations(mb["obs"], self._theta_policy)
+            value_acts = self.model.mlp_with_activations(mb["obs"], self._theta_value)
+        mean = policy_acts[-1].requires_grad_(True)
+        value_out = value_acts[-1].requires_grad_(True)
         log_std = self.model.log_std(self.params)
         policy_loss = self._policy_loss(mb, mean, log_std, beta)
-        values = self.model.mlp(mb["obs"], self._train_value).squeeze(-1)   # = value(params)
+        values = value_out.squeeze(-1)
         v_loss = value_loss(values, mb["returns"], self.ppo.value_coef)
         ctx = MinibatchContext(self.theta, self.theta_old, self.theta_global, self.round_index,
                                mb["obs"], mean, log_std)
@@ -189,9 +203,13 @@ class LocalTrainer:
             ctx.global_log_std = self.model.log_std(self._global_tensors)
         extra = self.method.extra_loss(ctx)
         loss = policy_loss + v_loss if extra is None else policy_loss + v_loss + extra
-        self.theta_grad.zero_()
+        self._log_std_grad.zero_()   # the only leaf autograd accumulates into
         loss.sum().backward()   # clients' losses are independent: d(sum)/d(loss_j) = 1
-        if self.params[0].grad.data_ptr() != self.theta_grad.data_ptr():
+        with torch.no_grad():
+            self.model.mlp_backward(mean.grad, policy_acts, self._theta_policy, self._grad_policy)
+            self.model.mlp_backward(value_out.grad, value_acts, self._theta_value,
+                                    self._grad_value)
+        if self.params[self.model.log_std_index].grad.data_ptr() != self._log_std_grad.data_ptr():
             raise RuntimeError("autograd did not accumulate into the flat gradient")
         with torch.no_grad():
             add_proximal_gradients(self.theta_grad, self.theta, self.method.proximal_anchors(ctx),

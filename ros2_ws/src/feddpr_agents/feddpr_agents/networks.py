@@ -162,7 +162,7 @@ class BatchedModel:
                                for i in range(len(layout.policy_hidden) + 1)]
         self._value_layers = [(index[f"value.{i}.weight"], index[f"value.{i}.bias"])
                               for i in range(len(layout.value_hidden) + 1)]
-        self._log_std = index["policy.log_std"]
+        self._log_std = self.log_std_index = index["policy.log_std"]
         self._sizes = [int(np.prod(shape)) for shape in layout.shapes]
 
     def split(self, flat: torch.Tensor) -> list[torch.Tensor]:
@@ -181,6 +181,49 @@ class BatchedModel:
             x = torch.tanh(batched_linear(x, weight, bias))
         weight, bias = layers[-1]
         return batched_linear(x, weight, bias)
+
+    # ---- training: forward that keeps the activations, and its hand-written backward ----
+    # Autograd over the MLPs costs as much bookkeeping as arithmetic at these sizes, so the
+    # trainer runs autograd only on the small loss "head" (means, values, log-std) and
+    # back-propagates through the MLPs here. Every step is the ATen call autograd itself
+    # makes for that op (the same kernels on the same strides), so the gradients are the
+    # bits autograd gives (tests/agents/test_networks.py checks it).
+    @staticmethod
+    def mlp_with_activations(x: torch.Tensor, layers) -> list[torch.Tensor]:
+        """[input, tanh(h1), ..., output] of ``mlp(x, layers)`` (call under no_grad)."""
+        activations = [x]
+        for k, (weight, bias) in enumerate(layers):
+            x = batched_linear(x, weight, bias)
+            if k < len(layers) - 1:
+                x = torch.tanh(x)
+            activations.append(x)
+        return activations
+
+    @staticmethod
+    def mlp_backward(grad_out: torch.Tensor, activations: list[torch.Tensor], layers,
+                     grad_layers) -> None:
+        """Write d loss / d (weight, bias) of every layer into ``grad_layers`` (views shaped
+        like ``layers``), given d loss / d output; the input's gradient is not needed."""
+        grad = grad_out
+        for k in range(len(layers) - 1, -1, -1):
+            weight, _ = layers[k]
+            grad_weight, grad_bias = grad_layers[k]
+            if k < len(layers) - 1:
+                grad = torch.ops.aten.tanh_backward(grad, activations[k + 1])
+            x = activations[k]
+            # the broadcast bias (C, 1, out): autograd reduces with sum(dim 1, keepdim)
+            grad_bias.copy_(grad.sum(1, keepdim=True).squeeze(1))
+            if weight.shape[1] == 1:    # batched_linear's elementwise path: (x * w).sum(-1)
+                expanded = grad.expand(x.shape)
+                grad_weight.copy_((expanded * x).sum(1, keepdim=True))
+                if k > 0:
+                    grad = expanded * weight
+            else:                       # baddbmm(bias, x, weight^T)
+                # autograd forms (x^T grad)^T; grad^T x is the same products and sums in the
+                # same order (bit-identical, tested) without the slow transposed copy
+                grad_weight.copy_(torch.bmm(grad.transpose(1, 2), x))
+                if k > 0:
+                    grad = grad.bmm(weight)
 
     def policy_mean(self, tensors, obs: torch.Tensor) -> torch.Tensor:
         """obs (C, N, obs_dim) -> action means (C, N, action_dim)."""
