@@ -355,7 +355,7 @@ def write_manifest(out: Path, *, argv: list[str], sizes: Sizes, methods: Sequenc
                    experiments: Sequence[str], jobs: list[Job], status: str,
                    counts: dict[str, Any], config_path: Path | None, user_overrides: dict,
                    started: str) -> None:
-    status_lines = _git("status", "--porcelain")
+    status_lines = _git("status", "--porcelain", "--untracked-files=no")
     # Earlier invocations into the same directory stay on record (what ran when, how long).
     history = []
     previous_path = out / "manifest.json"
