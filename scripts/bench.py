@@ -20,6 +20,7 @@ import platform
 import statistics
 import subprocess
 import sys
+import re
 import tempfile
 import threading
 import time
@@ -31,12 +32,14 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "scripts"))
 
 SIZES = {
+    # graph_rounds: layout (a), a process per agent; graph_b_rounds: layout (b), all agents in
+    # one process (the default of `scripts/feddpr train`, the one the <= 2 target is read on)
     "quick":  dict(reps=3, sim_episodes=3, fwd_calls=300, sb3_iters=4, rtt_reps=20,
                    inproc_rounds=3, graph_rounds=1, graph_b_rounds=0, graph_tiny=True),
     "medium": dict(reps=5, sim_episodes=6, fwd_calls=1000, sb3_iters=8, rtt_reps=50,
-                   inproc_rounds=8, graph_rounds=4, graph_b_rounds=2),
+                   inproc_rounds=8, graph_rounds=4, graph_b_rounds=8),
     "full":   dict(reps=7, sim_episodes=10, fwd_calls=2000, sb3_iters=12, rtt_reps=100,
-                   inproc_rounds=300, graph_rounds=300, graph_b_rounds=3),
+                   inproc_rounds=300, graph_rounds=4, graph_b_rounds=300),
 }
 PAPER_PARAMS = 122_254            # the paper's model size (489,016 B as float32)
 COMPANION_BUDGET_MIB = 4096       # companion-computer RAM budget for the 12-node graph (target)
@@ -521,6 +524,27 @@ class FleetStateClock:
         return out
 
 
+STEP_LOG = re.compile(r"episode (\d+) step latency: median ([0-9.]+) ms, p90 ([0-9.]+) ms, "
+                      r"max ([0-9.]+) ms over (\d+) steps; step period: median ([0-9.]+) ms")
+
+
+def sim_step_timing(log_path: Path) -> dict:
+    """The sim's own per-episode lockstep timing (its log): median latency (observations
+    published -> every action in) and median period (step k published -> step k+1) per
+    episode; summarized over the episodes."""
+    latency, period, episodes = [], [], 0
+    try:
+        text = log_path.read_text(errors="replace")
+    except OSError:
+        text = ""
+    for m in STEP_LOG.finditer(text):
+        episodes += 1
+        latency.append(float(m.group(2)))
+        period.append(float(m.group(6)))
+    return {"episodes": episodes, "latency_ms": summarize(latency),
+            "period_ms": summarize(period)}
+
+
 def graph_run(cfg, out_dir: Path, agents_per_process: int, say) -> dict:
     from feddpr_graph import GraphOptions, run_graph
 
@@ -539,10 +563,13 @@ def graph_run(cfg, out_dir: Path, agents_per_process: int, say) -> dict:
     wall = time.perf_counter() - t0
     durations = {r: d for r, d, _ in clock.rounds}
     memory = mem.report()
+    timing = sim_step_timing(out_dir / "logs" / "uav_mec_sim.log")
     return {"agents_per_process": agents_per_process, "rounds": cfg.fl.rounds,
             "num_uavs": cfg.env.num_uavs, "wall_s": wall,
             "server_wall_time_s": summary.get("wall_time_s"),
             "final_model_sha256": summary.get("final_model_sha256"),
+            "step_latency_ms": timing["latency_ms"], "step_period_ms": timing["period_ms"],
+            "timed_episodes": timing["episodes"],
             "step_interval_ms": summarize(clock.step_intervals_ms()),
             "round_duration_s": {str(r): d for r, d in sorted(durations.items())},
             "memory": memory, "num_processes": len(memory["processes"])}
@@ -649,13 +676,15 @@ def build_rows(res: dict) -> list[dict]:
     for key, label in (("graph_a", "(a) separate agent processes"),
                        ("graph_b", "(b) agents in one process")):
         g = tr.get(key)
-        if g and "step_interval_ms" in g:
-            row(f"lockstep fleet step over DDS, J={g['num_uavs']} {label}",
-                med(g["step_interval_ms"]),
-                inproc_step_us / 1e3, "ms", "in-process step + forward",
-                spread=iqr(g["step_interval_ms"]))
+        if g and med(g.get("step_period_ms")) is not None:
+            row(f"lockstep step period over DDS, J={g['num_uavs']} {label}",
+                med(g["step_period_ms"]), inproc_step_us / 1e3, "ms",
+                "in-process step + forward", spread=iqr(g["step_period_ms"]),
+                note=f"per-episode medians of {g['timed_episodes']} episodes")
+            row(f"lockstep step latency (obs out -> actions in), J={g['num_uavs']} {label}",
+                med(g["step_latency_ms"]), None, "ms", "-", spread=iqr(g["step_latency_ms"]))
         else:
-            row(f"lockstep fleet step over DDS {label}", None, inproc_step_us / 1e3, "ms",
+            row(f"lockstep step period over DDS {label}", None, inproc_step_us / 1e3, "ms",
                 "in-process step + forward", note=(g or {}).get("skipped", "skipped"))
     rtt = tr.get("model_rtt", {})
     for p, v in rtt.items():
@@ -666,10 +695,14 @@ def build_rows(res: dict) -> list[dict]:
     if "skipped" in rtt:
         row("model down+up over services", None, None, "ms", "in-memory copy",
             note=rtt["skipped"])
-    gr = tr.get("graph_round_s")
-    row("round over the graph vs in process", med(gr) if gr else None,
-        med(ip_round), "s", "in-process round", "<= 2", 2.0,
-        "" if med(gr) is not None else "no comparable graph round at this size")
+    for key, label, target, limit in (("graph_b", "(b) agents in one process", "<= 2", 2.0),
+                                      ("graph_a", "(a) separate agent processes", None, None)):
+        gr = tr.get(f"{key}_round_s")
+        g = tr.get(key) or {}
+        note = (f"{gr['n']} rounds" if med(gr) is not None else
+                g.get("skipped") or "no comparable graph round at this size")
+        row(f"round over the graph vs in process, {label}", med(gr) if gr else None,
+            med(ip_round), "s", "in-process round", target, limit, note, iqr(gr))
 
     wr = res["whole_runs"]
     ip = wr["inprocess"]
@@ -790,15 +823,17 @@ def main(argv=None) -> int:
                     tr[key] = graph_run(gcfg, tmp / key, per_proc, say)
                 except Exception as exc:
                     tr[key] = {"skipped": f"failed: {exc!r}"}
-            ga = tr.get("graph_a", {})
-            if "round_duration_s" in ga:
-                # same rounds as the in-process figure: not an eval round, not round 0
-                evals = {r["round"] for r in ip["round_times"] if r["eval_round"]}
-                last = ga["rounds"] - 1
-                secs = [d for r, d in ga["round_duration_s"].items()
-                        if int(r) - 1 not in evals and 0 < int(r) - 1 < last]
-                # round_status.round = rounds completed, so round r closed has round = r + 1
-                tr["graph_round_s"] = summarize(secs)
+            eval_interval = load_config().fl.eval_interval
+            for key in ("graph_a", "graph_b"):
+                g = tr.get(key, {})
+                if "round_duration_s" not in g:
+                    continue
+                # same rounds as the in-process figure: not an eval round, not round 0, not
+                # the last; round_status.round = rounds completed, so round r has round = r + 1
+                last = g["rounds"] - 1
+                secs = [d for r, d in g["round_duration_s"].items()
+                        if (int(r) - 1) % eval_interval and 0 < int(r) - 1 < last]
+                tr[f"{key}_round_s"] = summarize(secs)
         else:
             why = "skipped (--no-graph)"
             tr["graph_a"] = {"skipped": why}

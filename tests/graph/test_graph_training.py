@@ -61,8 +61,9 @@ def test_graph_run_equals_in_process_run_file_for_file(tmp_path, agents_per_proc
 
 def test_live_graph_as_a_ros_user_sees_it(tmp_path):
     """Node, topic and service names with types while training runs, and a plain subscriber
-    (default QoS) receives the fleet state."""
-    from feddpr_msgs.msg import FleetState
+    (default QoS) receives the fleet state; one on a UAV's state topic gets every step while it
+    listens (the agents train on the fleet observation channel, docs/architecture.md)."""
+    from feddpr_msgs.msg import FleetState, UavState
 
     cfg = small_config(**{"fl.rounds": 6})
     opts = options()
@@ -72,14 +73,17 @@ def test_live_graph_as_a_ros_user_sees_it(tmp_path):
     runner.start()
     try:
         with ros_node("graph_test_observer") as node:
-            received = []
+            received, uav_states = [], []
             node.create_subscription(FleetState, "/feddpr/fleet_state", received.append, 10)
+            node.create_subscription(UavState, "/feddpr/uav_2/state", uav_states.append, 50)
             expected_nodes = {("fl_server", "/feddpr"), ("uav_mec_sim", "/feddpr")} | {
                 ("agent", f"/feddpr/uav_{j}") for j in (1, 2, 3)}
             wait_until(lambda: expected_nodes <= set(node.get_node_names_and_namespaces()),
                        GRAPH_S, node.spin_once, "every node of the graph")
             wait_until(lambda: len(received) >= 5, GRAPH_S, node.spin_once,
                        "fleet states during training")
+            wait_until(lambda: len(uav_states) >= 20, GRAPH_S, node.spin_once,
+                       "UAV 2's states during training")
             topics = dict(node.get_topic_names_and_types())
             services = dict(node.get_service_names_and_types())
     finally:
@@ -88,6 +92,8 @@ def test_live_graph_as_a_ros_user_sees_it(tmp_path):
     assert_all_stopped(opts.processes)
     expected_topics = {
         "/feddpr/fleet_state": "feddpr_msgs/msg/FleetState",
+        "/feddpr/fleet_observation": "feddpr_msgs/msg/FleetObservation",
+        "/feddpr/fleet_action": "feddpr_msgs/msg/FleetAction",
         "/feddpr/episode_metrics": "feddpr_msgs/msg/EpisodeMetrics",
         "/feddpr/round_status": "feddpr_msgs/msg/RoundStatus",
         "/feddpr/evaluation": "feddpr_msgs/msg/EvaluationMetrics",
@@ -104,6 +110,10 @@ def test_live_graph_as_a_ros_user_sees_it(tmp_path):
                             "/feddpr/reset_episode": "feddpr_msgs/srv/ResetEpisode"}.items():
         assert services.get(name) == [type_name], name
     assert {len(m.uavs) for m in received} == {3}
+    assert {m.uav_id for m in uav_states} == {2}
+    steps = [(m.episode, m.step) for m in uav_states]
+    consecutive = sum(b == (a[0], a[1] + 1) for a, b in zip(steps, steps[1:]))
+    assert consecutive >= 10, steps   # every step, not only at the monitoring cadence (10)
 
 
 # ---------------------------------------------------------------- a graph started by hand

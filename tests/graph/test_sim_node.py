@@ -111,6 +111,69 @@ def test_lockstep_graph_matches_core_and_survives_bad_actions(tmp_path):
         assert log.count(f"dropping action ({reason})") == 1, log  # logged once per kind
 
 
+def test_fleet_channel_matches_core_one_message_per_agent_process(tmp_path):
+    """The lockstep training channel: one FleetObservation per step with every UAV's
+    observation, answered by one FleetAction per agent process (here UAVs 1-2 in one, 3 in
+    another), steps exactly as the core does; malformed, foreign and stale fleet actions are
+    dropped and logged once per kind; the sim logs its step latency per episode."""
+    from feddpr_msgs.msg import FleetAction, FleetObservation, UavAction
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    cmd = sim_cmd("-p", "monitoring_every_steps:=0")
+    with started_process(cmd, tmp_path / "sim.log") as sim, ros_node("fleet_test_driver") as node:
+        qos = QoSProfile(depth=4, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        seen: dict[tuple, FleetObservation] = {}
+        node.create_subscription(FleetObservation, "/feddpr/fleet_observation",
+                                 lambda m: seen.__setitem__((m.episode, m.step), m), qos)
+        actions = node.create_publisher(FleetAction, "/feddpr/fleet_action", 10)
+        # What makes a UAV's agent live for the sim: a publisher on its action topic.
+        alive = [node.create_publisher(UavAction, f"/feddpr/uav_{j}/action", 10)
+                 for j in range(1, NUM_UAVS + 1)]
+        wait_until(lambda: actions.get_subscription_count() > 0
+                   and all(p.get_subscription_count() > 0 for p in alive), DISCOVERY_S,
+                   node.spin_once, "the sim node's action subscriptions")
+
+        def send(episode, step, ids, accel):
+            msg = FleetAction(episode=episode, step=step, uav_ids=list(ids))
+            msg.acceleration = np.asarray(accel, dtype=np.float32).ravel()
+            actions.publish(msg)
+
+        for episode in (0, 1):
+            for step in range(STEPS):
+                wait_until(lambda: (episode, step) in seen, DISCOVERY_S, node.spin_once,
+                           f"the fleet observation of episode {episode} step {step}")
+                if step == 1:
+                    send(episode, step, [1, 2], [0.1, 0.2, 0.3])            # malformed
+                    send(episode, step, [9], [0.5, 0.5])                    # not a UAV of the run
+                    send(episode, step + 3, [3], [1.0, 1.0])                # stale step
+                scripted = {j: scripted_action(episode, step, j) for j in range(1, NUM_UAVS + 1)}
+                send(episode, step, [1, 2], [scripted[1], scripted[2]])
+                send(episode, step, [3], [scripted[3]])
+            wait_until(lambda: (episode, STEPS) in seen, DISCOVERY_S, node.spin_once,
+                       f"the end of episode {episode}")
+        topics = dict(node.get_topic_names_and_types())
+        assert sim.poll() is None, (tmp_path / "sim.log").read_text()
+
+    assert topics["/feddpr/fleet_observation"] == ["feddpr_msgs/msg/FleetObservation"]
+    assert topics["/feddpr/fleet_action"] == ["feddpr_msgs/msg/FleetAction"]
+    for episode in (0, 1):
+        obs, rewards = expected_episode(episode)
+        for step in range(STEPS + 1):
+            msg = seen[(episode, step)]
+            assert list(msg.uav_ids) == list(range(1, NUM_UAVS + 1))
+            got = np.frombuffer(msg.observation, np.float32).reshape(NUM_UAVS, msg.obs_dim)
+            np.testing.assert_array_equal(got, obs[step])
+            if step:
+                np.testing.assert_array_equal(np.asarray(msg.reward), rewards[step - 1])
+                assert all(msg.active)
+            assert msg.done == (step == STEPS)
+    log = (tmp_path / "sim.log").read_text()
+    for reason in ("malformed", "wrong uav id", "stale step"):
+        assert log.count(f"dropping action ({reason})") == 1, log
+    assert "episode 0 step latency: median" in log
+
+
 @pytest.mark.parametrize("param, value", [("env.k_max", "0"), ("env.map_size_m", "-5.0"),
                                           ("mode", "warp")])
 def test_invalid_parameters_are_refused_at_start_naming_the_parameter(param, value):

@@ -11,6 +11,8 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/FleetState.msg"
   "msg/AoiReport.msg"
   "msg/UavAction.msg"
+  "msg/FleetObservation.msg"
+  "msg/FleetAction.msg"
   "msg/ModelParameters.msg"
   "msg/RoundStatus.msg"
   "msg/EvaluationMetrics.msg"

@@ -1,10 +1,16 @@
 """The agent node: one federated client (one UAV), a thin ROS adapter around ``LocalTrainer``.
 
 Node ``agent`` in namespace ``/feddpr/uav_<j>`` (parameter ``uav_id`` = j):
-  subscribes  state    feddpr_msgs/UavState   reliable, transient-local (the lockstep path)
-  publishes   action   feddpr_msgs/UavAction  reliable
+  publishes   action   feddpr_msgs/UavAction  reliable: its presence tells the sim that UAV j
+              has a live agent (the lockstep deadline applies to it); the actions themselves
+              travel on the lockstep channel below
   calls       /feddpr/get_global_model, /feddpr/upload_update (the server's namespace is the
               parent of this node's)
+The agents of one process (a ``ClientGroup``) share the lockstep channel, on the lead node:
+  subscribes  /feddpr/fleet_observation  feddpr_msgs/FleetObservation  reliable, transient-local
+  publishes   /feddpr/fleet_action       feddpr_msgs/FleetAction       reliable
+one message each way per step for the whole process, instead of one per UAV (what a step
+costs in rclpy is per message: docs/architecture.md, "The lockstep channel").
 
 Per episode e (round r = e // (I * E)): at step 0 the agent makes sure it holds theta_global(r)
 (downloading it, in chunks, once the server has reached round r), then answers every state with
@@ -28,12 +34,12 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from feddpr_msgs.msg import UavAction, UavState
+from feddpr_msgs.msg import FleetAction, FleetObservation, UavAction
 from feddpr_msgs.srv import GetGlobalModel, UploadUpdate
 from feddpr_sim.hashing import param_checksum
 from feddpr_sim.observation import ObservationLayout
-from feddpr_sim.ros_params import (declare_experiment_parameters, require, run_node,
-                                   without_qos_events)
+from feddpr_sim.ros_params import (SubscriptionWaiter, declare_experiment_parameters,
+                                   float_array, require, run_node, without_qos_events)
 
 from .client import LocalTrainer
 from .model_transfer import DEFAULT_CHUNK_SIZE, ChunkAssembler, chunk_message
@@ -42,12 +48,16 @@ from .networks import build_layout
 STATE_QOS = QoSProfile(depth=4, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 ACTION_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-HOVER = np.zeros(2, dtype=np.float32)
+# After answering a step, wait this long at most for the next observation on the lean path
+# before handing control back to the executor, and never stay on it longer than the slice.
+PUMP_WAIT_S = 0.002
+PUMP_SLICE_S = 0.05
 
 
 class AgentNode(Node):
-    """One UAV's agent: its parameters, its state subscription and action publisher. The
-    federated client behind it is a ``ClientGroup`` (of one, or of every agent in the process)."""
+    """One UAV's agent: its parameters and its action publisher. The federated client behind
+    it is a ``ClientGroup`` (of one, or of every agent in the process), which also holds the
+    process's lockstep channel."""
 
     def __init__(self, uav_id: int | None = None, **kwargs):
         overrides = kwargs.pop("parameter_overrides", [])
@@ -68,24 +78,7 @@ class AgentNode(Node):
         quiet = without_qos_events()
         self.action_pub = self.create_publisher(UavAction, "action", ACTION_QOS,
                                                 **quiet["publisher"])
-        self.create_subscription(UavState, "state", self.on_state, STATE_QOS,
-                                 **quiet["subscription"])
         self.group: ClientGroup | None = None
-        self.last_handled = (-1, -1)
-
-    def on_state(self, msg: UavState) -> None:
-        key = (int(msg.episode), int(msg.step))
-        if key <= self.last_handled or msg.uav_id != self.uav_id or self.group is None:
-            return  # a transient-local replay of a state already answered
-        self.last_handled = key
-        self.group.on_state(self, key, msg)
-
-    def publish_action(self, episode: int, step: int, action: np.ndarray) -> None:
-        msg = UavAction(uav_id=self.uav_id, episode=episode, step=step)
-        msg.header.stamp = self.get_clock().now().to_msg()
-        msg.header.frame_id = "map"
-        msg.acceleration = np.asarray(action, dtype=np.float32)
-        self.action_pub.publish(msg)
 
 
 class ClientGroup:
@@ -93,7 +86,9 @@ class ClientGroup:
     ``LocalTrainer``: a step is answered once every member's state for it has arrived, with
     one batched action; each episode ends in one batched update. Client j's numbers are
     bit-identical to training it alone, so a group changes speed, not results. Every member
-    still downloads and uploads its own model copy (the server counts clients, not processes).
+    asks the server for its model (the server counts each client's copy, as in process), but
+    only the first member's request carries the data (``shared_copy``); every member uploads
+    its own model.
     """
 
     def __init__(self, nodes: list[AgentNode]):
@@ -111,7 +106,18 @@ class ClientGroup:
         server_ns = (lead.get_namespace().rsplit("/", 1)[0] or "/").rstrip("/")
         self.model_client = lead.create_client(GetGlobalModel, f"{server_ns}/get_global_model")
         self.upload_client = lead.create_client(UploadUpdate, f"{server_ns}/upload_update")
-        self.pending: dict[tuple[int, int], dict[int, UavState]] = {}
+        quiet = without_qos_events()
+        self.action_pub = lead.create_publisher(FleetAction, f"{server_ns}/fleet_action",
+                                                ACTION_QOS, **quiet["publisher"])
+        observations = lead.create_subscription(
+            FleetObservation, f"{server_ns}/fleet_observation", self.on_fleet_observation,
+            STATE_QOS, **quiet["subscription"])
+        self.waiter = SubscriptionWaiter(lead, observations)
+        self.pumping = False
+        self.last_handled = (-1, -1)
+        self.rows_for: dict[tuple, np.ndarray] = {}   # uav_ids of a message -> our rows in it
+        # (episode, step) -> (done, rewards (C,), observations (C, obs_dim)) of every member
+        self.pending: dict[tuple[int, int], tuple[bool, np.ndarray, np.ndarray]] = {}
         self.model_round = -1          # round of the global model the trainer started from
         self.recording = False         # this episode's transitions go to the trainer
         self.episodes_trained = 0      # episodes of the current round fed to the trainer
@@ -121,7 +127,8 @@ class ClientGroup:
         self.finished = False
         self.download = ChunkAssembler(self.layout.total_size)
         self.wanted = {"round": 0, "chunk": 0, "member": 0}
-        self.downloaded: list[np.ndarray] = []
+        self.downloaded: list[np.ndarray] = []    # the process's one copy of theta_global(r)
+        self.downloaded_from = (-1, "")           # its (round, checksum)
         for node in nodes:
             node.group = self
         lead.create_timer(self.retry_s, self.on_timer)
@@ -133,25 +140,58 @@ class ClientGroup:
         return self.lead.get_logger()
 
     # ------------------------------------------------------------------ states
-    def on_state(self, node: AgentNode, key: tuple[int, int], msg: UavState) -> None:
-        self.pending.setdefault(key, {})[self.nodes.index(node)] = msg
+    def on_fleet_observation(self, msg: FleetObservation) -> None:
+        self.take_observation(msg)
         self.process()
+        self.pump()
+
+    def take_observation(self, msg: FleetObservation) -> None:
+        key = (int(msg.episode), int(msg.step))
+        if key <= self.last_handled:
+            return  # a transient-local replay of a step already seen
+        ids = tuple(msg.uav_ids)
+        rows = self.rows_for.get(ids)
+        if rows is None:
+            missing = sorted(set(self.uav_ids) - set(ids))
+            if missing:
+                self.logger.warning(f"fleet observation without UAVs {missing}; ignored")
+                return
+            rows = self.rows_for[ids] = np.array([ids.index(j) for j in self.uav_ids])
+        self.last_handled = key
+        obs = np.frombuffer(msg.observation, dtype=np.float32).reshape(len(ids), msg.obs_dim)
+        rewards = np.frombuffer(msg.reward, dtype=np.float64)
+        self.pending[key] = (bool(msg.done), rewards[rows], obs[rows])
+
+    def pump(self) -> None:
+        """The lean lockstep path: after answering a step, wait on ``fleet_observation``
+        directly for the next one (up to PUMP_WAIT_S each, PUMP_SLICE_S in all), then hand
+        back to the executor. Changes when messages are taken, never what is computed."""
+        if self.pumping:
+            return
+        self.pumping = True
+        try:
+            until = time.monotonic() + PUMP_SLICE_S
+            while self.call is None and not self.finished and time.monotonic() < until:
+                msg = self.waiter.take(PUMP_WAIT_S)
+                if msg is None:
+                    return
+                self.take_observation(msg)
+                self.process()
+        finally:
+            self.pumping = False
 
     def process(self) -> None:
         while self.pending and self.call is None and not self.finished:
             key = min(self.pending)
-            if len(self.pending[key]) < len(self.nodes):
-                return  # another member's state for this step is still on its way
-            states = [self.pending[key][row] for row in range(len(self.nodes))]
-            if not self.answer(key, states):
+            if not self.answer(key, *self.pending[key]):
                 return
             del self.pending[key]
 
-    def answer(self, key: tuple[int, int], states: list[UavState]) -> bool:
+    def answer(self, key: tuple[int, int], done: bool, rewards: np.ndarray,
+               obs: np.ndarray) -> bool:
         """Answer one step of every member; False when it has to wait for a service call."""
         episode, step = key
         target_round = episode // self.episodes_per_round
-        done = bool(states[0].done)
         if step == 0:
             if self.uploads:
                 self.send_upload_chunk()
@@ -161,20 +201,26 @@ class ClientGroup:
                 return False
             self.recording = self.model_round == target_round
         elif self.recording:
-            self.trainer.observe(np.array([s.reward for s in states]), done)
+            self.trainer.observe(rewards, done)
         if done:
             if self.recording:
                 self.finish_episode(episode)
             self.recording = False
             return True
         if self.recording:
-            obs = np.stack([np.asarray(s.observation, np.float32) for s in states])
             actions = self.trainer.act(obs)
         else:  # joined mid-episode: hold position until the next episode starts
-            actions = np.zeros((len(states), 2), dtype=np.float32)
-        for node, action in zip(self.nodes, actions):
-            node.publish_action(episode, step, action)
+            actions = np.zeros((len(self.nodes), 2), dtype=np.float32)
+        self.publish_actions(episode, step, actions)
         return True
+
+    def publish_actions(self, episode: int, step: int, actions: np.ndarray) -> None:
+        msg = FleetAction(episode=episode, step=step)
+        msg.header.stamp = self.lead.get_clock().now().to_msg()
+        msg.header.frame_id = "map"
+        msg.uav_ids = self.uav_ids
+        msg.acceleration = float_array(actions, "f")
+        self.action_pub.publish(msg)
 
     def finish_episode(self, episode: int) -> None:
         self.episodes_trained += 1
@@ -193,13 +239,15 @@ class ClientGroup:
     def start_download(self, target_round: int) -> None:
         self.download.reset()
         self.downloaded = []
+        self.downloaded_from = (-1, "")
         self.wanted = {"round": target_round, "chunk": 0, "member": 0}
         self.request_model_chunk()
 
     def model_request(self):
         return GetGlobalModel.Request(uav_id=self.uav_ids[self.wanted["member"]],
                                       chunk_index=self.wanted["chunk"],
-                                      min_round=self.wanted["round"])
+                                      min_round=self.wanted["round"],
+                                      shared_copy=bool(self.downloaded))
 
     def request_model_chunk(self, delay_s: float = 0.0) -> None:
         self.issue(self.model_client, self.model_request(), self.on_model_chunk, "download",
@@ -221,23 +269,29 @@ class ClientGroup:
             else:  # the server is still in an earlier round (or restarting): poll
                 self.request_model_chunk(delay_s=self.retry_s)
             return
-        vector, error = self.download.add(response.model, key=(uav_id, response.round))
-        if error:
-            self.logger.warning(f"download of round {response.round}: {error}; retrying")
-            self.start_download(self.wanted["round"])
-            return
-        if vector is None:
-            self.wanted["chunk"] = response.model.chunk_index + 1
-            self.request_model_chunk()
-            return
-        self.downloaded.append(vector.copy())
-        if len(self.downloaded) < len(self.nodes):   # the next member's own copy
+        if self.downloaded:
+            # Another member's copy: the server counts it and sends its checksum, no data.
+            first_round, checksum = self.downloaded_from
+            if response.round != first_round or response.model.checksum != checksum:
+                self.logger.warning("members were offered different global models; "
+                                    "downloading again")
+                self.start_download(self.wanted["round"])
+                return
+        else:
+            vector, error = self.download.add(response.model, key=(uav_id, response.round))
+            if error:
+                self.logger.warning(f"download of round {response.round}: {error}; retrying")
+                self.start_download(self.wanted["round"])
+                return
+            if vector is None:
+                self.wanted["chunk"] = response.model.chunk_index + 1
+                self.request_model_chunk()
+                return
+            self.downloaded.append(vector.copy())
+            self.downloaded_from = (response.round, response.model.checksum)
+        if self.wanted["member"] + 1 < len(self.nodes):   # the next member's copy
             self.wanted.update(chunk=0, member=self.wanted["member"] + 1)
             self.request_model_chunk()
-            return
-        if any(not np.array_equal(v, self.downloaded[0]) for v in self.downloaded[1:]):
-            self.logger.warning("members received different global models; downloading again")
-            self.start_download(self.wanted["round"])
             return
         self.trainer.start_round(int(response.round), self.downloaded[0],
                                  float(response.mu_global))

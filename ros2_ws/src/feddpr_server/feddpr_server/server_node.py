@@ -27,12 +27,13 @@ import numpy as np
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from feddpr_msgs.msg import EpisodeMetrics, EvaluationMetrics, RoundStatus
+from feddpr_msgs.msg import EpisodeMetrics, EvaluationMetrics, ModelParameters, RoundStatus
 from feddpr_msgs.srv import GetGlobalModel, UploadUpdate
 from feddpr_sim.config import ConfigError
 from feddpr_sim.ros_params import declare_experiment_parameters, require, run_node
 
-from feddpr_agents.model_transfer import DEFAULT_CHUNK_SIZE, ChunkAssembler, chunk_message
+from feddpr_agents.model_transfer import (DEFAULT_CHUNK_SIZE, ChunkAssembler, chunk_message,
+                                          num_chunks)
 
 from .trainer import FederatedRun, TrainingError
 
@@ -86,7 +87,7 @@ class ServerNode(Node):
             if self.run.next_round:
                 self.get_logger().info(f"resumed {out_dir} at round {self.run.next_round}")
             self.open_round()
-        self.create_timer(0.02, self.on_timer)
+        self.create_timer(0.1, self.on_timer)   # deadlines; complete rounds close at once
         self.get_logger().info(
             f"{self.cfg.method.name}: {self.num_uavs} clients, {self.cfg.fl.rounds} rounds, "
             f"{self.rounds.param_count} parameters in chunks of {self.chunk_size}")
@@ -106,6 +107,12 @@ class ServerNode(Node):
         return list(range(first, first + self.episodes_per_round))
 
     def on_timer(self) -> None:
+        self.try_close_round()
+
+    def try_close_round(self) -> None:
+        """Close the open round if it can be: from the timer (deadlines) and as soon as its
+        last upload or episode report arrives, so the next round's model is ready when the
+        agents ask for it."""
         if self.finished:
             return
         now = time.monotonic()
@@ -176,8 +183,17 @@ class ServerNode(Node):
             return response
         try:
             if request.chunk_index == 0:
-                self.rounds.offer_global(uav)   # one model copy down per request
+                self.rounds.offer_global(uav)   # one model copy down per client and round
             params = self.rounds.global_params
+            if request.shared_copy:
+                # The agent process holds this model already (for another of its UAVs): the
+                # checksum lets it check that, no data travels.
+                response.model = ModelParameters(num_parameters=int(params.size),
+                                                 num_chunks=num_chunks(params.size,
+                                                                       self.chunk_size),
+                                                 checksum=self.rounds.global_checksum)
+                response.available, response.reason = True, "ok"
+                return response
             response.model = chunk_message(params, request.chunk_index, self.chunk_size,
                                            self.rounds.global_checksum, self.run.layout)
         except ValueError as exc:
@@ -218,12 +234,15 @@ class ServerNode(Node):
         else:
             self.get_logger().warning(f"refused upload of UAV {request.uav_id}: {reason}")
         response.accepted, response.reason, response.complete = accepted, reason, accepted
+        if accepted:
+            self.try_close_round()
         return response
 
     def on_episode_metrics(self, msg: EpisodeMetrics) -> None:
         self.episode_metrics[int(msg.episode)] = SimpleNamespace(
             energy_efficiency_kbits_per_j=msg.energy_efficiency, avg_aoi_s=msg.average_aoi,
             avg_aoi_all_s=msg.average_aoi_all, cumulative_reward=msg.cumulative_reward)
+        self.try_close_round()
 
     # ------------------------------------------------------------------ publishing
     def publish_status(self, result, train=None, duration=0.0, finished=False) -> None:

@@ -63,6 +63,53 @@ def without_qos_events() -> dict:
                              SubscriptionEventCallbacks(use_default_callbacks=False)}}
 
 
+class SubscriptionWaiter:
+    """A lean wait on one subscription for a lockstep hot path: take its next message, waiting
+    up to ``timeout_s`` on one reused wait set, without a pass through the executor.
+
+    rclpy's executor rebuilds its wait set from every entity of every node on each spin (a
+    few hundred microseconds here); between two lockstep steps a node only waits for the one
+    message that answers its last publish, so it waits for just that. Whatever this does not
+    take stays queued for the executor, which still serves the node's timers, services and
+    other subscriptions between bursts.
+    """
+
+    def __init__(self, node, subscription):
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+        self.sub = subscription
+        self.context = node.context
+        with self.context.handle:
+            self.wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, self.context.handle)
+
+    def take(self, timeout_s: float = 0.0):
+        """The next message, or None when none arrived within timeout_s (or on shutdown)."""
+        sub = self.sub
+        try:
+            with sub.handle:
+                taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                if taken is None and timeout_s > 0:
+                    with self.context.handle:
+                        self.wait_set.clear_entities()
+                        self.wait_set.add_subscription(sub.handle)
+                        self.wait_set.wait(int(timeout_s * 1e9))
+                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
+        except Exception:  # shutting down (invalid handle, context gone): the executor ends
+            return None
+        return None if taken is None else taken[0]
+
+
+def float_array(values, typecode: str = "f"):
+    """A numpy array as the ``array.array`` a ROS float32[]/float64[] field holds, copied in
+    one block (assigning the ndarray itself converts element by element)."""
+    import array
+
+    import numpy as np
+
+    dtype = np.float32 if typecode == "f" else np.float64
+    return array.array(typecode, np.ascontiguousarray(values, dtype=dtype).tobytes())
+
+
 def require(condition: bool, name: str, message: str) -> None:
     """Fail fast on a node-specific parameter."""
     if not condition:
@@ -71,6 +118,8 @@ def require(condition: bool, name: str, message: str) -> None:
 
 def spin_nodes(nodes) -> int:
     """Spin until Ctrl-C / shutdown, then destroy the nodes; the exit code of main()."""
+    import gc
+
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
@@ -79,6 +128,9 @@ def spin_nodes(nodes) -> int:
     executor = SingleThreadedExecutor()
     for node in nodes:
         executor.add_node(node)
+    # Everything built so far (modules, torch, the nodes) lives for the whole run: keep it out
+    # of the garbage collector's full passes, which otherwise stall a lockstep step now and then.
+    gc.freeze()
     try:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -1,14 +1,20 @@
 """The simulation node: a thin ROS adapter around ``feddpr_sim.world.FleetWorld``.
 
 Topics (relative names; the node lives in the ``/feddpr`` namespace by default):
-  publishes  fleet_state            feddpr_msgs/FleetState   reliable, depth 10 (at reset, at
+  publishes  fleet_observation      feddpr_msgs/FleetObservation reliable, transient-local,
+                                     depth 4: every step, the lockstep training channel
+             fleet_state            feddpr_msgs/FleetState   reliable, depth 10 (at reset, at
                                      the end and every monitoring_every_steps steps)
              episode_metrics        feddpr_msgs/EpisodeMetrics reliable, transient-local, 100
-             uav_<j>/state          feddpr_msgs/UavState     reliable, transient-local, depth 4
+             uav_<j>/state          feddpr_msgs/UavState     reliable, transient-local, depth 4:
+                                     every step while it has a subscriber (a new subscriber
+                                     gets the current step at once), else at the
+                                     fleet_state cadence
              uav_<j>/odom           nav_msgs/Odometry        sensor data (best effort)
              uav_<j>/aoi            feddpr_msgs/AoiReport    sensor data
              uav_<j>/markers        visualization_msgs/MarkerArray  sensor data
-  subscribes uav_<j>/action         feddpr_msgs/UavAction    reliable, depth 10
+  subscribes fleet_action           feddpr_msgs/FleetAction  reliable, depth 10 (agent processes)
+             uav_<j>/action         feddpr_msgs/UavAction    reliable, depth 10 (any controller)
 Services:    reset_episode          feddpr_msgs/ResetEpisode
 
 Modes:
@@ -16,13 +22,18 @@ Modes:
             so training over DDS loses no step and stays deterministic. A UAV whose agent is
             gone from the graph (no publisher on its action topic), or silent past
             ``step_deadline_s`` mid-episode, hovers and is reported inactive until it answers
-            again. Episode e is reset with ``episode_seed(fl.seed, e)``, as in process.
+            again. Episode e is reset with ``episode_seed(fl.seed, e)``, as in process; the
+            next episode starts as soon as one ends. Actions come on ``fleet_action`` (one
+            message per agent process and step) or ``uav_<j>/action``; after each step the
+            node waits briefly on ``fleet_action`` itself (``SubscriptionWaiter``) instead of
+            going back through the executor, and logs the step latency per episode.
   realtime  a timer steps the world at ``rate_hz``; each UAV's last action is held.
 """
 
 from __future__ import annotations
 
 import math
+import statistics
 import sys
 import time
 
@@ -35,10 +46,12 @@ from rclpy.qos import (DurabilityPolicy, QoSProfile, ReliabilityPolicy, HistoryP
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
-from feddpr_msgs.msg import AoiReport, EpisodeMetrics, FleetState, UavAction, UavState
+from feddpr_msgs.msg import (AoiReport, EpisodeMetrics, FleetAction, FleetObservation,
+                             FleetState, UavAction, UavState)
 from feddpr_msgs.srv import ResetEpisode
 
-from .ros_params import declare_experiment_parameters, require, run_node, without_qos_events
+from .ros_params import (SubscriptionWaiter, declare_experiment_parameters, float_array, require,
+                         run_node, without_qos_events)
 from .world import FleetWorld, episode_seed
 
 DEFAULT_NAMESPACE = "feddpr"
@@ -51,6 +64,16 @@ RELIABLE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 # A restarted server must still get the metrics of the episodes of its open round.
 EPISODE_METRICS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+# After publishing a step, wait this long at most for the next fleet action on the lean path
+# before handing control back to the executor (timers, services, per-UAV actions) ...
+PUMP_WAIT_S = 0.002
+# ... and never stay on it longer than this at a time.
+PUMP_SLICE_S = 0.05
+# How often the lockstep timer looks at the graph (agents gone or back, new state listeners)
+# and at the step deadline.
+LOCKSTEP_TIMER_S = 0.05
 
 
 def uav_namespace(uav_id: int) -> str:
@@ -93,7 +116,7 @@ class SimNode(Node):
 
         env = self.cfg.env
         self.world = FleetWorld(env)
-        self.uav_ids = list(self.world.uav_ids)
+        self.uav_ids = [int(u) for u in self.world.uav_ids]
         columns = math.ceil(math.sqrt(env.num_uavs))
         # Task areas tile the world frame east then north, so RViz shows them side by side.
         self.area_origins = np.array([[(i % columns) * env.map_size_m,
@@ -102,6 +125,10 @@ class SimNode(Node):
         self.drops = DropCounter(self.get_logger())
 
         self.fleet_pub = self.create_publisher(FleetState, "fleet_state", RELIABLE_QOS)
+        self.fleet_obs_pub = self.create_publisher(FleetObservation, "fleet_observation",
+                                                   LOCKSTEP_STATE_QOS)
+        self.row_of = {uav_id: row for row, uav_id in enumerate(self.uav_ids)}
+        self.rows_for: dict[tuple, np.ndarray] = {}   # uav_ids of a FleetAction -> rows
         self.episode_pub = self.create_publisher(EpisodeMetrics, "episode_metrics",
                                                  EPISODE_METRICS_QOS)
         self.state_pubs, self.odom_pubs, self.aoi_pubs, self.marker_pubs = [], [], [], []
@@ -123,6 +150,15 @@ class SimNode(Node):
                                      else qos_profile_sensor_data, **sub)
         self.action_topics = [self.resolve_topic_name(f"{uav_namespace(u)}/action")
                               for u in self.uav_ids]
+        fleet_action_sub = self.create_subscription(
+            FleetAction, "fleet_action", self.on_fleet_action,
+            RELIABLE_QOS if self.mode == "lockstep" else qos_profile_sensor_data, **sub)
+        self.fleet_action_topic = fleet_action_sub.topic_name
+        self.fleet_waiter = SubscriptionWaiter(self, fleet_action_sub)
+        self.pumping = False
+        self.state_listeners = np.zeros(len(self.uav_ids), dtype=int)
+        self.step_latency_s: list[float] = []   # publish of a step -> its last action, this episode
+        self.step_period_s: list[float] = []    # publish of step k -> publish of step k+1 (k >= 1)
         self.create_service(ResetEpisode, "reset_episode", self.on_reset)
 
         j = env.num_uavs
@@ -139,7 +175,8 @@ class SimNode(Node):
         self.step_published_at = time.monotonic()
         self.reset_episode(0)
         if self.mode == "lockstep":
-            self.create_timer(0.01, self.on_lockstep_timer)
+            # Liveness, listeners, deadlines: the steps themselves are driven by the actions.
+            self.create_timer(LOCKSTEP_TIMER_S, self.on_lockstep_timer)
         else:
             self.create_timer(1.0 / self.rate_hz, self.on_realtime_timer)
         self.get_logger().info(
@@ -166,26 +203,88 @@ class SimNode(Node):
     # ------------------------------------------------------------------ actions
     def on_action(self, row: int, msg: UavAction) -> None:
         uav_id = self.uav_ids[row]
-        action = np.asarray(msg.acceleration, dtype=np.float32)
         if msg.uav_id != uav_id:
             self.drops.drop("wrong uav id", f"uav_id {msg.uav_id} on {self.action_topics[row]}")
             return
-        if action.shape != (2,) or not np.all(np.isfinite(action)):
+        action = np.asarray(msg.acceleration, dtype=np.float32)
+        if action.shape != (2,):
             self.drops.drop("non-finite", f"UAV {uav_id} sent {action.tolist()}")
             return
-        if self.mode == "lockstep" and (msg.episode != self.episode
-                                        or msg.step != self.world.step_index):
-            self.drops.drop("stale step", f"UAV {uav_id} answered episode {msg.episode} step "
-                            f"{msg.step}, current is episode {self.episode} step "
-                            f"{self.world.step_index}")
-            return
-        if self.mode == "realtime" and msg.episode != self.episode:
-            self.drops.drop("stale episode", f"UAV {uav_id} episode {msg.episode}")
-            return
-        self.pending[row] = np.clip(action, -1.0, 1.0)
-        self.has_action[row] = True
+        if self.accept_actions(np.array([row]), msg.episode, msg.step, action[None]):
+            if self.mode == "lockstep":
+                self.try_advance()
+
+    def on_fleet_action(self, msg: FleetAction) -> None:
+        """The actions of one agent process for one step (the lockstep training channel)."""
+        self.handle_fleet_action(msg)
         if self.mode == "lockstep":
-            self.try_advance()
+            self.pump()
+
+    def handle_fleet_action(self, msg: FleetAction) -> None:
+        ids = tuple(msg.uav_ids)
+        actions = np.frombuffer(msg.acceleration, dtype=np.float32)
+        if actions.size != 2 * len(ids):
+            self.drops.drop("malformed", f"{len(ids)} UAV ids but {actions.size} acceleration "
+                            f"values on {self.fleet_action_topic}")
+            return
+        rows = self.rows_for.get(ids)
+        if rows is None:
+            known = [uav_id in self.row_of for uav_id in ids]
+            for uav_id, ok in zip(ids, known):
+                if not ok:
+                    self.drops.drop("wrong uav id",
+                                    f"uav_id {uav_id} on {self.fleet_action_topic}")
+            if not all(known):
+                actions = actions.reshape(-1, 2)[np.array(known, dtype=bool)].ravel()
+                ids = tuple(u for u, ok in zip(ids, known) if ok)
+            rows = np.array([self.row_of[u] for u in ids], dtype=int)
+            if all(known):
+                self.rows_for[ids] = rows
+        if rows.size and self.accept_actions(rows, msg.episode, msg.step,
+                                             actions.reshape(-1, 2)):
+            if self.mode == "lockstep":
+                self.try_advance()
+
+    def accept_actions(self, rows: np.ndarray, episode: int, step: int,
+                       actions: np.ndarray) -> bool:
+        """Take the actions (n, 2) of UAV rows ``rows`` for (episode, step) if valid."""
+        if self.mode == "lockstep" and (episode != self.episode
+                                        or step != self.world.step_index):
+            self.drops.drop("stale step", f"UAVs {[self.uav_ids[r] for r in rows]} answered "
+                            f"episode {episode} step {step}, current is episode "
+                            f"{self.episode} step {self.world.step_index}")
+            return False
+        if self.mode == "realtime" and episode != self.episode:
+            self.drops.drop("stale episode", f"UAVs {[self.uav_ids[r] for r in rows]} "
+                            f"episode {episode}")
+            return False
+        finite = np.isfinite(actions).all(axis=1)
+        if not finite.all():
+            for r, a in zip(rows[~finite], actions[~finite]):
+                self.drops.drop("non-finite", f"UAV {self.uav_ids[r]} sent {a.tolist()}")
+            rows, actions = rows[finite], actions[finite]
+            if not rows.size:
+                return False
+        self.pending[rows] = np.clip(actions, -1.0, 1.0)
+        self.has_action[rows] = True
+        return True
+
+    def pump(self) -> None:
+        """The lean lockstep path: after a step, wait on ``fleet_action`` directly for the
+        answers (up to PUMP_WAIT_S each, PUMP_SLICE_S in all), then hand back to the
+        executor. Changes when messages are taken, never what is computed."""
+        if self.pumping:
+            return
+        self.pumping = True
+        try:
+            until = time.monotonic() + PUMP_SLICE_S
+            while not self.finished and not self.world.done and time.monotonic() < until:
+                msg = self.fleet_waiter.take(PUMP_WAIT_S)
+                if msg is None:
+                    return
+                self.handle_fleet_action(msg)
+        finally:
+            self.pumping = False
 
     def refresh_agents(self) -> np.ndarray:
         """Which agents are on the graph (a publisher on their action topic). Queried from the
@@ -201,6 +300,17 @@ class SimNode(Node):
                                               "the UAV hovers, reported inactive")
         self.agents_seen = alive
         return alive
+
+    def refresh_listeners(self) -> None:
+        """uav_<j>/state is published every step only while someone listens (counted here,
+        from the timer, not per step): a new listener gets the current step at once."""
+        listeners = np.array([p.get_subscription_count() for p in self.state_pubs])
+        new = np.flatnonzero(listeners > self.state_listeners)
+        self.state_listeners = listeners
+        if new.size:
+            now = self.get_clock().now().to_msg()
+            for row in new:
+                self.state_pubs[row].publish(self.uav_state(row, now))
 
     def try_advance(self, deadline_passed: bool = False) -> None:
         if self.finished or self.world.done:
@@ -220,12 +330,15 @@ class SimNode(Node):
             self.get_logger().warning(
                 f"step deadline: UAVs {[self.uav_ids[r] for r in np.flatnonzero(waiting)]} "
                 "hover this step")
+        if self.world.step_index > 0:
+            self.step_latency_s.append(time.monotonic() - self.step_published_at)
         self.advance(active=self.has_action.copy())
 
     def on_lockstep_timer(self) -> None:
         if self.finished:
             return
         self.refresh_agents()
+        self.refresh_listeners()
         if self.world.done:
             self.next_episode()
             return
@@ -236,6 +349,7 @@ class SimNode(Node):
         self.try_advance(deadline_passed=mid_episode and overdue)
 
     def on_realtime_timer(self) -> None:
+        self.refresh_listeners()
         if self.world.done:
             self.next_episode()
             return
@@ -259,6 +373,24 @@ class SimNode(Node):
         self.publish_state()
         if result.done:
             self.publish_episode_metrics()
+            self.log_step_latency()
+            if self.mode == "lockstep":
+                self.next_episode()   # the next episode starts at once, not on the next timer
+
+    def log_step_latency(self) -> None:
+        """Sim-side lockstep timing of the episode, in the log (the bench reads these lines):
+        latency = from publishing step k's observations to having every action for it
+        (k >= 1: step 0 waits for downloads and updates); period = from publishing step k to
+        publishing step k + 1 (k >= 1), i.e. latency + the world step + publishing."""
+        lat, self.step_latency_s = self.step_latency_s, []
+        period, self.step_period_s = self.step_period_s, []
+        if self.mode != "lockstep" or not lat or not period:
+            return
+        ms = sorted(x * 1e3 for x in lat)
+        self.get_logger().info(
+            f"episode {self.episode} step latency: median {statistics.median(ms):.3f} ms, "
+            f"p90 {ms[int(0.9 * (len(ms) - 1))]:.3f} ms, max {ms[-1]:.3f} ms over "
+            f"{len(ms)} steps; step period: median {statistics.median(period) * 1e3:.3f} ms")
 
     def publish_episode_metrics(self) -> None:
         metrics = self.world.episode_metrics()
@@ -279,43 +411,66 @@ class SimNode(Node):
     # ------------------------------------------------------------------ publishing
     def publish_state(self) -> None:
         now = self.get_clock().now().to_msg()
-        world, info, env = self.world, self.last_info, self.cfg.env
+        world, env = self.world, self.cfg.env
         step, done = world.step_index, world.done
-        position, velocity = world.position_m, world.velocity_mps
-        hw = world.hardware
+        # The lockstep channel first: one message with every UAV's observation and reward.
+        lockstep = FleetObservation(episode=self.episode, step=step, done=done,
+                                    obs_dim=int(self.obs.shape[1]))
+        lockstep.header.stamp, lockstep.header.frame_id = now, self.world_frame
+        lockstep.uav_ids = self.uav_ids
+        lockstep.active = self.active.tolist()
+        lockstep.reward = float_array(self.last_reward, "d")
+        lockstep.observation = float_array(self.obs, "f")
+        self.fleet_obs_pub.publish(lockstep)
+        published = time.monotonic()
+        if step >= 2 and self.mode == "lockstep":
+            self.step_period_s.append(published - self.step_published_at)
+        self.step_published_at = published
+        # Then the per-UAV states and the monitoring topics: every step for the UAVs someone
+        # listens to, every UAV at the monitoring cadence.
+        monitoring = step == 0 or done or (self.monitoring_every
+                                           and step % self.monitoring_every == 0)
+        rows = range(len(self.uav_ids)) if monitoring else np.flatnonzero(self.state_listeners)
         states = []
-        for row, uav_id in enumerate(self.uav_ids):
-            state = UavState(uav_id=uav_id, episode=self.episode, step=step, done=done,
-                             active=bool(self.active[row]), area_size=env.map_size_m,
-                             rotor_area=float(hw.rotor_area_m2[row]),
-                             coverage_radius=float(hw.coverage_radius_m[row]),
-                             max_acceleration=float(hw.max_accel_mps2[row]),
-                             reward=float(self.last_reward[row]))
-            state.header.stamp, state.header.frame_id = now, self.world_frame
-            ox, oy = self.area_origins[row]
-            state.area_origin = Point(x=float(ox), y=float(oy), z=0.0)
-            state.position = Point(x=float(ox + position[row, 0]), y=float(oy + position[row, 1]),
-                                   z=self.altitude_m)
-            state.velocity.x, state.velocity.y = float(velocity[row, 0]), float(velocity[row, 1])
-            if info is not None:
-                state.energy = float(info.energy_j[row])
-                state.power = state.energy / env.step_s
-                state.data_processed = float(info.data_kb[row]) * 1000.0
-                state.num_served = int(info.num_served[row])
-                state.mean_aoi_served = float(info.aoi_served_mean_s[row])
-                state.mean_aoi_all = float(info.aoi_all_mean_s[row])
-                state.collision = bool(info.collision[row])
-            state.observation = self.obs[row]
+        for row in rows:
+            state = self.uav_state(row, now)
             states.append(state)
             self.state_pubs[row].publish(state)
-        self.step_published_at = time.monotonic()
-        if step == 0 or done or (self.monitoring_every and step % self.monitoring_every == 0):
+        if monitoring:
             fleet = FleetState(episode=self.episode, step=step, episode_steps=env.episode_steps,
                                step_duration=env.step_s, done=done, uavs=states)
             fleet.header.stamp, fleet.header.frame_id = now, self.world_frame
             self.fleet_pub.publish(fleet)
             if self.monitoring_every:
                 self.publish_monitoring(fleet)
+
+    def uav_state(self, row: int, stamp) -> UavState:
+        world, info, env = self.world, self.last_info, self.cfg.env
+        hw = world.hardware
+        state = UavState(uav_id=self.uav_ids[row], episode=self.episode, step=world.step_index,
+                         done=world.done, active=bool(self.active[row]),
+                         area_size=env.map_size_m,
+                         rotor_area=float(hw.rotor_area_m2[row]),
+                         coverage_radius=float(hw.coverage_radius_m[row]),
+                         max_acceleration=float(hw.max_accel_mps2[row]),
+                         reward=float(self.last_reward[row]))
+        state.header.stamp, state.header.frame_id = stamp, self.world_frame
+        ox, oy = self.area_origins[row]
+        position, velocity = world.position_m, world.velocity_mps
+        state.area_origin = Point(x=float(ox), y=float(oy), z=0.0)
+        state.position = Point(x=float(ox + position[row, 0]), y=float(oy + position[row, 1]),
+                               z=self.altitude_m)
+        state.velocity.x, state.velocity.y = float(velocity[row, 0]), float(velocity[row, 1])
+        if info is not None:
+            state.energy = float(info.energy_j[row])
+            state.power = state.energy / env.step_s
+            state.data_processed = float(info.data_kb[row]) * 1000.0
+            state.num_served = int(info.num_served[row])
+            state.mean_aoi_served = float(info.aoi_served_mean_s[row])
+            state.mean_aoi_all = float(info.aoi_all_mean_s[row])
+            state.collision = bool(info.collision[row])
+        state.observation = float_array(self.obs[row], "f")
+        return state
 
     def publish_monitoring(self, fleet: FleetState) -> None:
         world = self.world

@@ -1,0 +1,13 @@
+# Lockstep training channel, sim -> agent processes: every UAV's observation and reward after
+# one simulation step (or after a reset, step = 0), in one message per step. An agent process
+# reads the rows of its own UAVs; the per-UAV UavState topics carry the same numbers for users.
+
+std_msgs/Header header              # stamp: node clock when the step was published; frame_id: world frame ("map")
+uint32 episode                      # 0-based episode index of the run
+uint32 step                         # steps taken in this episode (0 right after reset)
+bool done                           # true when the episode is over (step == episode_steps)
+uint32[] uav_ids                    # 1-based UAV ids, the row order of the arrays below
+bool[] active                       # per UAV: false while its agent is lost (it hovers)
+float64[] reward                    # dimensionless, eq. (10) per UAV for the step just taken (0 at reset)
+uint32 obs_dim                      # features per observation row
+float32[] observation               # dimensionless, row-major (len(uav_ids), obs_dim): the policy inputs
