@@ -44,7 +44,9 @@ def expected_episode(episode):
 
 def test_lockstep_graph_matches_core_and_survives_bad_actions(tmp_path):
     from feddpr_msgs.msg import FleetState, UavAction, UavState
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from nav_msgs.msg import Odometry
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+    from visualization_msgs.msg import MarkerArray
 
     with started_process(sim_cmd(), tmp_path / "sim.log") as sim, ros_node("sim_test_driver") as node:
         state_qos = QoSProfile(depth=4, reliability=ReliabilityPolicy.RELIABLE,
@@ -58,6 +60,12 @@ def test_lockstep_graph_matches_core_and_survives_bad_actions(tmp_path):
                                      state_qos)
             pubs[j] = node.create_publisher(UavAction, f"/feddpr/uav_{j}/action", 10)
         node.create_subscription(FleetState, "/feddpr/fleet_state", fleet.append, 10)
+        # monitoring topics are built only for subscribers: an RViz-like listener on UAV 1
+        odoms, marker_arrays = [], []
+        node.create_subscription(Odometry, "/feddpr/uav_1/odom", odoms.append,
+                                 qos_profile_sensor_data)
+        node.create_subscription(MarkerArray, "/feddpr/uav_1/markers", marker_arrays.append,
+                                 qos_profile_sensor_data)
         wait_until(lambda: all(p.get_subscription_count() > 0 for p in pubs.values()),
                    DISCOVERY_S, node.spin_once, "the sim node's action subscriptions")
 
@@ -106,6 +114,15 @@ def test_lockstep_graph_matches_core_and_survives_bad_actions(tmp_path):
                     assert got.active
                 assert got.done == (step == STEPS)
     assert any(m.done for m in fleet) and len(fleet[-1].uavs) == NUM_UAVS
+    assert odoms and all(o.child_frame_id == "uav_1/base_link" for o in odoms)
+    by_stamp = {(s.header.stamp.sec, s.header.stamp.nanosec): s for s in states.values()
+                if s.uav_id == 1}
+    odom = odoms[-1]
+    state = by_stamp[(odom.header.stamp.sec, odom.header.stamp.nanosec)]
+    assert (odom.pose.pose.position.x, odom.pose.pose.position.y) == (state.position.x,
+                                                                      state.position.y)
+    namespaces = {m.ns for m in marker_arrays[-1].markers}
+    assert {"uav_1/uav", "uav_1/coverage", "uav_1/ues", "uav_1/no_fly_zones"} <= namespaces
     log = (tmp_path / "sim.log").read_text()
     for reason in ("non-finite", "wrong uav id", "stale step"):
         assert log.count(f"dropping action ({reason})") == 1, log  # logged once per kind

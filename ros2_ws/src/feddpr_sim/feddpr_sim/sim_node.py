@@ -5,6 +5,8 @@ Topics (relative names; the node lives in the ``/feddpr`` namespace by default):
                                      depth 4: every step, the lockstep training channel
              fleet_state            feddpr_msgs/FleetState   reliable, depth 10 (at reset, at
                                      the end and every monitoring_every_steps steps)
+             (fleet_state, odom, aoi and markers are built and published only while they
+             have a subscriber: building them costs more than a training step)
              episode_metrics        feddpr_msgs/EpisodeMetrics reliable, transient-local, 100
              uav_<j>/state          feddpr_msgs/UavState     reliable, transient-local, depth 4:
                                      every step while it has a subscriber (a new subscriber
@@ -427,22 +429,35 @@ class SimNode(Node):
             self.step_period_s.append(published - self.step_published_at)
         self.step_published_at = published
         # Then the per-UAV states and the monitoring topics: every step for the UAVs someone
-        # listens to, every UAV at the monitoring cadence.
+        # listens to, at the monitoring cadence (and at reset and end) for whatever has a
+        # subscriber. Nothing is built for topics nobody subscribes to: building the Python
+        # messages (markers above all: ~25 markers and 100 points per UAV) costs ~24 ms per
+        # monitoring step for 10 UAVs, which doubled a training round at a cadence of 10.
         monitoring = step == 0 or done or (self.monitoring_every
                                            and step % self.monitoring_every == 0)
-        rows = range(len(self.uav_ids)) if monitoring else np.flatnonzero(self.state_listeners)
-        states = []
-        for row in rows:
-            state = self.uav_state(row, now)
-            states.append(state)
-            self.state_pubs[row].publish(state)
-        if monitoring:
+        if not monitoring:
+            for row in np.flatnonzero(self.state_listeners):
+                self.state_pubs[row].publish(self.uav_state(row, now))
+            return
+        fleet_listened = self.fleet_pub.get_subscription_count() > 0
+        watched = ([row for row in range(len(self.uav_ids)) if self.monitoring_listened(row)]
+                   if self.monitoring_every else [])
+        states = {}
+        for row in range(len(self.uav_ids)):
+            if fleet_listened or row in watched or self.state_pubs[row].get_subscription_count():
+                states[row] = self.uav_state(row, now)
+                self.state_pubs[row].publish(states[row])
+        if fleet_listened:
             fleet = FleetState(episode=self.episode, step=step, episode_steps=env.episode_steps,
-                               step_duration=env.step_s, done=done, uavs=states)
+                               step_duration=env.step_s, done=done, uavs=list(states.values()))
             fleet.header.stamp, fleet.header.frame_id = now, self.world_frame
             self.fleet_pub.publish(fleet)
-            if self.monitoring_every:
-                self.publish_monitoring(fleet)
+        if watched:
+            self.publish_monitoring({row: states[row] for row in watched})
+
+    def monitoring_listened(self, row: int) -> bool:
+        return any(pub.get_subscription_count() for pub in
+                   (self.odom_pubs[row], self.aoi_pubs[row], self.marker_pubs[row]))
 
     def uav_state(self, row: int, stamp) -> UavState:
         world, info, env = self.world, self.last_info, self.cfg.env
@@ -472,23 +487,30 @@ class SimNode(Node):
         state.observation = float_array(self.obs[row], "f")
         return state
 
-    def publish_monitoring(self, fleet: FleetState) -> None:
+    def publish_monitoring(self, states: dict) -> None:
+        """Odometry, AoI report and markers of the UAV rows in ``states`` (row -> UavState),
+        each topic only if it has a subscriber."""
         world = self.world
         ue_positions, aoi = world.ue_positions_m, world.ue_aoi_s
         served_now = (self.last_info.served_ue_mask if self.last_info is not None
                       else np.zeros_like(aoi, dtype=bool))
         ever = world.ue_served_ever
         horizon_s = self.cfg.env.episode_steps * self.cfg.env.step_s
-        for row, state in enumerate(fleet.uavs):
+        for row, state in states.items():
             uav_id = state.uav_id
-            odom = Odometry()
-            odom.header = state.header
-            odom.child_frame_id = f"{uav_namespace(uav_id)}/base_link"
-            odom.pose.pose.position = state.position
-            odom.pose.pose.orientation.w = 1.0
-            odom.twist.twist.linear = state.velocity  # REP 105 puts twist in the child frame;
-            # the body does not rotate here (heading fixed to east), so the two coincide.
-            self.odom_pubs[row].publish(odom)
+            if self.odom_pubs[row].get_subscription_count():
+                odom = Odometry()
+                odom.header = state.header
+                odom.child_frame_id = f"{uav_namespace(uav_id)}/base_link"
+                odom.pose.pose.position = state.position
+                odom.pose.pose.orientation.w = 1.0
+                odom.twist.twist.linear = state.velocity  # REP 105: twist in the child frame;
+                # the body does not rotate here (heading fixed to east), so the two coincide.
+                self.odom_pubs[row].publish(odom)
+            want_aoi = self.aoi_pubs[row].get_subscription_count() > 0
+            want_markers = self.marker_pubs[row].get_subscription_count() > 0
+            if not (want_aoi or want_markers):
+                continue
 
             ox, oy = self.area_origins[row]
             report = AoiReport(uav_id=uav_id, episode=self.episode, step=state.step,
@@ -500,8 +522,10 @@ class SimNode(Node):
             report.aoi = aoi[row].astype(float).tolist()
             report.served = served_now[row].tolist()
             report.ever_served = ever[row].tolist()
-            self.aoi_pubs[row].publish(report)
-            self.marker_pubs[row].publish(self.markers(row, state, report, horizon_s))
+            if want_aoi:
+                self.aoi_pubs[row].publish(report)
+            if want_markers:
+                self.marker_pubs[row].publish(self.markers(row, state, report, horizon_s))
 
     def markers(self, row: int, state: UavState, report: AoiReport,
                 horizon_s: float) -> MarkerArray:
