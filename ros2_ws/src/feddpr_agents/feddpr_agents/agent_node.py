@@ -109,6 +109,10 @@ class ClientGroup:
         quiet = without_qos_events()
         self.action_pub = lead.create_publisher(FleetAction, f"{server_ns}/fleet_action",
                                                 ACTION_QOS, **quiet["publisher"])
+        # One message object for every step (publish copies it out): only the step's fields
+        # change, which halves the Python cost of an answer.
+        self.action_msg = FleetAction(uav_ids=list(self.uav_ids))
+        self.action_msg.header.frame_id = "map"
         observations = lead.create_subscription(
             FleetObservation, f"{server_ns}/fleet_observation", self.on_fleet_observation,
             STATE_QOS, **quiet["subscription"])
@@ -215,10 +219,9 @@ class ClientGroup:
         return True
 
     def publish_actions(self, episode: int, step: int, actions: np.ndarray) -> None:
-        msg = FleetAction(episode=episode, step=step)
+        msg = self.action_msg
+        msg.episode, msg.step = episode, step
         msg.header.stamp = self.lead.get_clock().now().to_msg()
-        msg.header.frame_id = "map"
-        msg.uav_ids = self.uav_ids
         msg.acceleration = float_array(actions, "f")
         self.action_pub.publish(msg)
 

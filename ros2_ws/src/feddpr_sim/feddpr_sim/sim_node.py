@@ -129,6 +129,9 @@ class SimNode(Node):
         self.fleet_pub = self.create_publisher(FleetState, "fleet_state", RELIABLE_QOS)
         self.fleet_obs_pub = self.create_publisher(FleetObservation, "fleet_observation",
                                                    LOCKSTEP_STATE_QOS)
+        # One message object for every step (publish copies it out): only the step's fields
+        # change. Built below, once the world (and so obs_dim) exists.
+        self.fleet_obs_msg = None
         self.row_of = {uav_id: row for row, uav_id in enumerate(self.uav_ids)}
         self.rows_for: dict[tuple, np.ndarray] = {}   # uav_ids of a FleetAction -> rows
         self.episode_pub = self.create_publisher(EpisodeMetrics, "episode_metrics",
@@ -416,10 +419,13 @@ class SimNode(Node):
         world, env = self.world, self.cfg.env
         step, done = world.step_index, world.done
         # The lockstep channel first: one message with every UAV's observation and reward.
-        lockstep = FleetObservation(episode=self.episode, step=step, done=done,
-                                    obs_dim=int(self.obs.shape[1]))
-        lockstep.header.stamp, lockstep.header.frame_id = now, self.world_frame
-        lockstep.uav_ids = self.uav_ids
+        lockstep = self.fleet_obs_msg
+        if lockstep is None:
+            lockstep = self.fleet_obs_msg = FleetObservation(obs_dim=int(self.obs.shape[1]),
+                                                             uav_ids=list(self.uav_ids))
+            lockstep.header.frame_id = self.world_frame
+        lockstep.episode, lockstep.step, lockstep.done = self.episode, step, done
+        lockstep.header.stamp = now
         lockstep.active = self.active.tolist()
         lockstep.reward = float_array(self.last_reward, "d")
         lockstep.observation = float_array(self.obs, "f")
