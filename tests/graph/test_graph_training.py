@@ -179,8 +179,11 @@ def test_server_killed_and_restarted_resumes_with_no_lost_round(tmp_path):
     summary = read_summary(tmp_path / "graph" / "summary.json")
     assert summary["complete"] and summary["rounds_completed"] == 12
     assert "resumed" in graph.nodes["fl_server"].log_path.read_text()
-    # No round lost or repeated: the run ends exactly where an uninterrupted one does.
+    # No round lost or repeated: the run ends exactly where an uninterrupted one does, and its
+    # per-round record (bytes down of the round in flight at the kill included) is the same.
     assert summary["final_model_sha256"] == in_process_hash(cfg, tmp_path / "inproc")
+    assert (tmp_path / "graph" / "metrics.csv").read_bytes() == \
+        (tmp_path / "inproc" / "metrics.csv").read_bytes()
 
 
 def test_killed_agent_hovers_round_closes_at_deadline_and_restarted_agent_rejoins(tmp_path):

@@ -52,6 +52,21 @@ def test_full_round_aggregates_in_id_order_and_counts_bytes():
     assert rs.total_bytes_down == rs.total_bytes_up == 3 * 4 * P
 
 
+def test_bytes_down_count_each_participant_once_even_after_a_server_restart():
+    # A restarted server restores the last closed round and never served the round in
+    # flight to the clients that already hold it; their uploads show they were sent a copy.
+    rs = _state()
+    rs.offer_global(0)
+    rs.offer_global(0)                 # a client that downloads again costs bytes again
+    for uav in range(3):
+        params, checksum = _upload(uav)
+        assert rs.submit(uav, 0, 10, params, checksum) == (True, ACCEPTED)
+    assert rs.bytes_down == 4 * model_copy_bytes(P)   # 2 offers to UAV 0, 1 copy each 1, 2
+    params, checksum = _upload(9)
+    assert rs.submit(1, 0, 10, params, checksum)[0] is False   # refused: nothing counted
+    assert rs.close_round().bytes_down == 4 * model_copy_bytes(P)
+
+
 def test_paper_communication_volume():
     # 122,254 parameters, 10 UAVs, 300 rounds, one copy down + one up: ~2.93 GB.
     assert model_copy_bytes(122_254) == 489_016

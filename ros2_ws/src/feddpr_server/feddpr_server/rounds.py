@@ -126,6 +126,7 @@ class RoundState:
         self._opened_at = float(opened_at_s)
         self._uploads: dict[int, tuple[int, np.ndarray]] = {}
         self._bytes_down = 0
+        self._offered: set[int] = set()   # clients this state served theta^(r) to, this round
         self._bytes_up = 0
         self.total_bytes_down = 0
         self.total_bytes_up = 0
@@ -194,6 +195,7 @@ class RoundState:
             raise RoundError(f"UAV {uav_id} is not a client of this run "
                              f"(expected {list(self._expected)})")
         self._bytes_down += model_copy_bytes(self.param_count)
+        self._offered.add(int(uav_id))
         return GlobalOffer(self._round, self._params, self._checksum, self.mu_global)
 
     def submit(self, uav_id: int, round_index: int, num_samples: int, params: Any,
@@ -237,6 +239,11 @@ class RoundState:
                            f"parameters (SHA-256 of float32 LE bytes is {expected})")
         self._uploads[uav] = (int(num_samples), _readonly(vector))
         self._bytes_up += model_copy_bytes(self.param_count)
+        if uav not in self._offered:
+            # It trained on theta^(r), so it was sent a copy: by a server process that died
+            # before checkpointing this round (a restart restores the last closed round).
+            self._bytes_down += model_copy_bytes(self.param_count)
+            self._offered.add(uav)
         return True, ACCEPTED
 
     def deadline_passed(self, now_s: float) -> bool:
@@ -283,6 +290,7 @@ class RoundState:
         self._round += 1
         self._uploads = {}
         self._bytes_down = 0
+        self._offered = set()
         self._bytes_up = 0
         if now_s is not None:
             self._opened_at = float(now_s)
