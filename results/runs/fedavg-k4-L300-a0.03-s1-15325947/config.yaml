@@ -1,0 +1,73 @@
+env:
+  map_size_m: 300.0
+  num_uavs: 10
+  num_ues: 50
+  obstacles_min: 10
+  obstacles_max: 20
+  obstacle_radius_min_m: 8.0
+  obstacle_radius_max_m: 20.0
+  episode_steps: 150
+  step_s: 1.0
+  max_speed_mps: 20.0
+  heterogeneity_alpha: 0.03
+  ue_data_per_step_kb: 10.0
+  data_per_service_kb: 50.0
+  k_max: 4
+  service_rule: paper
+  reward_task_weight: 10.0
+  reward_energy_weight: 0.01
+  reward_aoi_weight: 1.0
+  reward_collision_weight: 100.0
+  observed_obstacles: 5
+  ue_layout_seed: 12345
+ppo:
+  policy_hidden:
+  - 100
+  - 50
+  - 25
+  value_hidden:
+  - 64
+  - 64
+  learning_rate: 0.02
+  batch_size: 64
+  epochs: 5
+  gamma: 0.99
+  gae_lambda: 0.98
+  max_grad_norm: 5.0
+  grad_clip_mode: separate
+  value_coef: 0.5
+  normalize_advantages: true
+  kl_target: 0.003
+  kl_beta_init: 1.0
+  kl_beta_factor: 2.0
+  kl_beta_min: 1.0e-08
+  kl_beta_max: 20.0
+  clip_ratio: 0.2
+  initial_log_std: -0.5
+  episodes_per_iteration: 1
+  reward_scale: 0.001
+  eval_action: sample
+fl:
+  rounds: 300
+  local_iterations: 3
+  min_clients: 10
+  round_deadline_s: 600.0
+  eval_interval: 5
+  eval_episodes: 1
+  eval_seed: 1000000
+  seed: 1
+method:
+  name: fedavg
+  fedprox_mu: 0.001
+  mu_local: 0.001
+  mu_global_schedule: linear
+  mu_global_init: 0.005
+  mu_global_final: 0.0001
+  anneal_rounds: 150
+  mu_global_spread_ema: 0.8
+  fedkl_sigma_init: 0.5
+  fedkl_sigma_target: 0.1
+  fedkl_sigma_factor: 1.5
+  fedkl_sigma_min: 0.001
+  fedkl_sigma_max: 10.0
+  fmarl_decay: 0.98
