@@ -48,10 +48,6 @@ from .networks import build_layout
 STATE_QOS = QoSProfile(depth=4, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 ACTION_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-# After answering a step, wait this long at most for the next observation on the lean path
-# before handing control back to the executor, and never stay on it longer than the slice.
-PUMP_WAIT_S = 0.002
-PUMP_SLICE_S = 0.05
 
 
 class AgentNode(Node):
@@ -117,7 +113,6 @@ class ClientGroup:
             FleetObservation, f"{server_ns}/fleet_observation", self.on_fleet_observation,
             STATE_QOS, **quiet["subscription"])
         self.waiter = SubscriptionWaiter(lead, observations)
-        self.pumping = False
         self.last_handled = (-1, -1)
         self.rows_for: dict[tuple, np.ndarray] = {}   # uav_ids of a message -> our rows in it
         # (episode, step) -> (done, rewards (C,), observations (C, obs_dim)) of every member
@@ -167,22 +162,14 @@ class ClientGroup:
         self.pending[key] = (bool(msg.done), rewards[rows], obs[rows])
 
     def pump(self) -> None:
-        """The lean lockstep path: after answering a step, wait on ``fleet_observation``
-        directly for the next one (up to PUMP_WAIT_S each, PUMP_SLICE_S in all), then hand
-        back to the executor. Changes when messages are taken, never what is computed."""
-        if self.pumping:
-            return
-        self.pumping = True
-        try:
-            until = time.monotonic() + PUMP_SLICE_S
-            while self.call is None and not self.finished and time.monotonic() < until:
-                msg = self.waiter.take(PUMP_WAIT_S)
-                if msg is None:
-                    return
-                self.take_observation(msg)
-                self.process()
-        finally:
-            self.pumping = False
+        """After answering a step, take the next observations on ``fleet_observation`` directly
+        (SubscriptionWaiter.pump) while no service call is pending, then hand back to the
+        executor."""
+        self.waiter.pump(self.on_taken, lambda: self.call is None and not self.finished)
+
+    def on_taken(self, msg: FleetObservation) -> None:
+        self.take_observation(msg)
+        self.process()
 
     def process(self) -> None:
         while self.pending and self.call is None and not self.finished:

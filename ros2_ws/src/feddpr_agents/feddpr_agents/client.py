@@ -64,15 +64,16 @@ class LocalTrainer:
             leaf.grad = grad
         # training forward/backward: layer views of theta and of theta_grad (the same strides
         # as the leaves, so the same BLAS paths); log-std is the one autograd leaf in use
-        self._theta_policy = self.model.layers(self.model.split(self.theta), "policy")
-        self._theta_value = self.model.layers(self.model.split(self.theta), "value")
-        self._grad_policy = self.model.layers(self.model.split(self.theta_grad), "policy")
-        self._grad_value = self.model.layers(self.model.split(self.theta_grad), "value")
+        theta_views, grad_views = self.model.split(self.theta), self.model.split(self.theta_grad)
+        self._theta_policy = self.model.layers(theta_views, "policy")
+        self._theta_value = self.model.layers(theta_views, "value")
+        self._grad_policy = self.model.layers(grad_views, "policy")
+        self._grad_value = self.model.layers(grad_views, "value")
         self._log_std_grad = self.theta_grad[:, layout.slice_of("policy.log_std")]
         # act(): per policy layer (bias (C, 1, out), weight^T (C, in, out)), views of theta
         # made once, and preallocated (C, 1, out) outputs; the last one is the mean.
         # A width-1 layer (batched_linear's elementwise path) takes the generic BatchedModel.mlp.
-        policy_layers = self.model.layers(self.model.split(self.theta), "policy")
+        policy_layers = self._theta_policy
         self._act_generic = policy_layers if any(w.shape[1] == 1 for w, _ in policy_layers) else None
         self._act_layers = [(bias.unsqueeze(1), weight.transpose(1, 2))
                             for weight, bias in policy_layers]

@@ -8,11 +8,10 @@ float32) is checked on arrival after reassembly.
 
 from __future__ import annotations
 
-import array
-
 import numpy as np
 
 from feddpr_msgs.msg import ModelParameters
+from feddpr_sim.ros_params import float_array
 from feddpr_sim.hashing import param_checksum
 
 DEFAULT_CHUNK_SIZE = 65_536
@@ -31,10 +30,8 @@ def chunk_message(params: np.ndarray, chunk_index: int, chunk_size: int, checksu
     start = chunk_index * chunk_size
     msg = ModelParameters(num_parameters=int(params.size), chunk_index=chunk_index,
                           num_chunks=total, chunk_offset=start, checksum=checksum)
-    # array.array from bytes is one copy; assigning the ndarray converts float by float
-    # (~2 ms for our 47,340 parameters, per transfer).
-    msg.data = array.array("f", np.ascontiguousarray(params[start:start + chunk_size],
-                                                     dtype=np.float32).tobytes())
+    # one block copy; assigning the ndarray converts float by float (~2 ms per transfer)
+    msg.data = float_array(params[start:start + chunk_size], "f")
     if layout is not None:
         msg.tensor_names = list(layout.names)
         msg.tensor_ndims = [len(shape) for shape in layout.shapes]

@@ -14,6 +14,8 @@ raise ``ConfigError`` naming the parameter before the node creates anything else
 
 from __future__ import annotations
 
+import time
+
 from typing import Iterable
 
 from rcl_interfaces.msg import ParameterDescriptor
@@ -63,6 +65,13 @@ def without_qos_events() -> dict:
                              SubscriptionEventCallbacks(use_default_callbacks=False)}}
 
 
+# After answering a lockstep step, wait this long at most for the next message on the lean
+# path before handing control back to the executor (timers, services, other subscriptions) ...
+PUMP_WAIT_S = 0.002
+# ... and never stay on it longer than this at a time.
+PUMP_SLICE_S = 0.05
+
+
 class SubscriptionWaiter:
     """A lean wait on one subscription for a lockstep hot path: take its next message, waiting
     up to ``timeout_s`` on one reused wait set, without a pass through the executor.
@@ -81,6 +90,25 @@ class SubscriptionWaiter:
         self.context = node.context
         with self.context.handle:
             self.wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, self.context.handle)
+        self._pumping = False
+
+    def pump(self, handle, keep_going) -> None:
+        """The lean lockstep path: while ``keep_going()``, take the next message (waiting up to
+        PUMP_WAIT_S for each, PUMP_SLICE_S in all) and ``handle(msg)`` it; then hand back to
+        the executor. Changes when messages are taken, never what is computed. Re-entrant
+        calls (from inside ``handle``) return at once."""
+        if self._pumping:
+            return
+        self._pumping = True
+        try:
+            until = time.monotonic() + PUMP_SLICE_S
+            while keep_going() and time.monotonic() < until:
+                msg = self.take(PUMP_WAIT_S)
+                if msg is None:
+                    return
+                handle(msg)
+        finally:
+            self._pumping = False
 
     def take(self, timeout_s: float = 0.0):
         """The next message, or None when none arrived within timeout_s (or on shutdown)."""

@@ -68,11 +68,6 @@ EPISODE_METRICS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIAB
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-# After publishing a step, wait this long at most for the next fleet action on the lean path
-# before handing control back to the executor (timers, services, per-UAV actions) ...
-PUMP_WAIT_S = 0.002
-# ... and never stay on it longer than this at a time.
-PUMP_SLICE_S = 0.05
 # How often the lockstep timer looks at the graph (agents gone or back, new state listeners)
 # and at the step deadline.
 LOCKSTEP_TIMER_S = 0.05
@@ -160,7 +155,6 @@ class SimNode(Node):
             RELIABLE_QOS if self.mode == "lockstep" else qos_profile_sensor_data, **sub)
         self.fleet_action_topic = fleet_action_sub.topic_name
         self.fleet_waiter = SubscriptionWaiter(self, fleet_action_sub)
-        self.pumping = False
         self.state_listeners = np.zeros(len(self.uav_ids), dtype=int)
         self.step_latency_s: list[float] = []   # publish of a step -> its last action, this episode
         self.step_period_s: list[float] = []    # publish of step k -> publish of step k+1 (k >= 1)
@@ -275,21 +269,10 @@ class SimNode(Node):
         return True
 
     def pump(self) -> None:
-        """The lean lockstep path: after a step, wait on ``fleet_action`` directly for the
-        answers (up to PUMP_WAIT_S each, PUMP_SLICE_S in all), then hand back to the
-        executor. Changes when messages are taken, never what is computed."""
-        if self.pumping:
-            return
-        self.pumping = True
-        try:
-            until = time.monotonic() + PUMP_SLICE_S
-            while not self.finished and not self.world.done and time.monotonic() < until:
-                msg = self.fleet_waiter.take(PUMP_WAIT_S)
-                if msg is None:
-                    return
-                self.handle_fleet_action(msg)
-        finally:
-            self.pumping = False
+        """After a step, take the answers on ``fleet_action`` directly (SubscriptionWaiter.pump)
+        until the episode ends, then hand back to the executor."""
+        self.fleet_waiter.pump(self.handle_fleet_action,
+                               lambda: not self.finished and not self.world.done)
 
     def refresh_agents(self) -> np.ndarray:
         """Which agents are on the graph (a publisher on their action topic). Queried from the

@@ -70,11 +70,9 @@ def add_proximal_gradients(grad: torch.Tensor, theta: torch.Tensor,
     rows = grad.shape[0]
     for start in range(0, rows, PROXIMAL_BLOCK_ROWS):
         stop = min(start + PROXIMAL_BLOCK_ROWS, rows)
-        block_theta, block_grad = theta[start:stop], grad[start:stop]
-        block_scratch = scratch[:stop - start]
         for mu, reference in anchors:
-            torch.sub(block_theta, reference[start:stop], out=block_scratch)
-            block_grad.add_(block_scratch, alpha=mu)
+            add_proximal_gradient(grad[start:stop], theta[start:stop], reference[start:stop],
+                                  mu, scratch[:stop - start])
 
 
 class FLMethod:
