@@ -46,6 +46,25 @@ def assert_all_stopped(processes):
             os.killpg(node.proc.pid, 0)  # its whole process group is gone too
 
 
+@pytest.mark.parametrize("cores, agents_per_process, spinning", [
+    (2, 10, True),     # the sim + one agent process: a core each
+    (2, 1, False),     # 11 lockstep processes on 2 cores: polling would starve the sim
+    (16, 1, True), (8, 1, False)])
+def test_launcher_lets_lockstep_processes_poll_only_where_each_has_a_core(
+        monkeypatch, cores, agents_per_process, spinning):
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(cores)))
+    cfg = small_config(**{"env.num_uavs": 10, "fl.min_clients": 2})
+    nodes = feddpr_graph.plan_nodes(cfg, Path("/tmp/x"), Path("/tmp/x/p.yaml"),
+                                    options(agents_per_process=agents_per_process))
+    lockstep = [n for n in nodes if n.name != "fl_server"]
+    expected = f"lockstep_spin_s:={feddpr_graph.LOCKSTEP_SPIN_S if spinning else 0.0}"
+    assert all(expected in n.cmd for n in lockstep), [n.cmd for n in lockstep]
+    forced = feddpr_graph.plan_nodes(cfg, Path("/tmp/x"), Path("/tmp/x/p.yaml"),
+                                     options(agents_per_process=agents_per_process,
+                                             lockstep_spin_s=0.0))
+    assert all("lockstep_spin_s:=0.0" in n.cmd for n in forced if n.name != "fl_server")
+
+
 @pytest.mark.parametrize("agents_per_process", [1, 3], ids=["process-per-agent", "one-executor"])
 def test_graph_run_equals_in_process_run_file_for_file(tmp_path, agents_per_process):
     cfg = small_config()

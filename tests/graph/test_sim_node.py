@@ -132,11 +132,12 @@ def test_fleet_channel_matches_core_one_message_per_agent_process(tmp_path):
     """The lockstep training channel: one FleetObservation per step with every UAV's
     observation, answered by one FleetAction per agent process (here UAVs 1-2 in one, 3 in
     another), steps exactly as the core does; malformed, foreign and stale fleet actions are
-    dropped and logged once per kind; the sim logs its step latency per episode."""
+    dropped and logged once per kind; the sim logs its step latency per episode. The sim
+    polls before it blocks here (lockstep_spin_s), which changes timing, never numbers."""
     from feddpr_msgs.msg import FleetAction, FleetObservation, UavAction
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-    cmd = sim_cmd("-p", "monitoring_every_steps:=0")
+    cmd = sim_cmd("-p", "monitoring_every_steps:=0", "-p", "lockstep_spin_s:=0.0005")
     with started_process(cmd, tmp_path / "sim.log") as sim, ros_node("fleet_test_driver") as node:
         qos = QoSProfile(depth=4, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -192,7 +193,7 @@ def test_fleet_channel_matches_core_one_message_per_agent_process(tmp_path):
 
 
 @pytest.mark.parametrize("param, value", [("env.k_max", "0"), ("env.map_size_m", "-5.0"),
-                                          ("mode", "warp")])
+                                          ("mode", "warp"), ("lockstep_spin_s", "0.5")])
 def test_invalid_parameters_are_refused_at_start_naming_the_parameter(param, value):
     proc = subprocess.run(sim_cmd("-p", f"{param}:={value}"), capture_output=True, text=True,
                           timeout=60, cwd=REPO)

@@ -66,10 +66,13 @@ class AgentNode(Node):
         self.cfg = declare_experiment_parameters(self, sections=("env", "ppo", "fl", "method"))
         self.chunk_size = int(self.declare_parameter("chunk_size", DEFAULT_CHUNK_SIZE).value)
         self.retry_s = float(self.declare_parameter("server_retry_s", 0.05).value)
+        self.lockstep_spin_s = float(self.declare_parameter("lockstep_spin_s", 0.0).value)
         self.call_timeout_s = float(self.declare_parameter("server_timeout_s", 10.0).value)
         require(1 <= self.uav_id <= self.cfg.env.num_uavs, "uav_id",
                 f"must be in 1..env.num_uavs ({self.cfg.env.num_uavs}), got {self.uav_id}")
         require(self.chunk_size >= 1, "chunk_size", "must be >= 1 float")
+        require(0.0 <= self.lockstep_spin_s <= 0.01, "lockstep_spin_s",
+                "must be in [0, 0.01] s (0 = block at once)")
         require(self.retry_s > 0 and self.call_timeout_s > 0, "server_timeout_s", "must be > 0")
         quiet = without_qos_events()
         self.action_pub = self.create_publisher(UavAction, "action", ACTION_QOS,
@@ -112,7 +115,7 @@ class ClientGroup:
         observations = lead.create_subscription(
             FleetObservation, f"{server_ns}/fleet_observation", self.on_fleet_observation,
             STATE_QOS, **quiet["subscription"])
-        self.waiter = SubscriptionWaiter(lead, observations)
+        self.waiter = SubscriptionWaiter(lead, observations, lead.lockstep_spin_s)
         self.last_handled = (-1, -1)
         self.rows_for: dict[tuple, np.ndarray] = {}   # uav_ids of a message -> our rows in it
         # (episode, step) -> (done, rewards (C,), observations (C, obs_dim)) of every member

@@ -83,10 +83,14 @@ class SubscriptionWaiter:
     other subscriptions between bursts.
     """
 
-    def __init__(self, node, subscription):
+    def __init__(self, node, subscription, spin_s: float = 0.0):
         from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
         self.sub = subscription
+        # Poll this long before blocking: the answer usually arrives within ~0.5 ms, and a
+        # thread that blocks pays a wake-up per message (measured: a lockstep step 1.12 ->
+        # 0.89 ms). Worth it only while every lockstep process has a core to itself.
+        self.spin_s = max(0.0, float(spin_s))
         self.context = node.context
         with self.context.handle:
             self.wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, self.context.handle)
@@ -116,6 +120,10 @@ class SubscriptionWaiter:
         try:
             with sub.handle:
                 taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                if taken is None and timeout_s > 0 and self.spin_s > 0:
+                    until = time.perf_counter() + min(self.spin_s, timeout_s)
+                    while taken is None and time.perf_counter() < until:
+                        taken = sub.handle.take_message(sub.msg_type, sub.raw)
                 if taken is None and timeout_s > 0:
                     with self.context.handle:
                         self.wait_set.clear_entities()

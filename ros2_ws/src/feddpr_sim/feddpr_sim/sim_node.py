@@ -28,7 +28,9 @@ Modes:
             next episode starts as soon as one ends. Actions come on ``fleet_action`` (one
             message per agent process and step) or ``uav_<j>/action``; after each step the
             node waits briefly on ``fleet_action`` itself (``SubscriptionWaiter``) instead of
-            going back through the executor, and logs the step latency per episode.
+            going back through the executor (polling ``lockstep_spin_s`` before it blocks;
+            0 by default, the launcher sets 0.5 ms where every lockstep process has a core),
+            and logs the step latency per episode.
   realtime  a timer steps the world at ``rate_hz``; each UAV's last action is held.
 """
 
@@ -104,11 +106,14 @@ class SimNode(Node):
         self.altitude_m = float(self.declare_parameter("altitude_m", 100.0).value)
         self.monitoring_every = int(self.declare_parameter("monitoring_every_steps", 1).value)
         self.max_episodes = int(self.declare_parameter("max_episodes", 0).value)
+        self.lockstep_spin_s = float(self.declare_parameter("lockstep_spin_s", 0.0).value)
         require(self.mode in MODES, "mode", f"{self.mode!r} is not one of {list(MODES)}")
         require(self.rate_hz > 0, "rate_hz", "must be > 0 Hz")
         require(self.step_deadline_s > 0, "step_deadline_s", "must be > 0 s")
         require(self.monitoring_every >= 0, "monitoring_every_steps", "must be >= 0 (0 = off)")
         require(self.max_episodes >= 0, "max_episodes", "must be >= 0 (0 = unlimited)")
+        require(0.0 <= self.lockstep_spin_s <= 0.01, "lockstep_spin_s",
+                "must be in [0, 0.01] s (0 = block at once)")
         require(bool(self.world_frame), "world_frame", "must not be empty")
 
         env = self.cfg.env
@@ -154,7 +159,7 @@ class SimNode(Node):
             FleetAction, "fleet_action", self.on_fleet_action,
             RELIABLE_QOS if self.mode == "lockstep" else qos_profile_sensor_data, **sub)
         self.fleet_action_topic = fleet_action_sub.topic_name
-        self.fleet_waiter = SubscriptionWaiter(self, fleet_action_sub)
+        self.fleet_waiter = SubscriptionWaiter(self, fleet_action_sub, self.lockstep_spin_s)
         self.state_listeners = np.zeros(len(self.uav_ids), dtype=int)
         self.step_latency_s: list[float] = []   # publish of a step -> its last action, this episode
         self.step_period_s: list[float] = []    # publish of step k -> publish of step k+1 (k >= 1)
