@@ -32,8 +32,9 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "scripts"))
 
 SIZES = {
-    # graph_rounds: layout (a), a process per agent; graph_b_rounds: layout (b), all agents in
-    # one process (the default of `scripts/feddpr train`, the one the <= 2 target is read on)
+    # graph_rounds: layout (a), a process per agent; graph_b_rounds: layouts (b), all agents in
+    # one process, and (c), the sim and all agents in one process (the default of
+    # `scripts/feddpr train`, the one the <= 2 target is read on)
     "quick":  dict(reps=3, sim_episodes=3, fwd_calls=300, sb3_iters=4, rtt_reps=20,
                    inproc_rounds=3, graph_rounds=1, graph_b_rounds=0, graph_tiny=True),
     "medium": dict(reps=5, sim_episodes=6, fwd_calls=1000, sb3_iters=8, rtt_reps=50,
@@ -41,6 +42,10 @@ SIZES = {
     "full":   dict(reps=7, sim_episodes=10, fwd_calls=2000, sb3_iters=12, rtt_reps=100,
                    inproc_rounds=300, graph_rounds=4, graph_b_rounds=300),
 }
+# The graph's process layouts, and the one the <= 2x target is read on (the main job's).
+LAYOUTS = (("graph_a", "(a) separate agent processes"), ("graph_b", "(b) agents in one process"),
+           ("graph_c", "(c) sim and agents in one process"))
+TARGET_LAYOUT = "graph_c"
 PAPER_PARAMS = 122_254            # the paper's model size (489,016 B as float32)
 COMPANION_BUDGET_MIB = 4096       # companion-computer RAM budget for the 12-node graph (target)
 
@@ -545,15 +550,17 @@ def sim_step_timing(log_path: Path) -> dict:
             "period_ms": summarize(period)}
 
 
-def graph_run(cfg, out_dir: Path, agents_per_process: int, say) -> dict:
+def graph_run(cfg, out_dir: Path, agents_per_process: int, say,
+              sim_with_agents: bool = False) -> dict:
     from feddpr_graph import GraphOptions, run_graph
 
-    domain = 1 + (os.getpid() + agents_per_process * 37) % 100
+    domain = 1 + (os.getpid() + agents_per_process * 37 + sim_with_agents * 11) % 100
     clock = FleetStateClock(domain)
     t0 = time.perf_counter()
     try:
         with ChildMemoryWatch() as mem:
             summary = run_graph(cfg, out_dir, GraphOptions(agents_per_process=agents_per_process,
+                                                           sim_with_agents=sim_with_agents,
                                                            domain_id=domain,
                                                            monitoring_every_steps=0),
                                 say=lambda m: say(f"    graph: {m}"))
@@ -563,8 +570,11 @@ def graph_run(cfg, out_dir: Path, agents_per_process: int, say) -> dict:
     wall = time.perf_counter() - t0
     durations = {r: d for r, d, _ in clock.rounds}
     memory = mem.report()
-    timing = sim_step_timing(out_dir / "logs" / "uav_mec_sim.log")
-    return {"agents_per_process": agents_per_process, "rounds": cfg.fl.rounds,
+    logs = out_dir / "logs"
+    timing = sim_step_timing(logs / ("sim_with_agents.log" if sim_with_agents
+                                     else "uav_mec_sim.log"))
+    return {"agents_per_process": agents_per_process, "sim_with_agents": sim_with_agents,
+            "rounds": cfg.fl.rounds,
             "num_uavs": cfg.env.num_uavs, "wall_s": wall,
             "server_wall_time_s": summary.get("wall_time_s"),
             "final_model_sha256": summary.get("final_model_sha256"),
@@ -673,8 +683,7 @@ def build_rows(res: dict) -> list[dict]:
 
     tr = res["transport"]
     inproc_step_us = med(sim["step_us"]) + med(sim["policy_forward_us"])
-    for key, label in (("graph_a", "(a) separate agent processes"),
-                       ("graph_b", "(b) agents in one process")):
+    for key, label in LAYOUTS:
         g = tr.get(key)
         if g and med(g.get("step_period_ms")) is not None:
             row(f"lockstep step period over DDS, J={g['num_uavs']} {label}",
@@ -695,8 +704,8 @@ def build_rows(res: dict) -> list[dict]:
     if "skipped" in rtt:
         row("model down+up over services", None, None, "ms", "in-memory copy",
             note=rtt["skipped"])
-    for key, label, target, limit in (("graph_b", "(b) agents in one process", "<= 2", 2.0),
-                                      ("graph_a", "(a) separate agent processes", None, None)):
+    for key, label in LAYOUTS[::-1]:
+        target, limit = ("<= 2", 2.0) if key == TARGET_LAYOUT else (None, None)
         gr = tr.get(f"{key}_round_s")
         g = tr.get(key) or {}
         note = (f"{gr['n']} rounds" if med(gr) is not None else
@@ -720,11 +729,13 @@ def build_rows(res: dict) -> list[dict]:
     else:
         row("graph peak memory (sum of VmHWM)", None, COMPANION_BUDGET_MIB, "MiB",
             "companion budget", "<= 1", 1.0, "skipped (no graph run)")
-    gb = tr.get("graph_b")
-    if gb and "memory" in gb:
-        row(f"graph (b) peak memory, {gb['num_processes']} processes (sum of VmHWM)",
-            gb["memory"]["total_vmhwm_mib"], COMPANION_BUDGET_MIB, "MiB", "companion budget",
-            "<= 1", 1.0, f"sum of peak PSS {gb['memory']['total_pss_peak_mib']:.0f} MiB")
+    for key, label in LAYOUTS[1:]:
+        g = tr.get(key)
+        if g and "memory" in g:
+            row(f"graph {label.split()[0]} peak memory, {g['num_processes']} processes (sum of "
+                f"VmHWM)", g["memory"]["total_vmhwm_mib"], COMPANION_BUDGET_MIB, "MiB",
+                "companion budget", "<= 1", 1.0,
+                f"sum of peak PSS {g['memory']['total_pss_peak_mib']:.0f} MiB")
     row("in-process run peak RSS", ip["peak_rss_mib"], None, "MiB", "-")
     return rows
 
@@ -810,8 +821,10 @@ def main(argv=None) -> int:
             # --quick: one tiny graph (2 UAVs, 1 round, 5-step episodes) to exercise the path
             tiny = {"env.num_uavs": 2, "fl.min_clients": 2, "env.episode_steps": 5} \
                 if size.get("graph_tiny") else {}
-            for key, per_proc, nrounds in (("graph_a", 1, size["graph_rounds"]),
-                                           ("graph_b", cfg.env.num_uavs, size["graph_b_rounds"])):
+            for key, per_proc, composed, nrounds in (
+                    ("graph_a", 1, False, size["graph_rounds"]),
+                    ("graph_b", cfg.env.num_uavs, False, size["graph_b_rounds"]),
+                    ("graph_c", cfg.env.num_uavs, True, size["graph_b_rounds"])):
                 if not nrounds:
                     tr[key] = {"skipped": f"skipped ({size_name} size)"}
                     continue
@@ -820,11 +833,11 @@ def main(argv=None) -> int:
                 say(f"graph run {key}: {nrounds} rounds, J={gcfg.env.num_uavs}, "
                     f"T={gcfg.env.episode_steps}, agents_per_process={per_proc}")
                 try:
-                    tr[key] = graph_run(gcfg, tmp / key, per_proc, say)
+                    tr[key] = graph_run(gcfg, tmp / key, per_proc, say, composed)
                 except Exception as exc:
                     tr[key] = {"skipped": f"failed: {exc!r}"}
             eval_interval = load_config().fl.eval_interval
-            for key in ("graph_a", "graph_b"):
+            for key, _ in LAYOUTS:
                 g = tr.get(key, {})
                 if "round_duration_s" not in g:
                     continue
@@ -836,8 +849,8 @@ def main(argv=None) -> int:
                 tr[f"{key}_round_s"] = summarize(secs)
         else:
             why = "skipped (--no-graph)"
-            tr["graph_a"] = {"skipped": why}
-            tr["graph_b"] = {"skipped": why}
+            for key, _ in LAYOUTS:
+                tr[key] = {"skipped": why}
     res["transport"] = tr
     res["bench_wall_s"] = time.perf_counter() - started
     rows = build_rows(res)

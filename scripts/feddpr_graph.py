@@ -77,6 +77,7 @@ class NodeProcess:
 @dataclass
 class GraphOptions:
     agents_per_process: int = 1                # >1: that many agent nodes per process, batched
+    sim_with_agents: bool = False              # the sim and every agent node in one process
     domain_id: int | None = None               # default: a random one of 1..101
     discovery_range: str = "LOCALHOST"          # SUBNET to run the same graph across hosts
     monitoring_every_steps: int = 10           # odom/AoI/markers cadence (0 = off)
@@ -96,6 +97,8 @@ LOCKSTEP_SPIN_S = 0.0005
 def lockstep_spin_s(num_uavs: int, options: GraphOptions) -> float:
     if options.lockstep_spin_s is not None:
         return options.lockstep_spin_s
+    if options.sim_with_agents:
+        return 0.0   # threads of one process: polling would hold the GIL the other needs
     per_process = max(1, options.agents_per_process)
     processes = 1 + -(-num_uavs // per_process)
     return LOCKSTEP_SPIN_S if processes <= len(os.sched_getaffinity(0)) else 0.0
@@ -126,17 +129,21 @@ def plan_nodes(cfg, out_dir: Path, params: Path, options: GraphOptions) -> list[
     logs = out_dir / "logs"
     ros = ["--ros-args", "--params-file", str(params)]
     spin = ["-p", f"lockstep_spin_s:={lockstep_spin_s(cfg.env.num_uavs, options)}"]
-    nodes = [
-        NodeProcess("fl_server", [str(executable("feddpr_server", "server_node")), *ros,
-                                  "-p", f"out_dir:={out_dir}"], logs / "fl_server.log"),
-        NodeProcess("uav_mec_sim", [str(executable("feddpr_sim", "sim_node")), *ros,
-                                    "-p", "mode:=lockstep",
-                                    "-p", f"monitoring_every_steps:={options.monitoring_every_steps}",
-                                    "-p", f"step_deadline_s:={options.step_deadline_s}",
-                                    *spin],
-                    logs / "uav_mec_sim.log"),
-    ]
+    sim_args = [*ros, "-p", "mode:=lockstep",
+                "-p", f"monitoring_every_steps:={options.monitoring_every_steps}",
+                "-p", f"step_deadline_s:={options.step_deadline_s}", *spin]
     ids = list(range(1, cfg.env.num_uavs + 1))
+    nodes = [NodeProcess("fl_server", [str(executable("feddpr_server", "server_node")), *ros,
+                                       "-p", f"out_dir:={out_dir}"], logs / "fl_server.log")]
+    if options.sim_with_agents:
+        # One process, two threads: the sim node, and every agent node as one batched group.
+        nodes.append(NodeProcess(
+            "sim_with_agents", [str(executable("feddpr_agents", "sim_with_agents")),
+                                "--uav-ids", ",".join(map(str, ids)), *sim_args],
+            logs / "sim_with_agents.log"))
+        return nodes
+    nodes.append(NodeProcess("uav_mec_sim", [str(executable("feddpr_sim", "sim_node")),
+                                             *sim_args], logs / "uav_mec_sim.log"))
     if options.agents_per_process <= 1:
         for j in ids:
             nodes.append(NodeProcess(

@@ -39,6 +39,9 @@ def parse_args(argv):
     parser.add_argument("--agents-per-process", type=int, default=0,
                         help="graph mode: agent nodes per process, trained as one batch "
                              "(default 0 = all in one process; 1 = a process per agent)")
+    parser.add_argument("--separate-sim", action="store_true",
+                        help="graph mode: the sim node in a process of its own; by default it "
+                             "shares the agents' process when they are all in one")
     parser.add_argument("--domain-id", type=int, help="graph mode: ROS_DOMAIN_ID (default random)")
     parser.add_argument("--discovery-range", default="LOCALHOST",
                         choices=["LOCALHOST", "SUBNET", "SYSTEM_DEFAULT"],
@@ -111,7 +114,10 @@ def main(argv=None) -> int:
             from feddpr_graph import GraphError, GraphOptions, run_graph
             if args.fresh and (out_dir / "checkpoint.npz").exists():
                 (out_dir / "checkpoint.npz").unlink()
-            options = GraphOptions(agents_per_process=args.agents_per_process or cfg.env.num_uavs,
+            per_process = args.agents_per_process or cfg.env.num_uavs
+            options = GraphOptions(agents_per_process=per_process,
+                                   sim_with_agents=(per_process >= cfg.env.num_uavs
+                                                    and not args.separate_sim),
                                    domain_id=args.domain_id,
                                    discovery_range=args.discovery_range)
             try:

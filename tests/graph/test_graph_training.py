@@ -65,10 +65,12 @@ def test_launcher_lets_lockstep_processes_poll_only_where_each_has_a_core(
     assert all("lockstep_spin_s:=0.0" in n.cmd for n in forced if n.name != "fl_server")
 
 
-@pytest.mark.parametrize("agents_per_process", [1, 3], ids=["process-per-agent", "one-executor"])
-def test_graph_run_equals_in_process_run_file_for_file(tmp_path, agents_per_process):
+@pytest.mark.parametrize("agents_per_process, sim_with_agents", [(1, False), (3, False), (3, True)],
+                         ids=["process-per-agent", "one-executor", "sim-with-agents"])
+def test_graph_run_equals_in_process_run_file_for_file(tmp_path, agents_per_process,
+                                                       sim_with_agents):
     cfg = small_config()
-    opts = options(agents_per_process=agents_per_process)
+    opts = options(agents_per_process=agents_per_process, sim_with_agents=sim_with_agents)
     summary = feddpr_graph.run_graph(cfg, tmp_path / "graph", opts, say=lambda _: None)
     assert summary["complete"]
     assert summary["final_model_sha256"] == in_process_hash(cfg, tmp_path / "inproc")
@@ -84,8 +86,9 @@ def test_live_graph_as_a_ros_user_sees_it(tmp_path):
     listens (the agents train on the fleet observation channel, docs/architecture.md)."""
     from feddpr_msgs.msg import FleetState, UavState
 
-    cfg = small_config(**{"fl.rounds": 6})
-    opts = options()
+    # The main job's layout; enough rounds (~0.1 s each here) to outlast the observer's look.
+    cfg = small_config(**{"fl.rounds": 100, "fl.eval_interval": 20})
+    opts = options(agents_per_process=3, sim_with_agents=True)
     outcome = {}
     runner = threading.Thread(target=lambda: outcome.update(
         feddpr_graph.run_graph(cfg, tmp_path / "graph", opts, say=lambda _: None)))
@@ -174,9 +177,13 @@ def watch_rounds(node, statuses):
     node.create_subscription(RoundStatus, "/feddpr/round_status", statuses.append, qos)
 
 
-def test_server_killed_and_restarted_resumes_with_no_lost_round(tmp_path):
+@pytest.mark.parametrize("agents_per_process, sim_with_agents", [(1, False), (3, True)],
+                         ids=["process-per-agent", "sim-with-agents"])
+def test_server_killed_and_restarted_resumes_with_no_lost_round(tmp_path, agents_per_process,
+                                                                sim_with_agents):
     cfg = small_config(**{"fl.rounds": 12, "fl.eval_interval": 4})  # rounds left after the kill
-    graph = HandStartedGraph(cfg, tmp_path / "graph")
+    graph = HandStartedGraph(cfg, tmp_path / "graph", agents_per_process=agents_per_process,
+                             sim_with_agents=sim_with_agents)
     statuses = []
     try:
         for name in graph.nodes:

@@ -23,6 +23,7 @@ setup(
         "console_scripts": [
             "agent_node = feddpr_agents.agent_node:main",
             "agents = feddpr_agents.agent_node:main_fleet",
+            "sim_with_agents = feddpr_agents.agent_node:main_sim_with_agents",
         ],
     },
 )

@@ -16,8 +16,9 @@ Per episode e (round r = e // (I * E)): at step 0 the agent makes sure it holds 
 (downloading it, in chunks, once the server has reached round r), then answers every state with
 an action and feeds each reward to the trainer; when the episode is done it runs the local
 update, and after the round's last episode it uploads (n_j, theta_j). All service calls are
-asynchronous: while one is in flight, incoming states queue up. A lost server is retried
-until it is back; an agent started mid-round rejoins at the next episode start.
+asynchronous (the members of a process upload together): while any is in flight, incoming
+states queue up. A lost server is retried until it is back, and the uploads a restarted
+server lost are sent again; an agent started mid-round rejoins at the next episode start.
 
 ``agents --uav-ids 1,2,3`` runs several agent nodes in one process on one executor, their
 clients trained as one batched computation; each computes exactly what it would alone.
@@ -27,7 +28,8 @@ from __future__ import annotations
 
 import sys
 import time
-from collections import deque
+from dataclasses import dataclass
+from typing import Any, Callable
 
 import numpy as np
 from rclpy.node import Node
@@ -86,8 +88,9 @@ class ClientGroup:
     one batched action; each episode ends in one batched update. Client j's numbers are
     bit-identical to training it alone, so a group changes speed, not results. Every member
     asks the server for its model (the server counts each client's copy, as in process), but
-    only the first member's request carries the data (``shared_copy``); every member uploads
-    its own model.
+    only the first member's request carries the data (``shared_copy``, the other members'
+    requests go together once it has arrived); every member uploads its own model, all at
+    once.
     """
 
     def __init__(self, nodes: list[AgentNode]):
@@ -123,14 +126,17 @@ class ClientGroup:
         self.model_round = -1          # round of the global model the trainer started from
         self.recording = False         # this episode's transitions go to the trainer
         self.episodes_trained = 0      # episodes of the current round fed to the trainer
-        self.uploads: deque[dict] = deque()          # member uploads still to send
+        self.uploads: dict[int, dict] = {}           # uav_id -> its upload still to send
         self.last_uploads: dict[int, dict] = {}      # kept until a later round's model arrives
-        self.call: dict | None = None  # the one service call in flight
+        # Service calls in flight: the members' uploads go together (each its chunks in order),
+        # so do the members' shared copies once the first member's model has arrived.
+        self.calls: list[dict] = []
         self.finished = False
         self.download = ChunkAssembler(self.layout.total_size)
-        self.wanted = {"round": 0, "chunk": 0, "member": 0}
-        self.downloaded: list[np.ndarray] = []    # the process's one copy of theta_global(r)
+        self.wanted = {"round": 0, "chunk": 0}    # the first member's download, chunk by chunk
+        self.downloaded: np.ndarray | None = None  # the process's one copy of theta_global(r)
         self.downloaded_from = (-1, "")           # its (round, checksum)
+        self.copies_due: set[int] = set()         # members whose shared copy is still owed
         for node in nodes:
             node.group = self
         lead.create_timer(self.retry_s, self.on_timer)
@@ -168,14 +174,14 @@ class ClientGroup:
         """After answering a step, take the next observations on ``fleet_observation`` directly
         (SubscriptionWaiter.pump) while no service call is pending, then hand back to the
         executor."""
-        self.waiter.pump(self.on_taken, lambda: self.call is None and not self.finished)
+        self.waiter.pump(self.on_taken, lambda: not self.calls and not self.finished)
 
     def on_taken(self, msg: FleetObservation) -> None:
         self.take_observation(msg)
         self.process()
 
     def process(self) -> None:
-        while self.pending and self.call is None and not self.finished:
+        while self.pending and not self.calls and not self.finished:
             key = min(self.pending)
             if not self.answer(key, *self.pending[key]):
                 return
@@ -188,7 +194,7 @@ class ClientGroup:
         target_round = episode // self.episodes_per_round
         if step == 0:
             if self.uploads:
-                self.send_upload_chunk()
+                self.send_uploads()
                 return False
             if self.model_round < target_round:
                 self.start_download(target_round)
@@ -222,142 +228,201 @@ class ClientGroup:
         if episode % self.episodes_per_round == self.episodes_per_round - 1:
             params, counts = self.trainer.local_params(), self.trainer.num_samples()
             for row, uav_id in enumerate(self.uav_ids):
-                self.uploads.append({"uav_id": uav_id, "round": self.model_round,
-                                     "params": params[row], "chunk": 0,
-                                     "checksum": param_checksum(params[row]),
-                                     "num_samples": int(counts[row])})
-            self.send_upload_chunk()
+                self.uploads[uav_id] = {"uav_id": uav_id, "round": self.model_round,
+                                        "params": params[row], "chunk": 0,
+                                        "checksum": param_checksum(params[row]),
+                                        "num_samples": int(counts[row])}
+            self.send_uploads()
 
     # ------------------------------------------------------------------ server calls
     def start_download(self, target_round: int) -> None:
+        self.drop_calls("download")
         self.download.reset()
-        self.downloaded = []
+        self.downloaded = None
         self.downloaded_from = (-1, "")
-        self.wanted = {"round": target_round, "chunk": 0, "member": 0}
+        self.copies_due = set()
+        self.wanted = {"round": target_round, "chunk": 0}
         self.request_model_chunk()
 
-    def model_request(self):
-        return GetGlobalModel.Request(uav_id=self.uav_ids[self.wanted["member"]],
-                                      chunk_index=self.wanted["chunk"],
-                                      min_round=self.wanted["round"],
-                                      shared_copy=bool(self.downloaded))
-
     def request_model_chunk(self, delay_s: float = 0.0) -> None:
-        self.issue(self.model_client, self.model_request(), self.on_model_chunk, "download",
-                   delay_s)
+        """The first member's download, one chunk at a time."""
+        request = GetGlobalModel.Request(uav_id=self.uav_ids[0],
+                                         chunk_index=self.wanted["chunk"],
+                                         min_round=self.wanted["round"], shared_copy=False)
+        self.issue(self.model_client, request, self.on_model_chunk, "download", delay_s)
+
+    def request_shared_copy(self, uav_id: int, delay_s: float = 0.0) -> None:
+        """Another member's copy: the server counts it and sends its checksum, no data."""
+        request = GetGlobalModel.Request(uav_id=uav_id, chunk_index=0,
+                                         min_round=self.wanted["round"], shared_copy=True)
+        self.issue(self.model_client, request,
+                   lambda response, uav_id=uav_id: self.on_shared_copy(uav_id, response),
+                   "download", delay_s)
+
+    def model_unavailable(self, uav_id: int, response) -> bool:
+        """Handle a reply without a model (True) or say there is one (False)."""
+        if response.available:
+            return False
+        lost = self.last_uploads.get(uav_id)
+        if response.reason.startswith("finished"):
+            self.logger.info("the server says training is over")
+            self.finished = True
+            self.drop_calls("download")
+        elif lost is not None and response.round == lost["round"] and not response.holds_upload:
+            # A restarted server lost the accepted uploads of its open round (it checkpoints
+            # after aggregating): resend every member's; the download starts over after them.
+            resend = {uid: {**up, "chunk": 0, "in_flight": False}
+                      for uid, up in self.last_uploads.items()
+                      if up["round"] == response.round and uid not in self.uploads}
+            self.logger.warning(f"server lost the uploads of round {response.round}; sending "
+                                f"UAVs {sorted(resend)}'s again")
+            self.drop_calls("download")
+            self.uploads.update(resend)
+            self.send_uploads()
+        elif uav_id == self.uav_ids[0] and self.downloaded is None:
+            # the server is still in an earlier round (or restarting): poll
+            self.request_model_chunk(delay_s=self.retry_s)
+        else:
+            self.request_shared_copy(uav_id, delay_s=self.retry_s)
+        return True
 
     def on_model_chunk(self, response) -> None:
-        uav_id = self.uav_ids[self.wanted["member"]]
-        if not response.available:
-            lost = self.last_uploads.get(uav_id)
-            if response.reason.startswith("finished"):
-                self.logger.info("the server says training is over")
-                self.finished = True
-            elif lost is not None and response.round == lost["round"] and not response.holds_upload:
-                # A restarted server lost this accepted upload with its open round: resend it.
-                self.logger.warning(f"server lost UAV {uav_id}'s upload of round "
-                                    f"{response.round}; sending it again")
-                self.uploads.append({**lost, "chunk": 0})
-                self.send_upload_chunk()
-            else:  # the server is still in an earlier round (or restarting): poll
-                self.request_model_chunk(delay_s=self.retry_s)
+        if self.model_unavailable(self.uav_ids[0], response):
             return
-        if self.downloaded:
-            # Another member's copy: the server counts it and sends its checksum, no data.
-            first_round, checksum = self.downloaded_from
-            if response.round != first_round or response.model.checksum != checksum:
-                self.logger.warning("members were offered different global models; "
-                                    "downloading again")
-                self.start_download(self.wanted["round"])
-                return
-        else:
-            vector, error = self.download.add(response.model, key=(uav_id, response.round))
-            if error:
-                self.logger.warning(f"download of round {response.round}: {error}; retrying")
-                self.start_download(self.wanted["round"])
-                return
-            if vector is None:
-                self.wanted["chunk"] = response.model.chunk_index + 1
-                self.request_model_chunk()
-                return
-            self.downloaded.append(vector.copy())
-            self.downloaded_from = (response.round, response.model.checksum)
-        if self.wanted["member"] + 1 < len(self.nodes):   # the next member's copy
-            self.wanted.update(chunk=0, member=self.wanted["member"] + 1)
+        vector, error = self.download.add(response.model, key=(self.uav_ids[0], response.round))
+        if error:
+            self.logger.warning(f"download of round {response.round}: {error}; retrying")
+            self.start_download(self.wanted["round"])
+            return
+        if vector is None:
+            self.wanted["chunk"] = response.model.chunk_index + 1
             self.request_model_chunk()
             return
-        self.trainer.start_round(int(response.round), self.downloaded[0],
-                                 float(response.mu_global))
-        self.model_round = int(response.round)
+        self.downloaded = vector.copy()
+        self.downloaded_from = (int(response.round), response.model.checksum)
+        self.mu_global = float(response.mu_global)
+        self.copies_due = set(self.uav_ids[1:])
+        for uav_id in self.uav_ids[1:]:
+            self.request_shared_copy(uav_id)
+        self.maybe_start_round()
+
+    def on_shared_copy(self, uav_id: int, response) -> None:
+        if self.model_unavailable(uav_id, response):
+            return
+        if (int(response.round), response.model.checksum) != self.downloaded_from:
+            self.logger.warning("members were offered different global models; "
+                                "downloading again")
+            self.start_download(self.wanted["round"])
+            return
+        self.copies_due.discard(uav_id)
+        self.maybe_start_round()
+
+    def maybe_start_round(self) -> None:
+        if self.copies_due or self.downloaded is None:
+            return
+        round_index = self.downloaded_from[0]
+        self.trainer.start_round(round_index, self.downloaded, self.mu_global)
+        self.model_round = round_index
         self.episodes_trained = 0
         self.last_uploads = {}
+        self.downloaded = None          # the trainer holds it now
         self.process()
 
-    def send_upload_chunk(self) -> None:
-        upload = self.uploads[0]
+    def send_uploads(self) -> None:
+        """Send every member's upload that is not under way, all at once."""
+        for upload in self.uploads.values():
+            if not upload.get("in_flight"):
+                self.send_upload_chunk(upload)
+
+    def send_upload_chunk(self, upload: dict) -> None:
         request = UploadUpdate.Request(uav_id=upload["uav_id"], round=upload["round"],
                                        num_samples=upload["num_samples"])
         request.model = chunk_message(upload["params"], upload["chunk"], self.chunk_size,
                                       upload["checksum"], self.layout)
-        self.issue(self.upload_client, request, self.on_upload_reply, "upload")
+        upload["in_flight"] = True
+        self.issue(self.upload_client, request,
+                   lambda response, upload=upload: self.on_upload_reply(upload, response),
+                   "upload")
 
-    def on_upload_reply(self, response) -> None:
-        upload = self.uploads[0]
+    def on_upload_reply(self, upload: dict, response) -> None:
+        upload["in_flight"] = False
+        uav_id = upload["uav_id"]
+        if self.uploads.get(uav_id) is not upload:
+            return  # superseded (resent after a server restart)
         if not response.accepted:
             # Refused for good (stale round, duplicate, ...): drop it, log why, carry on.
-            self.logger.warning(f"UAV {upload['uav_id']}'s upload of round {upload['round']} "
+            self.logger.warning(f"UAV {uav_id}'s upload of round {upload['round']} "
                                 f"refused: {response.reason}")
-            self.uploads.popleft()
+            del self.uploads[uav_id]
         elif response.complete:
-            self.last_uploads[upload["uav_id"]] = self.uploads.popleft()
+            self.last_uploads[uav_id] = self.uploads.pop(uav_id)
         else:
             upload["chunk"] += 1
-        if self.uploads:
-            self.send_upload_chunk()
+            self.send_upload_chunk(upload)
             return
-        self.process()
+        if not self.calls:
+            self.process()
 
     def issue(self, client, request, on_reply, what: str, delay_s: float = 0.0) -> None:
         """Call a service without blocking the executor; on_timer sends it after ``delay_s``
         and re-sends it while the server is unreachable."""
-        self.call = {"client": client, "request": request, "on_reply": on_reply, "what": what,
-                     "future": None, "sent_at": 0.0, "retry_at": time.monotonic() + delay_s}
+        call = ServiceCall(client, request, on_reply, what, retry_at=time.monotonic() + delay_s)
+        self.calls.append(call)
         if delay_s == 0.0:
-            self.send_call()
+            self.send_call(call)
 
-    def send_call(self) -> None:
-        call = self.call
-        if not call["client"].service_is_ready():
-            call["retry_at"] = time.monotonic() + self.retry_s
+    def drop_calls(self, what: str) -> None:
+        """Forget the calls of one kind in flight (their replies are ignored)."""
+        for call in [c for c in self.calls if c.what == what]:
+            self.calls.remove(call)
+            call.forget_reply()
+
+    def send_call(self, call: "ServiceCall") -> None:
+        if not call.client.service_is_ready():
+            call.retry_at = time.monotonic() + self.retry_s
             return
-        future = call["client"].call_async(call["request"])
-        call["future"], call["sent_at"] = future, time.monotonic()
+        future = call.client.call_async(call.request)
+        call.future, call.sent_at = future, time.monotonic()
         future.add_done_callback(lambda f, call=call: self.on_call_done(call, f))
 
-    def on_call_done(self, call: dict, future) -> None:
-        if self.call is not call or future.cancelled():
+    def on_call_done(self, call: "ServiceCall", future) -> None:
+        if call not in self.calls or future is not call.future or future.cancelled():
             return
         if future.exception() is not None:
-            call["future"], call["retry_at"] = None, time.monotonic() + self.retry_s
+            call.future, call.retry_at = None, time.monotonic() + self.retry_s
             return
-        self.call = None
-        call["on_reply"](future.result())
+        self.calls.remove(call)
+        call.on_reply(future.result())
 
     def on_timer(self) -> None:
-        call = self.call
-        if call is None:
-            return
         now = time.monotonic()
-        if call["future"] is None:
-            if now >= call["retry_at"]:
-                self.send_call()
-        elif not call["future"].done() and now - call["sent_at"] > self.call_timeout_s:
-            # The server vanished mid-call: forget the reply and ask again.
-            self.logger.warning(f"{call['what']}: no reply in {self.call_timeout_s} s, "
-                                      "retrying")
-            call["future"].cancel()
-            call["client"].remove_pending_request(call["future"])
-            self.send_call()
+        for call in list(self.calls):
+            if call.future is None:
+                if now >= call.retry_at:
+                    self.send_call(call)
+            elif not call.future.done() and now - call.sent_at > self.call_timeout_s:
+                # The server vanished mid-call: forget the reply and ask again.
+                self.logger.warning(f"{call.what}: no reply in {self.call_timeout_s} s, "
+                                    "retrying")
+                call.forget_reply()
+                self.send_call(call)
+
+
+@dataclass(eq=False)   # identity, not field equality: a call is one request in flight
+class ServiceCall:
+    client: Any
+    request: Any
+    on_reply: Callable[[Any], None]
+    what: str                      # "download" or "upload"
+    future: Any = None
+    sent_at: float = 0.0
+    retry_at: float = 0.0
+
+    def forget_reply(self) -> None:
+        if self.future is not None and not self.future.done():
+            self.future.cancel()
+            self.client.remove_pending_request(self.future)
+        self.future = None
 
 
 def _uav_id_from_args() -> int | None:
@@ -382,9 +447,8 @@ def main(args=None) -> int:
     return run_node(lambda: grouped([AgentNode()]), "agent", args)
 
 
-def main_fleet(args=None) -> int:
-    """``agents --uav-ids 1,2,3 [--ros-args ...]`` -- several clients, one batched trainer."""
-    argv = list(sys.argv if args is None else args)
+def _uav_ids_option(argv: list[str]) -> list[int]:
+    """The ``--uav-ids 1,2,3`` option, removed from argv; [] when missing or malformed."""
     ids: list[int] = []
     if "--uav-ids" in argv:
         i = argv.index("--uav-ids")
@@ -393,10 +457,43 @@ def main_fleet(args=None) -> int:
         except (IndexError, ValueError):
             ids = []
         del argv[i:i + 2]
+    return ids
+
+
+def main_fleet(args=None) -> int:
+    """``agents --uav-ids 1,2,3 [--ros-args ...]`` -- several clients, one batched trainer."""
+    argv = list(sys.argv if args is None else args)
+    ids = _uav_ids_option(argv)
     if not ids:
         print("[agents] usage: agents --uav-ids 1,2,3 [--ros-args ...]", file=sys.stderr)
         return 2
     return run_node(lambda: grouped([AgentNode(uav_id=j) for j in ids]), "agents", argv)
+
+
+def main_sim_with_agents(args=None) -> int:
+    """``sim_with_agents --uav-ids 1,...,J [--ros-args ...]`` -- the sim node and the agent
+    nodes of UAVs 1..J composed in one process (as in a ROS 2 component container), each on
+    its own executor and thread. Same nodes, topics and numbers as in separate processes; a
+    lockstep message then goes from thread to thread inside Fast DDS instead of through
+    shared memory and a second process's wake-up (docs/architecture.md)."""
+    from feddpr_sim.sim_node import SimNode
+
+    argv = list(sys.argv if args is None else args)
+    ids = _uav_ids_option(argv)
+    if not ids:
+        print("[sim_with_agents] usage: sim_with_agents --uav-ids 1,2,3 [--ros-args ...]",
+              file=sys.stderr)
+        return 2
+
+    def make_nodes():
+        sim = SimNode()
+        agents = grouped([AgentNode(uav_id=j) for j in ids])
+        # Polling would hold the GIL the other thread needs: block at once in this layout.
+        require(not any(n.lockstep_spin_s for n in [sim, *agents]), "lockstep_spin_s",
+                "must be 0 when the sim and the agents share a process")
+        return [[sim], agents]
+
+    return run_node(make_nodes, "sim_with_agents", argv)
 
 
 if __name__ == "__main__":

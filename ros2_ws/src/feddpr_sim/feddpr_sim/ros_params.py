@@ -152,36 +152,68 @@ def require(condition: bool, name: str, message: str) -> None:
         raise ConfigError(f"invalid parameter '{name}': {message}")
 
 
-def spin_nodes(nodes) -> int:
-    """Spin until Ctrl-C / shutdown, then destroy the nodes; the exit code of main()."""
+def spin_node_groups(groups) -> int:
+    """Spin each group of nodes on its own executor and thread (the first on this one) until
+    Ctrl-C / shutdown, then destroy the nodes; the exit code of main(). A group that waits
+    for another (the lockstep sim and its agents in one process) must have its own thread:
+    one executor would run one callback at a time and the two would wait on each other.
+    A thread that fails shuts the whole process down (exit code 1), never leaves it hanging."""
     import gc
+    import threading
+    import traceback
 
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     # rclpy's EventsExecutor halves lockstep latency in isolation, but with it our server and
     # agent nodes never showed up in the graph here, so the default executor it is.
-    executor = SingleThreadedExecutor()
-    for node in nodes:
-        executor.add_node(node)
+    executors = []
+    for nodes in groups:
+        executor = SingleThreadedExecutor()
+        for node in nodes:
+            executor.add_node(node)
+        executors.append(executor)
+    failed = []
+
+    def spin(executor) -> None:
+        try:
+            executor.spin()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        except BaseException:  # a bug in a callback: report it and end the process cleanly
+            failed.append(traceback.format_exc())
+            rclpy.try_shutdown()
+
+    threads = [threading.Thread(target=spin, args=(e,), daemon=True) for e in executors[1:]]
     # Everything built so far (modules, torch, the nodes) lives for the whole run: keep it out
     # of the garbage collector's full passes, which otherwise stall a lockstep step now and then.
     gc.freeze()
     try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown()
-        for node in nodes:
-            node.destroy_node()
+        for thread in threads:
+            thread.start()
+        spin(executors[0])
         rclpy.try_shutdown()
+        for thread in threads:
+            thread.join(timeout=5.0)
+    finally:
+        for executor in executors:
+            executor.shutdown()
+        for nodes in groups:
+            for node in nodes:
+                node.destroy_node()
+        rclpy.try_shutdown()
+    if failed:
+        import sys
+
+        print("".join(failed), file=sys.stderr)
+        return 1
     return 0
 
 
 def run_node(make_nodes, label: str, args=None, errors=(ConfigError,)) -> int:
     """main() of a feddpr node: init, build (a refused configuration exits 2 with its
-    message), spin until Ctrl-C. ``make_nodes()`` returns a node or a list of nodes."""
+    message), spin until Ctrl-C. ``make_nodes()`` returns a node, a list of nodes (one
+    executor) or a list of such lists (an executor and thread each: spin_node_groups)."""
     import sys
 
     import rclpy
@@ -193,4 +225,6 @@ def run_node(make_nodes, label: str, args=None, errors=(ConfigError,)) -> int:
         print(f"[{label}] {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
-    return spin_nodes(nodes if isinstance(nodes, list) else [nodes])
+    if not isinstance(nodes, list):
+        nodes = [nodes]
+    return spin_node_groups(nodes if isinstance(nodes[0], list) else [nodes])
