@@ -168,6 +168,19 @@ class HandStartedGraph:
             node.stop()
 
 
+def watch_steps(node) -> list[int]:
+    """The step numbers of the fleet observations from now on (the lockstep channel)."""
+    from feddpr_msgs.msg import FleetObservation
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    steps: list[int] = []
+    node.create_subscription(FleetObservation, "/feddpr/fleet_observation",
+                             lambda m: steps.append(int(m.step)),
+                             QoSProfile(depth=4, reliability=ReliabilityPolicy.RELIABLE,
+                                        durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    return steps
+
+
 def watch_rounds(node, statuses):
     from feddpr_msgs.msg import RoundStatus
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -225,6 +238,11 @@ def test_killed_agent_hovers_round_closes_at_deadline_and_restarted_agent_rejoin
             watch_rounds(node, statuses)
             wait_until(lambda: any(s.round >= 1 for s in statuses), GRAPH_S, node.spin_once,
                        "round 1 to be aggregated")
+            # Kill it mid-episode (at a step of the first quarter): between episodes nobody
+            # waits on a step deadline, and a restart could come before the sim sees it gone.
+            steps = watch_steps(node)
+            wait_until(lambda: steps and 0 < steps[-1] <= cfg.env.episode_steps // 4, GRAPH_S,
+                       node.spin_once, "a step early in an episode")
             graph.kill("uav_2/agent")
             wait_until(lambda: any(s.partial for s in statuses), GRAPH_S, node.spin_once,
                        "a round closed at its deadline without UAV 2")
