@@ -44,7 +44,8 @@ def test_main_job_leaves_a_complete_run_directory(tmp_path, mode):
     assert len(lines) == 4 and "EE" in lines[1] and "parameters" in lines[3]
     if mode == "graph":
         assert (out / "logs" / "fl_server.log").is_file()
-        assert (out / "logs" / "agents_1_2.log").is_file()  # default: all agents in one process
+        # default: the sim and all agents in one process (layout (c))
+        assert (out / "logs" / "sim_with_agents.log").is_file()
 
 
 @pytest.mark.parametrize("args, key", [(["--method", "fedfoo"], "method.name"),
