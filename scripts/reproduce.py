@@ -339,6 +339,16 @@ def _git(*args: str) -> str | None:
         return None
 
 
+def excluded_pathspec(out: Path) -> list[str]:
+    """The results directory as a git pathspec exclusion: the runs it writes, its own report
+    and manifest are not "uncommitted changes" of the code that made them."""
+    try:
+        rel = Path(out).resolve().relative_to(REPO)
+    except ValueError:
+        return []   # outside the repository: nothing of it shows in git status
+    return [f":(exclude){rel.as_posix()}"] if rel.parts else []
+
+
 def machine_info() -> dict[str, Any]:
     info = {"hostname": socket.gethostname(), "platform": platform.platform(),
             "python": platform.python_version(), "cpu_count": os.cpu_count()}
@@ -355,7 +365,8 @@ def write_manifest(out: Path, *, argv: list[str], sizes: Sizes, methods: Sequenc
                    experiments: Sequence[str], jobs: list[Job], status: str,
                    counts: dict[str, Any], config_path: Path | None, user_overrides: dict,
                    started: str) -> None:
-    status_lines = _git("status", "--porcelain", "--untracked-files=no")
+    status_lines = _git("status", "--porcelain", "--untracked-files=no", "--", ".",
+                        *excluded_pathspec(out))
     # Earlier invocations into the same directory stay on record (what ran when, how long).
     history = []
     previous_path = out / "manifest.json"

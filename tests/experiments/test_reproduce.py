@@ -116,3 +116,17 @@ def test_quick_reproduction_end_to_end(tmp_path):
     assert second.returncode == 0, second.stderr[-3000:]
     assert f"{len(jobs)} jobs: {len(jobs)} already complete (skipped), 0 to run" in second.stdout
     assert {p: p.stat().st_mtime_ns for p in out.glob("runs/*/summary.json")} == summaries
+
+
+def test_the_results_directory_does_not_count_as_uncommitted_code(tmp_path):
+    """A reproduction into results/ rewrites tracked files there (runs, report, manifest); the
+    manifest's git_dirty is about the code that made them, so git status leaves it out."""
+    inside = reproduce.REPO / "results"
+    assert reproduce.excluded_pathspec(inside) == [":(exclude)results"]
+    assert reproduce.excluded_pathspec(tmp_path) == []          # outside: git never sees it
+    assert reproduce.excluded_pathspec(reproduce.REPO) == []     # the whole tree: exclude nothing
+    probe = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
+                            *reproduce.excluded_pathspec(inside)],
+                           cwd=reproduce.REPO, capture_output=True, text=True)
+    assert probe.returncode == 0, probe.stderr   # git accepts the pathspec
+    assert not any(line[3:].startswith("results/") for line in probe.stdout.splitlines())

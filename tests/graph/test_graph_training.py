@@ -194,7 +194,9 @@ def watch_rounds(node, statuses):
                          ids=["process-per-agent", "sim-with-agents"])
 def test_server_killed_and_restarted_resumes_with_no_lost_round(tmp_path, agents_per_process,
                                                                 sim_with_agents):
-    cfg = small_config(**{"fl.rounds": 12, "fl.eval_interval": 4})  # rounds left after the kill
+    # Rounds left after the kill: layout (c) runs a round of this size in ~0.1 s, (a) in ~1 s.
+    rounds = 60 if sim_with_agents else 12
+    cfg = small_config(**{"fl.rounds": rounds, "fl.eval_interval": 4})
     graph = HandStartedGraph(cfg, tmp_path / "graph", agents_per_process=agents_per_process,
                              sim_with_agents=sim_with_agents)
     statuses = []
@@ -206,6 +208,7 @@ def test_server_killed_and_restarted_resumes_with_no_lost_round(tmp_path, agents
             wait_until(lambda: any(s.round >= 2 for s in statuses), GRAPH_S, node.spin_once,
                        "round 2 to be aggregated")
             graph.kill("fl_server")
+            assert not any(s.finished for s in statuses), "killed too late: training was over"
             graph.restart("fl_server")
             wait_until(lambda: any(s.finished for s in statuses), GRAPH_S, node.spin_once,
                        "training to finish after the restart")
@@ -216,7 +219,7 @@ def test_server_killed_and_restarted_resumes_with_no_lost_round(tmp_path, agents
     from feddpr_server.metrics import read_summary
 
     summary = read_summary(tmp_path / "graph" / "summary.json")
-    assert summary["complete"] and summary["rounds_completed"] == 12
+    assert summary["complete"] and summary["rounds_completed"] == rounds
     assert "resumed" in graph.nodes["fl_server"].log_path.read_text()
     # No round lost or repeated: the run ends exactly where an uninterrupted one does, and its
     # per-round record (bytes down of the round in flight at the kill included) is the same.
