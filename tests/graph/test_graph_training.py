@@ -7,6 +7,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -281,15 +282,27 @@ def test_bad_uploads_are_refused_with_a_reason_and_change_nothing(tmp_path):
             wait_until(lambda: get.service_is_ready() and upload.service_is_ready(), GRAPH_S,
                        node.spin_once, "the server's services")
 
-            def call(client, request):
-                future = client.call_async(request)
-                wait_until(future.done, GRAPH_S, node.spin_once, "a service reply")
-                return future.result()
+            def call(client, request, resend_s=None):
+                # service_is_ready() says the server matched our request writer, not that
+                # it has discovered our reply reader: under load a first reply can be lost
+                # (seen once). Idempotent calls (model reads, refusals) are sent again.
+                deadline = time.monotonic() + GRAPH_S
+                while True:
+                    future = client.call_async(request)
+                    try:
+                        wait_until(future.done, resend_s or GRAPH_S, node.spin_once,
+                                   "a service reply")
+                        return future.result()
+                    except AssertionError:
+                        client.remove_pending_request(future)
+                        if resend_s is None or time.monotonic() > deadline:
+                            raise
 
             def global_model():
                 chunks, k = [], 0
                 while True:
-                    reply = call(get, GetGlobalModel.Request(uav_id=1, chunk_index=k))
+                    reply = call(get, GetGlobalModel.Request(uav_id=1, chunk_index=k),
+                                 resend_s=5.0)
                     chunks.append(np.asarray(reply.model.data, np.float32))
                     k += 1
                     if k == reply.model.num_chunks:
@@ -298,21 +311,22 @@ def test_bad_uploads_are_refused_with_a_reason_and_change_nothing(tmp_path):
             before, theta = global_model()
             good = theta + np.float32(0.01)
 
-            def send(uav_id, params, round_index=0, checksum=None, num_samples=20):
+            def send(uav_id, params, round_index=0, checksum=None, num_samples=20,
+                     refused=False):
                 request = UploadUpdate.Request(uav_id=uav_id, round=round_index,
                                                num_samples=num_samples)
                 request.model = chunk_message(params, 0, params.size,
                                               checksum or param_checksum(params))
-                return call(upload, request)
+                return call(upload, request, resend_s=5.0 if refused else None)
 
             bad_nan = good.copy()
             bad_nan[3] = np.nan
             refusals = {
-                "wrong_length": send(1, good[:-5]),
-                "non_finite": send(1, bad_nan),
-                "bad_checksum": send(1, good, checksum="0" * 64),
-                "unknown_uav": send(9, good),
-                "future_round": send(1, good, round_index=4),
+                "wrong_length": send(1, good[:-5], refused=True),
+                "non_finite": send(1, bad_nan, refused=True),
+                "bad_checksum": send(1, good, checksum="0" * 64, refused=True),
+                "unknown_uav": send(9, good, refused=True),
+                "future_round": send(1, good, round_index=4, refused=True),
             }
             for code, reply in refusals.items():
                 assert not reply.accepted and reply.reason.startswith(code), (code, reply.reason)
