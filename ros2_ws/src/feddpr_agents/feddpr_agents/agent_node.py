@@ -41,7 +41,8 @@ from feddpr_msgs.srv import GetGlobalModel, UploadUpdate
 from feddpr_sim.hashing import param_checksum
 from feddpr_sim.observation import ObservationLayout
 from feddpr_sim.ros_params import (SubscriptionWaiter, declare_experiment_parameters,
-                                   float_array, require, run_node, without_qos_events)
+                                   declare_lockstep_spin, float_array, require, run_node,
+                                   without_qos_events)
 
 from .client import LocalTrainer
 from .model_transfer import DEFAULT_CHUNK_SIZE, ChunkAssembler, chunk_message
@@ -68,13 +69,11 @@ class AgentNode(Node):
         self.cfg = declare_experiment_parameters(self, sections=("env", "ppo", "fl", "method"))
         self.chunk_size = int(self.declare_parameter("chunk_size", DEFAULT_CHUNK_SIZE).value)
         self.retry_s = float(self.declare_parameter("server_retry_s", 0.05).value)
-        self.lockstep_spin_s = float(self.declare_parameter("lockstep_spin_s", 0.0).value)
         self.call_timeout_s = float(self.declare_parameter("server_timeout_s", 10.0).value)
         require(1 <= self.uav_id <= self.cfg.env.num_uavs, "uav_id",
                 f"must be in 1..env.num_uavs ({self.cfg.env.num_uavs}), got {self.uav_id}")
         require(self.chunk_size >= 1, "chunk_size", "must be >= 1 float")
-        require(0.0 <= self.lockstep_spin_s <= 0.01, "lockstep_spin_s",
-                "must be in [0, 0.01] s (0 = block at once)")
+        self.lockstep_spin_s = declare_lockstep_spin(self)
         require(self.retry_s > 0 and self.call_timeout_s > 0, "server_timeout_s", "must be > 0")
         quiet = without_qos_events()
         self.action_pub = self.create_publisher(UavAction, "action", ACTION_QOS,
@@ -130,12 +129,13 @@ class ClientGroup:
         self.last_uploads: dict[int, dict] = {}      # kept until a later round's model arrives
         # Service calls in flight: the members' uploads go together (each its chunks in order),
         # so do the members' shared copies once the first member's model has arrived.
-        self.calls: list[dict] = []
+        self.calls: list[ServiceCall] = []
         self.finished = False
         self.download = ChunkAssembler(self.layout.total_size)
         self.wanted = {"round": 0, "chunk": 0}    # the first member's download, chunk by chunk
         self.downloaded: np.ndarray | None = None  # the process's one copy of theta_global(r)
         self.downloaded_from = (-1, "")           # its (round, checksum)
+        self.mu_global = 0.0                      # its mu_global(r)
         self.copies_due: set[int] = set()         # members whose shared copy is still owed
         for node in nodes:
             node.group = self
@@ -447,8 +447,9 @@ def main(args=None) -> int:
     return run_node(lambda: grouped([AgentNode()]), "agent", args)
 
 
-def _uav_ids_option(argv: list[str]) -> list[int]:
-    """The ``--uav-ids 1,2,3`` option, removed from argv; [] when missing or malformed."""
+def _uav_ids_option(argv: list[str], program: str) -> list[int]:
+    """The ``--uav-ids 1,2,3`` option, removed from argv; [] (after printing the usage) when
+    missing or malformed."""
     ids: list[int] = []
     if "--uav-ids" in argv:
         i = argv.index("--uav-ids")
@@ -457,15 +458,16 @@ def _uav_ids_option(argv: list[str]) -> list[int]:
         except (IndexError, ValueError):
             ids = []
         del argv[i:i + 2]
+    if not ids:
+        print(f"[{program}] usage: {program} --uav-ids 1,2,3 [--ros-args ...]", file=sys.stderr)
     return ids
 
 
 def main_fleet(args=None) -> int:
     """``agents --uav-ids 1,2,3 [--ros-args ...]`` -- several clients, one batched trainer."""
     argv = list(sys.argv if args is None else args)
-    ids = _uav_ids_option(argv)
+    ids = _uav_ids_option(argv, "agents")
     if not ids:
-        print("[agents] usage: agents --uav-ids 1,2,3 [--ros-args ...]", file=sys.stderr)
         return 2
     return run_node(lambda: grouped([AgentNode(uav_id=j) for j in ids]), "agents", argv)
 
@@ -479,10 +481,8 @@ def main_sim_with_agents(args=None) -> int:
     from feddpr_sim.sim_node import SimNode
 
     argv = list(sys.argv if args is None else args)
-    ids = _uav_ids_option(argv)
+    ids = _uav_ids_option(argv, "sim_with_agents")
     if not ids:
-        print("[sim_with_agents] usage: sim_with_agents --uav-ids 1,2,3 [--ros-args ...]",
-              file=sys.stderr)
         return 2
 
     def make_nodes():

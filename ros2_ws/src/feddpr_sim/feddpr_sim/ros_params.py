@@ -152,6 +152,15 @@ def require(condition: bool, name: str, message: str) -> None:
         raise ConfigError(f"invalid parameter '{name}': {message}")
 
 
+def declare_lockstep_spin(node) -> float:
+    """The ``lockstep_spin_s`` parameter of a lockstep node (the sim, an agent): how long its
+    SubscriptionWaiter polls before it blocks; 0 (the default) blocks at once."""
+    spin_s = float(node.declare_parameter("lockstep_spin_s", 0.0).value)
+    require(0.0 <= spin_s <= 0.01, "lockstep_spin_s",
+            "must be in [0, 0.01] s (0 = block at once)")
+    return spin_s
+
+
 def spin_node_groups(groups) -> int:
     """Spin each group of nodes on its own executor and thread (the first on this one) until
     Ctrl-C / shutdown, then destroy the nodes; the exit code of main(). A group that waits

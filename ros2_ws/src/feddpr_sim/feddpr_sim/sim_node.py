@@ -54,8 +54,9 @@ from feddpr_msgs.msg import (AoiReport, EpisodeMetrics, FleetAction, FleetObserv
                              FleetState, UavAction, UavState)
 from feddpr_msgs.srv import ResetEpisode
 
-from .ros_params import (SubscriptionWaiter, declare_experiment_parameters, float_array, require,
-                         run_node, without_qos_events)
+from .ros_params import (SubscriptionWaiter, declare_experiment_parameters,
+                         declare_lockstep_spin, float_array, require, run_node,
+                         without_qos_events)
 from .world import FleetWorld, episode_seed
 
 DEFAULT_NAMESPACE = "feddpr"
@@ -106,14 +107,12 @@ class SimNode(Node):
         self.altitude_m = float(self.declare_parameter("altitude_m", 100.0).value)
         self.monitoring_every = int(self.declare_parameter("monitoring_every_steps", 1).value)
         self.max_episodes = int(self.declare_parameter("max_episodes", 0).value)
-        self.lockstep_spin_s = float(self.declare_parameter("lockstep_spin_s", 0.0).value)
         require(self.mode in MODES, "mode", f"{self.mode!r} is not one of {list(MODES)}")
         require(self.rate_hz > 0, "rate_hz", "must be > 0 Hz")
         require(self.step_deadline_s > 0, "step_deadline_s", "must be > 0 s")
         require(self.monitoring_every >= 0, "monitoring_every_steps", "must be >= 0 (0 = off)")
         require(self.max_episodes >= 0, "max_episodes", "must be >= 0 (0 = unlimited)")
-        require(0.0 <= self.lockstep_spin_s <= 0.01, "lockstep_spin_s",
-                "must be in [0, 0.01] s (0 = block at once)")
+        self.lockstep_spin_s = declare_lockstep_spin(self)
         require(bool(self.world_frame), "world_frame", "must not be empty")
 
         env = self.cfg.env
