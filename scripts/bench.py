@@ -775,9 +775,15 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=None,
                         help="JSON output (default results/bench/bench-<date>.json)")
     parser.add_argument("--no-graph", action="store_true", help="skip the graph runs")
+    parser.add_argument("--layouts", default="a,b,c",
+                        help="graph layouts to run, of a,b,c (default all; c is the target's)")
     args = parser.parse_args(argv)
     size_name = "quick" if args.quick else "full" if args.full else "medium"
     size = SIZES[size_name]
+    layouts = {f"graph_{x.strip()}" for x in args.layouts.split(",") if x.strip()}
+    unknown = layouts - {key for key, _ in LAYOUTS}
+    if unknown:
+        parser.error(f"--layouts: unknown {sorted(k[6:] for k in unknown)}, choose from a, b, c")
     now = dt.datetime.now(dt.timezone.utc)
     out = args.out or REPO / "results" / "bench" / f"bench-{now:%Y-%m-%dT%H%M%S}.json"
 
@@ -827,6 +833,9 @@ def main(argv=None) -> int:
                     ("graph_c", cfg.env.num_uavs, True, size["graph_b_rounds"])):
                 if not nrounds:
                     tr[key] = {"skipped": f"skipped ({size_name} size)"}
+                    continue
+                if key not in layouts:
+                    tr[key] = {"skipped": "skipped (--layouts)"}
                     continue
                 gcfg = load_config(overrides={"fl.rounds": nrounds, **tiny})
                 per_proc = min(per_proc, gcfg.env.num_uavs)

@@ -119,7 +119,7 @@ class ClientGroup:
             STATE_QOS, **quiet["subscription"])
         self.waiter = SubscriptionWaiter(lead, observations, lead.lockstep_spin_s)
         self.last_handled = (-1, -1)
-        self.rows_for: dict[tuple, np.ndarray] = {}   # uav_ids of a message -> our rows in it
+        self.rows_for: dict[tuple, np.ndarray | None] = {}   # uav_ids of a message -> our rows
         # (episode, step) -> (done, rewards (C,), observations (C, obs_dim)) of every member
         self.pending: dict[tuple[int, int], tuple[bool, np.ndarray, np.ndarray]] = {}
         self.model_round = -1          # round of the global model the trainer started from
@@ -131,6 +131,8 @@ class ClientGroup:
         # so do the members' shared copies once the first member's model has arrived.
         self.calls: list[ServiceCall] = []
         self.finished = False
+        self.actions_published = 0
+        self.driver: Callable[[], None] | None = None   # sim_with_agents: the sim's drive loop
         self.download = ChunkAssembler(self.layout.total_size)
         self.wanted = {"round": 0, "chunk": 0}    # the first member's download, chunk by chunk
         self.downloaded: np.ndarray | None = None  # the process's one copy of theta_global(r)
@@ -158,23 +160,43 @@ class ClientGroup:
         if key <= self.last_handled:
             return  # a transient-local replay of a step already seen
         ids = tuple(msg.uav_ids)
-        rows = self.rows_for.get(ids)
-        if rows is None:
+        if ids not in self.rows_for:
             missing = sorted(set(self.uav_ids) - set(ids))
             if missing:
                 self.logger.warning(f"fleet observation without UAVs {missing}; ignored")
                 return
-            rows = self.rows_for[ids] = np.array([ids.index(j) for j in self.uav_ids])
+            rows = np.array([ids.index(j) for j in self.uav_ids])
+            # every UAV of the message, in order (one group for the fleet): no row selection
+            self.rows_for[ids] = None if rows.tolist() == list(range(len(ids))) else rows
+        rows = self.rows_for[ids]
         self.last_handled = key
         obs = np.frombuffer(msg.observation, dtype=np.float32).reshape(len(ids), msg.obs_dim)
         rewards = np.frombuffer(msg.reward, dtype=np.float64)
-        self.pending[key] = (bool(msg.done), rewards[rows], obs[rows])
+        if rows is not None:
+            obs, rewards = obs[rows], rewards[rows]
+        self.pending[key] = (bool(msg.done), rewards, obs)
 
     def pump(self) -> None:
         """After answering a step, take the next observations on ``fleet_observation`` directly
         (SubscriptionWaiter.pump) while no service call is pending, then hand back to the
-        executor."""
+        executor. Composed with the sim on one thread, the sim drives instead."""
+        if self.driver is not None:
+            self.driver()
+            return
         self.waiter.pump(self.on_taken, lambda: not self.calls and not self.finished)
+
+    def serve(self) -> bool:
+        """The sim's drive loop (sim_with_agents) asks: take the observations already
+        delivered and answer them; True if an action was published."""
+        answered = self.actions_published
+        while not self.finished:
+            msg = self.waiter.take(0.0)
+            if msg is None:
+                break
+            self.on_taken(msg)
+            if not msg.done:
+                break   # the sim publishes the next step only after our answer: none queued
+        return self.actions_published > answered
 
     def on_taken(self, msg: FleetObservation) -> None:
         self.take_observation(msg)
@@ -220,6 +242,7 @@ class ClientGroup:
         msg.header.stamp = self.lead.get_clock().now().to_msg()
         msg.acceleration = float_array(actions, "f")
         self.action_pub.publish(msg)
+        self.actions_published += 1
 
     def finish_episode(self, episode: int) -> None:
         self.episodes_trained += 1
@@ -474,10 +497,11 @@ def main_fleet(args=None) -> int:
 
 def main_sim_with_agents(args=None) -> int:
     """``sim_with_agents --uav-ids 1,...,J [--ros-args ...]`` -- the sim node and the agent
-    nodes of UAVs 1..J composed in one process (as in a ROS 2 component container), each on
-    its own executor and thread. Same nodes, topics and numbers as in separate processes; a
-    lockstep message then goes from thread to thread inside Fast DDS instead of through
-    shared memory and a second process's wake-up (docs/architecture.md)."""
+    nodes of UAVs 1..J composed in one process (as in a ROS 2 component container), on one
+    executor and thread. Same nodes, topics and numbers as in separate processes; a lockstep
+    message is handed over inside Fast DDS during publish, and the sim drives the step loop
+    (SimNode.drive_colocated), instead of shared memory and a wake-up per message
+    (docs/architecture.md)."""
     from feddpr_sim.sim_node import SimNode
 
     argv = list(sys.argv if args is None else args)
@@ -488,10 +512,13 @@ def main_sim_with_agents(args=None) -> int:
     def make_nodes():
         sim = SimNode()
         agents = grouped([AgentNode(uav_id=j) for j in ids])
-        # Polling would hold the GIL the other thread needs: block at once in this layout.
-        require(not any(n.lockstep_spin_s for n in [sim, *agents]), "lockstep_spin_s",
-                "must be 0 when the sim and the agents share a process")
-        return [[sim], agents]
+        group = agents[0].group
+        # One thread for all: the sim's drive loop lets the group answer each step right after
+        # it is published (no thread hand-off, no GIL contention); the executor runs the
+        # rest (timers, service replies) and restarts the loop.
+        sim.colocated.append(group.serve)
+        group.driver = sim.pump
+        return [sim, *agents]
 
     return run_node(make_nodes, "sim_with_agents", argv)
 

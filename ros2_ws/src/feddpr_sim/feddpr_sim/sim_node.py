@@ -30,7 +30,8 @@ Modes:
             node waits briefly on ``fleet_action`` itself (``SubscriptionWaiter``) instead of
             going back through the executor (polling ``lockstep_spin_s`` before it blocks;
             0 by default, the launcher sets 0.5 ms where every lockstep process has a core),
-            and logs the step latency per episode.
+            and logs the step latency per episode. Agents composed into the sim's process and
+            thread (``sim_with_agents``) are driven step by step from here (drive_colocated).
   realtime  a timer steps the world at ``rate_hz``; each UAV's last action is held.
 """
 
@@ -40,6 +41,7 @@ import math
 import statistics
 import sys
 import time
+from typing import Callable
 
 import numpy as np
 from geometry_msgs.msg import Point
@@ -54,9 +56,9 @@ from feddpr_msgs.msg import (AoiReport, EpisodeMetrics, FleetAction, FleetObserv
                              FleetState, UavAction, UavState)
 from feddpr_msgs.srv import ResetEpisode
 
-from .ros_params import (SubscriptionWaiter, declare_experiment_parameters,
-                         declare_lockstep_spin, float_array, require, run_node,
-                         without_qos_events)
+from .ros_params import (PUMP_SLICE_S, PUMP_WAIT_S, SubscriptionWaiter,
+                         declare_experiment_parameters, declare_lockstep_spin, float_array,
+                         require, run_node, without_qos_events)
 from .world import FleetWorld, episode_seed
 
 DEFAULT_NAMESPACE = "feddpr"
@@ -159,6 +161,9 @@ class SimNode(Node):
             RELIABLE_QOS if self.mode == "lockstep" else qos_profile_sensor_data, **sub)
         self.fleet_action_topic = fleet_action_sub.topic_name
         self.fleet_waiter = SubscriptionWaiter(self, fleet_action_sub, self.lockstep_spin_s)
+        # sim_with_agents: the serve() of every agent group sharing this node's thread
+        self.colocated: list[Callable[[], bool]] = []
+        self._driving = False
         self.state_listeners = np.zeros(len(self.uav_ids), dtype=int)
         self.step_latency_s: list[float] = []   # publish of a step -> its last action, this episode
         self.step_period_s: list[float] = []    # publish of step k -> publish of step k+1 (k >= 1)
@@ -275,8 +280,35 @@ class SimNode(Node):
     def pump(self) -> None:
         """After a step, take the answers on ``fleet_action`` directly (SubscriptionWaiter.pump)
         until the episode ends, then hand back to the executor."""
+        if self.colocated:
+            self.drive_colocated()
+            return
         self.fleet_waiter.pump(self.handle_fleet_action,
                                lambda: not self.finished and not self.world.done)
+
+    def drive_colocated(self) -> None:
+        """Lockstep with agent groups in this process and on this thread (sim_with_agents):
+        after each publish, let the groups answer (``serve``), then take their actions, and
+        so on, without waits or thread switches. The messages still go through the topics
+        (Fast DDS hands them over in-process, during publish), so the graph and the numbers
+        are those of any other layout. Hands back to the executor when nobody answered (an
+        agent waiting on the server, a remote agent), and after PUMP_SLICE_S at the latest
+        so timers and services run; the executor's callbacks start it again."""
+        if self._driving:
+            return
+        self._driving = True
+        try:
+            until = time.monotonic() + PUMP_SLICE_S
+            while not self.finished and not self.world.done and time.monotonic() < until:
+                answered = False
+                for serve in self.colocated:
+                    answered = serve() or answered
+                msg = self.fleet_waiter.take(PUMP_WAIT_S if answered else 0.0)
+                if msg is None:
+                    return
+                self.handle_fleet_action(msg)
+        finally:
+            self._driving = False
 
     def refresh_agents(self) -> np.ndarray:
         """Which agents are on the graph (a publisher on their action topic). Queried from the
