@@ -38,9 +38,9 @@ SIZES = {
     "quick":  dict(reps=3, sim_episodes=3, fwd_calls=300, sb3_iters=4, rtt_reps=20,
                    inproc_rounds=3, graph_rounds=1, graph_b_rounds=0, graph_tiny=True),
     "medium": dict(reps=5, sim_episodes=6, fwd_calls=1000, sb3_iters=8, rtt_reps=50,
-                   inproc_rounds=8, graph_rounds=4, graph_b_rounds=8),
+                   inproc_rounds=8, graph_rounds=4, graph_b_rounds=8, target_pairs=3),
     "full":   dict(reps=7, sim_episodes=10, fwd_calls=2000, sb3_iters=12, rtt_reps=100,
-                   inproc_rounds=300, graph_rounds=4, graph_b_rounds=300),
+                   inproc_rounds=300, graph_rounds=4, graph_b_rounds=300, target_pairs=0),
 }
 # The graph's process layouts, and the one the <= 2x target is read on (the main job's).
 LAYOUTS = (("graph_a", "(a) separate agent processes"), ("graph_b", "(b) agents in one process"),
@@ -620,6 +620,30 @@ def inprocess_run(overrides: dict, out_dir: Path) -> dict:
             "peak_rss_mib": data["maxrss_kib"] / 1024, "round_times": rounds}
 
 
+def graph_plain_round_s(g: dict) -> list[float]:
+    """The graph run's rounds comparable with plain_round_s: not an eval round, not round 0,
+    not the last (round_status.round counts rounds completed: round r has round = r + 1)."""
+    from feddpr_sim.config import load_config
+
+    eval_interval = load_config().fl.eval_interval
+    last = g["rounds"] - 1
+    return [d for r, d in g["round_duration_s"].items()
+            if (int(r) - 1) % eval_interval and 0 < int(r) - 1 < last]
+
+
+def target_pair(cfg, rounds: int, out_dir: Path, say) -> dict:
+    """One in-process run and one run on the target layout, back to back, same rounds."""
+    from feddpr_sim.config import load_config
+
+    ip = inprocess_run({"fl.rounds": rounds}, out_dir / "inproc")
+    gcfg = load_config(overrides={"fl.rounds": rounds})
+    g = graph_run(gcfg, out_dir / "graph", gcfg.env.num_uavs, say, True)
+    ip_s, g_s = med(summarize(plain_round_s(ip["round_times"]))), med(
+        summarize(graph_plain_round_s(g)))
+    return {"inprocess_round_s": ip_s, "graph_round_s": g_s, "ratio": ratio(g_s, ip_s),
+            "same_model": ip["final_model_sha256"] == g["final_model_sha256"]}
+
+
 def plain_round_s(rounds: list[dict]) -> list[float]:
     """Per-round seconds of the rounds that are not evaluation rounds; round 0 (warm-up) and
     the last round (final evaluation and model files) are excluded."""
@@ -704,8 +728,18 @@ def build_rows(res: dict) -> list[dict]:
     if "skipped" in rtt:
         row("model down+up over services", None, None, "ms", "in-memory copy",
             note=rtt["skipped"])
+    pairs = [p for p in tr.get("target_pairs", []) if p.get("ratio") is not None]
+    target_label = dict(LAYOUTS)[TARGET_LAYOUT]
+    if pairs:
+        ratios = ", ".join(f"{p['ratio']:.2f}" for p in pairs)
+        same = all(p["same_model"] for p in pairs)
+        row(f"round over the graph vs in process, {target_label}, {len(pairs)} back-to-back "
+            "pairs", statistics.median(p["graph_round_s"] for p in pairs),
+            statistics.median(p["inprocess_round_s"] for p in pairs), "s", "in-process round",
+            "<= 2", 2.0, f"pair ratios {ratios}; same model hash in every pair: {same}")
     for key, label in LAYOUTS[::-1]:
-        target, limit = ("<= 2", 2.0) if key == TARGET_LAYOUT else (None, None)
+        # the target is read on the pairs where there are any, else on the single run
+        target, limit = ("<= 2", 2.0) if key == TARGET_LAYOUT and not pairs else (None, None)
         gr = tr.get(f"{key}_round_s")
         g = tr.get(key) or {}
         note = (f"{gr['n']} rounds" if med(gr) is not None else
@@ -845,17 +879,24 @@ def main(argv=None) -> int:
                     tr[key] = graph_run(gcfg, tmp / key, per_proc, say, composed)
                 except Exception as exc:
                     tr[key] = {"skipped": f"failed: {exc!r}"}
-            eval_interval = load_config().fl.eval_interval
             for key, _ in LAYOUTS:
                 g = tr.get(key, {})
-                if "round_duration_s" not in g:
-                    continue
-                # same rounds as the in-process figure: not an eval round, not round 0, not
-                # the last; round_status.round = rounds completed, so round r has round = r + 1
-                last = g["rounds"] - 1
-                secs = [d for r, d in g["round_duration_s"].items()
-                        if (int(r) - 1) % eval_interval and 0 < int(r) - 1 < last]
-                tr[f"{key}_round_s"] = summarize(secs)
+                if "round_duration_s" in g:
+                    tr[f"{key}_round_s"] = summarize(graph_plain_round_s(g))
+            # The target, read on pairs run back to back (in process, then the target layout,
+            # same rounds): this VM's speed drifts by up to ~1.5x within minutes, which a
+            # single in-process run at the start would put into the ratio.
+            pairs = []
+            if TARGET_LAYOUT in layouts:
+                for k in range(size.get("target_pairs", 0)):
+                    say(f"target pair {k + 1}/{size['target_pairs']}: in process, then "
+                        f"{TARGET_LAYOUT}, {size['graph_b_rounds']} rounds each")
+                    try:
+                        pairs.append(target_pair(cfg, size["graph_b_rounds"], tmp / f"pair{k}",
+                                                 say))
+                    except Exception as exc:
+                        pairs.append({"skipped": f"failed: {exc!r}"})
+            tr["target_pairs"] = pairs
         else:
             why = "skipped (--no-graph)"
             for key, _ in LAYOUTS:

@@ -98,7 +98,7 @@ def lockstep_spin_s(num_uavs: int, options: GraphOptions) -> float:
     if options.lockstep_spin_s is not None:
         return options.lockstep_spin_s
     if options.sim_with_agents:
-        return 0.0   # threads of one process: polling would hold the GIL the other needs
+        return 0.0   # one thread: the sim drives its agents, nothing to poll for
     per_process = max(1, options.agents_per_process)
     processes = 1 + -(-num_uavs // per_process)
     return LOCKSTEP_SPIN_S if processes <= len(os.sched_getaffinity(0)) else 0.0
@@ -136,7 +136,7 @@ def plan_nodes(cfg, out_dir: Path, params: Path, options: GraphOptions) -> list[
     nodes = [NodeProcess("fl_server", [str(executable("feddpr_server", "server_node")), *ros,
                                        "-p", f"out_dir:={out_dir}"], logs / "fl_server.log")]
     if options.sim_with_agents:
-        # One process, two threads: the sim node, and every agent node as one batched group.
+        # One process, one thread: the sim node driving every agent node (one batched group).
         nodes.append(NodeProcess(
             "sim_with_agents", [str(executable("feddpr_agents", "sim_with_agents")),
                                 "--uav-ids", ",".join(map(str, ids)), *sim_args],

@@ -66,12 +66,30 @@ def test_launcher_lets_lockstep_processes_poll_only_where_each_has_a_core(
     assert all("lockstep_spin_s:=0.0" in n.cmd for n in forced if n.name != "fl_server")
 
 
-@pytest.mark.parametrize("agents_per_process, sim_with_agents", [(1, False), (3, False), (3, True)],
-                         ids=["process-per-agent", "one-executor", "sim-with-agents"])
+# Fast DDS with its in-process delivery turned off, as a deployment's XML profile may do: a
+# message between two nodes of one process then arrives after the publish, through the
+# transport, and layout (c)'s drive loop must fall back on the executor.
+NO_INTRAPROCESS_XML = """<?xml version="1.0" encoding="UTF-8" ?>
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <library_settings><intraprocess_delivery>OFF</intraprocess_delivery></library_settings>
+</dds>
+"""
+
+
+@pytest.mark.parametrize("agents_per_process, sim_with_agents, intraprocess",
+                         [(1, False, True), (3, False, True), (3, True, True), (3, True, False)],
+                         ids=["process-per-agent", "one-executor", "sim-with-agents",
+                              "sim-with-agents-no-intraprocess-delivery"])
 def test_graph_run_equals_in_process_run_file_for_file(tmp_path, agents_per_process,
-                                                       sim_with_agents):
+                                                       sim_with_agents, intraprocess):
     cfg = small_config()
-    opts = options(agents_per_process=agents_per_process, sim_with_agents=sim_with_agents)
+    extra_env = {}
+    if not intraprocess:
+        profile = tmp_path / "no_intraprocess.xml"
+        profile.write_text(NO_INTRAPROCESS_XML)
+        extra_env = {"FASTRTPS_DEFAULT_PROFILES_FILE": str(profile)}
+    opts = options(agents_per_process=agents_per_process, sim_with_agents=sim_with_agents,
+                   extra_env=extra_env)
     summary = feddpr_graph.run_graph(cfg, tmp_path / "graph", opts, say=lambda _: None)
     assert summary["complete"]
     assert summary["final_model_sha256"] == in_process_hash(cfg, tmp_path / "inproc")

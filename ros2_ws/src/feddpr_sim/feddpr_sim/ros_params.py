@@ -161,14 +161,11 @@ def declare_lockstep_spin(node) -> float:
     return spin_s
 
 
-def spin_node_groups(groups) -> int:
-    """Spin each group of nodes on its own executor and thread (the first on this one) until
-    Ctrl-C / shutdown, then destroy the nodes; the exit code of main(). A group that waits
-    for another (the lockstep sim and its agents in one process) must have its own thread:
-    one executor would run one callback at a time and the two would wait on each other.
-    A thread that fails shuts the whole process down (exit code 1), never leaves it hanging."""
+def spin_nodes(nodes) -> int:
+    """Spin the nodes on one executor until Ctrl-C / shutdown, then destroy them; the exit
+    code of main(): 0, or 1 after printing the traceback of a callback that raised."""
     import gc
-    import threading
+    import sys
     import traceback
 
     import rclpy
@@ -176,53 +173,32 @@ def spin_node_groups(groups) -> int:
 
     # rclpy's EventsExecutor halves lockstep latency in isolation, but with it our server and
     # agent nodes never showed up in the graph here, so the default executor it is.
-    executors = []
-    for nodes in groups:
-        executor = SingleThreadedExecutor()
-        for node in nodes:
-            executor.add_node(node)
-        executors.append(executor)
-    failed = []
-
-    def spin(executor) -> None:
-        try:
-            executor.spin()
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        except BaseException:  # a bug in a callback: report it and end the process cleanly
-            failed.append(traceback.format_exc())
-            rclpy.try_shutdown()
-
-    threads = [threading.Thread(target=spin, args=(e,), daemon=True) for e in executors[1:]]
+    executor = SingleThreadedExecutor()
+    for node in nodes:
+        executor.add_node(node)
     # Everything built so far (modules, torch, the nodes) lives for the whole run: keep it out
     # of the garbage collector's full passes, which otherwise stall a lockstep step now and then.
     gc.freeze()
+    code = 0
     try:
-        for thread in threads:
-            thread.start()
-        spin(executors[0])
-        rclpy.try_shutdown()
-        for thread in threads:
-            thread.join(timeout=5.0)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except BaseException:  # a bug in a callback: report it and end the process cleanly
+        print(traceback.format_exc(), file=sys.stderr)
+        code = 1
     finally:
-        for executor in executors:
-            executor.shutdown()
-        for nodes in groups:
-            for node in nodes:
-                node.destroy_node()
+        executor.shutdown()
+        for node in nodes:
+            node.destroy_node()
         rclpy.try_shutdown()
-    if failed:
-        import sys
-
-        print("".join(failed), file=sys.stderr)
-        return 1
-    return 0
+    return code
 
 
 def run_node(make_nodes, label: str, args=None, errors=(ConfigError,)) -> int:
     """main() of a feddpr node: init, build (a refused configuration exits 2 with its
-    message), spin until Ctrl-C. ``make_nodes()`` returns a node, a list of nodes (one
-    executor) or a list of such lists (an executor and thread each: spin_node_groups)."""
+    message), spin until Ctrl-C. ``make_nodes()`` returns a node or a list of nodes (one
+    executor, one thread: spin_nodes)."""
     import sys
 
     import rclpy
@@ -234,6 +210,4 @@ def run_node(make_nodes, label: str, args=None, errors=(ConfigError,)) -> int:
         print(f"[{label}] {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
-    if not isinstance(nodes, list):
-        nodes = [nodes]
-    return spin_node_groups(nodes if isinstance(nodes[0], list) else [nodes])
+    return spin_nodes(nodes if isinstance(nodes, list) else [nodes])
