@@ -132,6 +132,7 @@ class ClientGroup:
         self.calls: list[ServiceCall] = []
         self.finished = False
         self.actions_published = 0
+        self.held_answer = False       # the current step's answer waits for the sim's reader
         self.driver: Callable[[], None] | None = None   # sim_with_agents: the sim's drive loop
         self.download = ChunkAssembler(self.layout.total_size)
         self.wanted = {"round": 0, "chunk": 0}    # the first member's download, chunk by chunk
@@ -241,7 +242,19 @@ class ClientGroup:
         msg.episode, msg.step = episode, step
         msg.header.stamp = self.lead.get_clock().now().to_msg()
         msg.acceleration = float_array(actions, "f")
-        self.action_pub.publish(msg)
+        self.held_answer = True
+        self.send_held_answer()
+
+    def send_held_answer(self) -> None:
+        """Publish the step's answer once the sim's reader is matched. fleet_action is volatile:
+        an answer published before discovery has matched the sim's subscription never reaches
+        it, and the sim waits for it (at step 0 without a deadline). Seen once with 12
+        processes starting on 2 cores: the sim already saw the agent's ``action`` publisher,
+        not yet its ``fleet_action`` one. Until then the timer retries."""
+        if not self.held_answer or self.action_pub.get_subscription_count() == 0:
+            return
+        self.held_answer = False
+        self.action_pub.publish(self.action_msg)
         self.actions_published += 1
 
     def finish_episode(self, episode: int) -> None:
@@ -418,6 +431,7 @@ class ClientGroup:
         call.on_reply(future.result())
 
     def on_timer(self) -> None:
+        self.send_held_answer()
         now = time.monotonic()
         for call in list(self.calls):
             if call.future is None:
