@@ -103,7 +103,7 @@ def test_live_graph_as_a_ros_user_sees_it(tmp_path):
     """Node, topic and service names with types while training runs, and a plain subscriber
     (default QoS) receives the fleet state; one on a UAV's state topic gets every step while it
     listens (the agents train on the fleet observation channel, docs/architecture.md)."""
-    from feddpr_msgs.msg import FleetState, UavState
+    from feddpr_msgs.msg import FleetAction, FleetState, UavState
 
     # The main job's layout; enough rounds (~0.1 s each here) to outlast the observer's look.
     cfg = small_config(**{"fl.rounds": 100, "fl.eval_interval": 20})
@@ -114,9 +114,12 @@ def test_live_graph_as_a_ros_user_sees_it(tmp_path):
     runner.start()
     try:
         with ros_node("graph_test_observer") as node:
-            received, uav_states = [], []
+            received, uav_states, answers = [], [], []
             node.create_subscription(FleetState, "/feddpr/fleet_state", received.append, 10)
             node.create_subscription(UavState, "/feddpr/uav_2/state", uav_states.append, 50)
+            # In this layout the agents hand their answers to the sim directly; they still
+            # publish them for anyone else listening (what `ros2 topic echo` would show).
+            node.create_subscription(FleetAction, "/feddpr/fleet_action", answers.append, 50)
             expected_nodes = {("fl_server", "/feddpr"), ("uav_mec_sim", "/feddpr")} | {
                 ("agent", f"/feddpr/uav_{j}") for j in (1, 2, 3)}
             wait_until(lambda: expected_nodes <= set(node.get_node_names_and_namespaces()),
@@ -125,12 +128,17 @@ def test_live_graph_as_a_ros_user_sees_it(tmp_path):
                        "fleet states during training")
             wait_until(lambda: len(uav_states) >= 20, GRAPH_S, node.spin_once,
                        "UAV 2's states during training")
+            wait_until(lambda: len(answers) >= 20, GRAPH_S, node.spin_once,
+                       "the agents' answers on fleet_action during training")
             topics = dict(node.get_topic_names_and_types())
             services = dict(node.get_service_names_and_types())
     finally:
         runner.join(timeout=GRAPH_S)
     assert outcome.get("complete"), "the graph run did not complete"
     assert_all_stopped(opts.processes)
+    assert {tuple(a.uav_ids) for a in answers} == {(1, 2, 3)}
+    steps = [(a.episode, a.step) for a in answers]
+    assert steps == sorted(steps) and len(set(steps)) == len(steps)   # each step once, in order
     expected_topics = {
         "/feddpr/fleet_state": "feddpr_msgs/msg/FleetState",
         "/feddpr/fleet_observation": "feddpr_msgs/msg/FleetObservation",

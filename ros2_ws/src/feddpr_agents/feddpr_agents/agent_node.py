@@ -134,6 +134,7 @@ class ClientGroup:
         self.actions_published = 0
         self.held_answer = False       # the current step's answer waits for the sim's reader
         self.driver: Callable[[], None] | None = None   # sim_with_agents: the sim's drive loop
+        self.direct_sink: Callable[[FleetAction], None] | None = None   # and its answer inbox
         self.download = ChunkAssembler(self.layout.total_size)
         self.wanted = {"round": 0, "chunk": 0}    # the first member's download, chunk by chunk
         self.downloaded: np.ndarray | None = None  # the process's one copy of theta_global(r)
@@ -251,7 +252,17 @@ class ClientGroup:
         it, and the sim waits for it (at step 0 without a deadline). Seen once with 12
         processes starting on 2 cores: the sim already saw the agent's ``action`` publisher,
         not yet its ``fleet_action`` one. Until then the timer retries."""
-        if not self.held_answer or self.action_pub.get_subscription_count() == 0:
+        if not self.held_answer:
+            return
+        if self.direct_sink is not None:
+            # composed with the sim: hand it over; publish only for other listeners
+            self.held_answer = False
+            self.actions_published += 1
+            if self.action_pub.get_subscription_count() > 1:
+                self.action_pub.publish(self.action_msg)
+            self.direct_sink(self.action_msg)
+            return
+        if self.action_pub.get_subscription_count() == 0:
             return
         self.held_answer = False
         self.action_pub.publish(self.action_msg)
@@ -528,10 +539,12 @@ def main_sim_with_agents(args=None) -> int:
         agents = grouped([AgentNode(uav_id=j) for j in ids])
         group = agents[0].group
         # One thread for all: the sim's drive loop lets the group answer each step right after
-        # it is published (no thread hand-off, no GIL contention); the executor runs the
-        # rest (timers, service replies) and restarts the loop.
+        # it is published (no thread hand-off, no GIL contention) and the answers come back
+        # directly; the executor runs the rest (timers, service replies) and restarts the loop.
         sim.colocated.append(group.serve)
+        sim.colocated_ids.add(tuple(group.uav_ids))
         group.driver = sim.pump
+        group.direct_sink = sim.accept_colocated
         return [sim, *agents]
 
     return run_node(make_nodes, "sim_with_agents", argv)

@@ -37,6 +37,7 @@ Modes:
 
 from __future__ import annotations
 
+import collections
 import math
 import statistics
 import sys
@@ -161,8 +162,12 @@ class SimNode(Node):
             RELIABLE_QOS if self.mode == "lockstep" else qos_profile_sensor_data, **sub)
         self.fleet_action_topic = fleet_action_sub.topic_name
         self.fleet_waiter = SubscriptionWaiter(self, fleet_action_sub, self.lockstep_spin_s)
-        # sim_with_agents: the serve() of every agent group sharing this node's thread
+        # sim_with_agents: the serve() of every agent group sharing this node's thread, their
+        # UAV ids (as in their FleetAction) and the answers they handed over directly
         self.colocated: list[Callable[[], bool]] = []
+        self.colocated_ids: set[tuple] = set()
+        self.colocated_answers: collections.deque = collections.deque()
+        self.colocated_wake = self.create_guard_condition(self.pump)
         self._driving = False
         self.state_listeners = np.zeros(len(self.uav_ids), dtype=int)
         self.step_latency_s: list[float] = []   # publish of a step -> its last action, this episode
@@ -224,9 +229,21 @@ class SimNode(Node):
 
     def on_fleet_action(self, msg: FleetAction) -> None:
         """The actions of one agent process for one step (the lockstep training channel)."""
+        if tuple(msg.uav_ids) in self.colocated_ids:
+            return  # the DDS copy of an answer handed over directly (accept_colocated)
         self.handle_fleet_action(msg)
         if self.mode == "lockstep":
             self.pump()
+
+    def accept_colocated(self, msg: FleetAction) -> None:
+        """An agent group on this thread hands its answer over directly (as rclcpp's
+        intra-process delivery does for composed nodes); it publishes it on fleet_action too
+        while anyone else listens there. Handled by the drive loop, started here if the
+        answer came from an executor callback (a server reply, say): through a guard
+        condition, never from inside the agents' own call."""
+        self.colocated_answers.append(msg)
+        if not self._driving:
+            self.colocated_wake.trigger()
 
     def handle_fleet_action(self, msg: FleetAction) -> None:
         ids = tuple(msg.uav_ids)
@@ -289,24 +306,28 @@ class SimNode(Node):
     def drive_colocated(self) -> None:
         """Lockstep with agent groups in this process and on this thread (sim_with_agents):
         after each publish, let the groups answer (``serve``), then take their actions, and
-        so on, without waits or thread switches. The messages still go through the topics
+        so on, without waits or thread switches. The observations still go through the topic
         (Fast DDS hands them over in-process, during publish), so the graph and the numbers
-        are those of any other layout. Hands back to the executor when nobody answered (an
-        agent waiting on the server, a remote agent), and after PUMP_SLICE_S at the latest
-        so timers and services run; the executor's callbacks start it again."""
+        are those of any other layout; the groups' answers come back directly
+        (accept_colocated). Hands back to the executor when nobody answered (an agent waiting
+        on the server, a remote agent), and after PUMP_SLICE_S at the latest so timers and
+        services run; the executor's callbacks start it again."""
         if self._driving:
             return
         self._driving = True
         try:
             until = time.monotonic() + PUMP_SLICE_S
             while not self.finished and not self.world.done and time.monotonic() < until:
-                answered = False
                 for serve in self.colocated:
-                    answered = serve() or answered
-                msg = self.fleet_waiter.take(PUMP_WAIT_S if answered else 0.0)
+                    serve()
+                if self.colocated_answers:
+                    self.handle_fleet_action(self.colocated_answers.popleft())
+                    continue
+                msg = self.fleet_waiter.take(0.0)   # a remote agent process's answer
                 if msg is None:
                     return
-                self.handle_fleet_action(msg)
+                if tuple(msg.uav_ids) not in self.colocated_ids:
+                    self.handle_fleet_action(msg)
         finally:
             self._driving = False
 
