@@ -103,7 +103,7 @@ def test_live_graph_as_a_ros_user_sees_it(tmp_path):
     """Node, topic and service names with types while training runs, and a plain subscriber
     (default QoS) receives the fleet state; one on a UAV's state topic gets every step while it
     listens (the agents train on the fleet observation channel, docs/architecture.md)."""
-    from feddpr_msgs.msg import FleetAction, FleetState, UavState
+    from feddpr_msgs.msg import FleetAction, FleetObservation, FleetState, UavState
 
     # The main job's layout; enough rounds (~0.1 s each here) to outlast the observer's look.
     cfg = small_config(**{"fl.rounds": 100, "fl.eval_interval": 20})
@@ -120,6 +120,10 @@ def test_live_graph_as_a_ros_user_sees_it(tmp_path):
             # In this layout the agents hand their answers to the sim directly; they still
             # publish them for anyone else listening (what `ros2 topic echo` would show).
             node.create_subscription(FleetAction, "/feddpr/fleet_action", answers.append, 50)
+            # ... and the sim hands them each step directly, publishing it as well for us.
+            steps_seen = []
+            node.create_subscription(FleetObservation, "/feddpr/fleet_observation",
+                                     steps_seen.append, 50)
             expected_nodes = {("fl_server", "/feddpr"), ("uav_mec_sim", "/feddpr")} | {
                 ("agent", f"/feddpr/uav_{j}") for j in (1, 2, 3)}
             wait_until(lambda: expected_nodes <= set(node.get_node_names_and_namespaces()),
@@ -130,6 +134,8 @@ def test_live_graph_as_a_ros_user_sees_it(tmp_path):
                        "UAV 2's states during training")
             wait_until(lambda: len(answers) >= 20, GRAPH_S, node.spin_once,
                        "the agents' answers on fleet_action during training")
+            wait_until(lambda: len(steps_seen) >= 20, GRAPH_S, node.spin_once,
+                       "the sim's steps on fleet_observation during training")
             topics = dict(node.get_topic_names_and_types())
             services = dict(node.get_service_names_and_types())
     finally:
@@ -139,6 +145,10 @@ def test_live_graph_as_a_ros_user_sees_it(tmp_path):
     assert {tuple(a.uav_ids) for a in answers} == {(1, 2, 3)}
     steps = [(a.episode, a.step) for a in answers]
     assert steps == sorted(steps) and len(set(steps)) == len(steps)   # each step once, in order
+    # (a listener this slow may lose samples from its keep-last queue, so no check for gaps)
+    observed = [(m.episode, m.step) for m in steps_seen]
+    assert observed == sorted(observed) and len(set(observed)) == len(observed)
+    assert len({e for e, _ in observed}) >= 1 and any(k > 0 for _, k in observed)
     expected_topics = {
         "/feddpr/fleet_state": "feddpr_msgs/msg/FleetState",
         "/feddpr/fleet_observation": "feddpr_msgs/msg/FleetObservation",

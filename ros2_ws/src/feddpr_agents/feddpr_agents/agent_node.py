@@ -158,10 +158,17 @@ class ClientGroup:
         self.pump()
 
     def take_observation(self, msg: FleetObservation) -> None:
-        key = (int(msg.episode), int(msg.step))
-        if key <= self.last_handled:
-            return  # a transient-local replay of a step already seen
         ids = tuple(msg.uav_ids)
+        obs = np.frombuffer(msg.observation, dtype=np.float32).reshape(len(ids), msg.obs_dim)
+        self.accept_observation((int(msg.episode), int(msg.step)), ids, bool(msg.done),
+                                np.frombuffer(msg.reward, dtype=np.float64), obs)
+
+    def accept_observation(self, key: tuple[int, int], ids: tuple, done: bool,
+                           rewards: np.ndarray, obs: np.ndarray) -> None:
+        """One step of the fleet (rewards (n,), observations (n, obs_dim) of UAVs ``ids``),
+        from the topic or, composed with the sim, handed over directly; queued for process()."""
+        if key <= self.last_handled:
+            return  # a transient-local replay, or the topic's copy of a step handed over
         if ids not in self.rows_for:
             missing = sorted(set(self.uav_ids) - set(ids))
             if missing:
@@ -172,11 +179,9 @@ class ClientGroup:
             self.rows_for[ids] = None if rows.tolist() == list(range(len(ids))) else rows
         rows = self.rows_for[ids]
         self.last_handled = key
-        obs = np.frombuffer(msg.observation, dtype=np.float32).reshape(len(ids), msg.obs_dim)
-        rewards = np.frombuffer(msg.reward, dtype=np.float64)
         if rows is not None:
             obs, rewards = obs[rows], rewards[rows]
-        self.pending[key] = (bool(msg.done), rewards, obs)
+        self.pending[key] = (done, rewards, obs)
 
     def pump(self) -> None:
         """After answering a step, take the next observations on ``fleet_observation`` directly
@@ -187,17 +192,15 @@ class ClientGroup:
             return
         self.waiter.pump(self.on_taken, lambda: not self.calls and not self.finished)
 
+    def can_answer(self) -> bool:
+        """A step is queued and nothing (a service call) holds it back."""
+        return bool(self.pending) and not self.calls and not self.finished
+
     def serve(self) -> bool:
-        """The sim's drive loop (sim_with_agents) asks: take the observations already
-        delivered and answer them; True if an action was published."""
+        """The sim's drive loop (sim_with_agents) asks: answer the steps it handed over
+        (accept_observation); True if an answer went out."""
         answered = self.actions_published
-        while not self.finished:
-            msg = self.waiter.take(0.0)
-            if msg is None:
-                break
-            self.on_taken(msg)
-            if not msg.done:
-                break   # the sim publishes the next step only after our answer: none queued
+        self.process()
         return self.actions_published > answered
 
     def on_taken(self, msg: FleetObservation) -> None:
@@ -241,10 +244,13 @@ class ClientGroup:
     def publish_actions(self, episode: int, step: int, actions: np.ndarray) -> None:
         msg = self.action_msg
         msg.episode, msg.step = episode, step
-        msg.header.stamp = self.lead.get_clock().now().to_msg()
         msg.acceleration = float_array(actions, "f")
         self.held_answer = True
         self.send_held_answer()
+
+    def publish_answer(self) -> None:
+        self.action_msg.header.stamp = self.lead.get_clock().now().to_msg()
+        self.action_pub.publish(self.action_msg)
 
     def send_held_answer(self) -> None:
         """Publish the step's answer once the sim's reader is matched. fleet_action is volatile:
@@ -259,13 +265,13 @@ class ClientGroup:
             self.held_answer = False
             self.actions_published += 1
             if self.action_pub.get_subscription_count() > 1:
-                self.action_pub.publish(self.action_msg)
+                self.publish_answer()
             self.direct_sink(self.action_msg)
             return
         if self.action_pub.get_subscription_count() == 0:
             return
         self.held_answer = False
-        self.action_pub.publish(self.action_msg)
+        self.publish_answer()
         self.actions_published += 1
 
     def finish_episode(self, episode: int) -> None:
@@ -541,7 +547,7 @@ def main_sim_with_agents(args=None) -> int:
         # One thread for all: the sim's drive loop lets the group answer each step right after
         # it is published (no thread hand-off, no GIL contention) and the answers come back
         # directly; the executor runs the rest (timers, service replies) and restarts the loop.
-        sim.colocated.append(group.serve)
+        sim.colocated_groups.append(group)
         sim.colocated_ids.add(tuple(group.uav_ids))
         group.driver = sim.pump
         group.direct_sink = sim.accept_colocated

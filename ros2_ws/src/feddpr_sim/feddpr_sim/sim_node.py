@@ -31,7 +31,8 @@ Modes:
             going back through the executor (polling ``lockstep_spin_s`` before it blocks;
             0 by default, the launcher sets 0.5 ms where every lockstep process has a core),
             and logs the step latency per episode. Agents composed into the sim's process and
-            thread (``sim_with_agents``) are driven step by step from here (drive_colocated).
+            thread (``sim_with_agents``) get each step directly and are driven step by step
+            from here (drive_colocated).
   realtime  a timer steps the world at ``rate_hz``; each UAV's last action is held.
 """
 
@@ -42,7 +43,6 @@ import math
 import statistics
 import sys
 import time
-from typing import Callable
 
 import numpy as np
 from geometry_msgs.msg import Point
@@ -162,10 +162,11 @@ class SimNode(Node):
             RELIABLE_QOS if self.mode == "lockstep" else qos_profile_sensor_data, **sub)
         self.fleet_action_topic = fleet_action_sub.topic_name
         self.fleet_waiter = SubscriptionWaiter(self, fleet_action_sub, self.lockstep_spin_s)
-        # sim_with_agents: the serve() of every agent group sharing this node's thread, their
+        # sim_with_agents: the agent groups (ClientGroup) sharing this node's thread, their
         # UAV ids (as in their FleetAction) and the answers they handed over directly
-        self.colocated: list[Callable[[], bool]] = []
+        self.colocated_groups: list = []
         self.colocated_ids: set[tuple] = set()
+        self.uav_id_tuple = tuple(self.uav_ids)
         self.colocated_answers: collections.deque = collections.deque()
         self.colocated_wake = self.create_guard_condition(self.pump)
         self._driving = False
@@ -297,29 +298,31 @@ class SimNode(Node):
     def pump(self) -> None:
         """After a step, take the answers on ``fleet_action`` directly (SubscriptionWaiter.pump)
         until the episode ends, then hand back to the executor."""
-        if self.colocated:
+        if self.colocated_groups:
             self.drive_colocated()
             return
         self.fleet_waiter.pump(self.handle_fleet_action,
                                lambda: not self.finished and not self.world.done)
 
     def drive_colocated(self) -> None:
-        """Lockstep with agent groups in this process and on this thread (sim_with_agents):
-        after each publish, let the groups answer (``serve``), then take their actions, and
-        so on, without waits or thread switches. The observations still go through the topic
-        (Fast DDS hands them over in-process, during publish), so the graph and the numbers
-        are those of any other layout; the groups' answers come back directly
-        (accept_colocated). Hands back to the executor when nobody answered (an agent waiting
-        on the server, a remote agent), and after PUMP_SLICE_S at the latest so timers and
-        services run; the executor's callbacks start it again."""
+        """Lockstep with agent groups in this process and on this thread (sim_with_agents),
+        as rclcpp's intra-process delivery works for composed nodes: each step is handed to
+        the groups directly (publish_state -> ClientGroup.accept_observation), they answer
+        (``serve``) and hand their answers back (accept_colocated), and so on, without
+        waits, thread switches or DDS. The topics carry the same messages whenever anyone
+        else listens (and every episode start), so what a ROS user sees and the numbers are
+        those of any other layout. Hands back to the executor when nobody can answer (an
+        agent waiting on the server, a remote agent), and after PUMP_SLICE_S at the latest so
+        timers and services run; the executor's callbacks (or a guard condition) start it
+        again."""
         if self._driving:
             return
         self._driving = True
         try:
             until = time.monotonic() + PUMP_SLICE_S
             while not self.finished and not self.world.done and time.monotonic() < until:
-                for serve in self.colocated:
-                    serve()
+                for group in self.colocated_groups:
+                    group.serve()
                 if self.colocated_answers:
                     self.handle_fleet_action(self.colocated_answers.popleft())
                     continue
@@ -330,6 +333,10 @@ class SimNode(Node):
                     self.handle_fleet_action(msg)
         finally:
             self._driving = False
+        # Out of time with work handed over but not done (it travels through no topic): go on
+        # after the executor's turn.
+        if self.colocated_answers or any(g.can_answer() for g in self.colocated_groups):
+            self.colocated_wake.trigger()
 
     def refresh_agents(self) -> np.ndarray:
         """Which agents are on the graph (a publisher on their action topic). Queried from the
@@ -455,21 +462,39 @@ class SimNode(Node):
 
     # ------------------------------------------------------------------ publishing
     def publish_state(self) -> None:
-        now = self.get_clock().now().to_msg()
         world, env = self.world, self.cfg.env
         step, done = world.step_index, world.done
         # The lockstep channel first: one message with every UAV's observation and reward.
-        lockstep = self.fleet_obs_msg
-        if lockstep is None:
-            lockstep = self.fleet_obs_msg = FleetObservation(obs_dim=int(self.obs.shape[1]),
-                                                             uav_ids=list(self.uav_ids))
-            lockstep.header.frame_id = self.world_frame
-        lockstep.episode, lockstep.step, lockstep.done = self.episode, step, done
-        lockstep.header.stamp = now
-        lockstep.active = self.active.tolist()
-        lockstep.reward = float_array(self.last_reward, "d")
-        lockstep.observation = float_array(self.obs, "f")
-        self.fleet_obs_pub.publish(lockstep)
+        # Agent groups on this thread get it directly (as rclcpp's intra-process delivery
+        # does); it goes through DDS where anyone else may need it: without such groups,
+        # while others listen, and at every episode start, so the transient-local history
+        # always holds the latest one for an agent that joins later.
+        groups = self.colocated_groups
+        if not groups or step == 0 or \
+                self.fleet_obs_pub.get_subscription_count() > len(groups):
+            now = self.get_clock().now().to_msg()
+            lockstep = self.fleet_obs_msg
+            if lockstep is None:
+                lockstep = self.fleet_obs_msg = FleetObservation(
+                    obs_dim=int(self.obs.shape[1]), uav_ids=list(self.uav_ids))
+                lockstep.header.frame_id = self.world_frame
+            lockstep.episode, lockstep.step, lockstep.done = self.episode, step, done
+            lockstep.header.stamp = now
+            lockstep.active = self.active.tolist()
+            lockstep.reward = float_array(self.last_reward, "d")
+            lockstep.observation = float_array(self.obs, "f")
+            self.fleet_obs_pub.publish(lockstep)
+        else:
+            now = None
+        if groups:
+            # the values the message carries (float32 observations, float64 rewards), copied
+            ids = self.uav_id_tuple
+            rewards = np.array(self.last_reward, dtype=np.float64)
+            obs = np.array(self.obs, dtype=np.float32)
+            for group in groups:
+                group.accept_observation((self.episode, step), ids, bool(done), rewards, obs)
+            if not self._driving:
+                self.colocated_wake.trigger()
         published = time.monotonic()
         if step >= 2 and self.mode == "lockstep":
             self.step_period_s.append(published - self.step_published_at)
@@ -481,6 +506,8 @@ class SimNode(Node):
         # monitoring step for 10 UAVs, which doubled a training round at a cadence of 10.
         monitoring = step == 0 or done or (self.monitoring_every
                                            and step % self.monitoring_every == 0)
+        if now is None and (monitoring or self.state_listeners.any()):
+            now = self.get_clock().now().to_msg()
         if not monitoring:
             for row in np.flatnonzero(self.state_listeners):
                 self.state_pubs[row].publish(self.uav_state(row, now))
