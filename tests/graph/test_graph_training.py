@@ -68,7 +68,7 @@ def test_launcher_lets_lockstep_processes_poll_only_where_each_has_a_core(
 
 # Fast DDS with its in-process delivery turned off, as a deployment's XML profile may do: a
 # message between two nodes of one process then arrives after the publish, through the
-# transport, and layout (c)'s drive loop must fall back on the executor.
+# transport; layout (c) hands its lockstep messages over directly and must not depend on it.
 NO_INTRAPROCESS_XML = """<?xml version="1.0" encoding="UTF-8" ?>
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <library_settings><intraprocess_delivery>OFF</intraprocess_delivery></library_settings>
