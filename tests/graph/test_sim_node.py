@@ -213,3 +213,22 @@ def test_realtime_mode_steps_on_its_own_holding_the_last_action(tmp_path):
     # It resets on its own (it may have stepped before this subscriber was discovered).
     assert len({m.episode for m in received}) >= 2
     assert not any(u.active is False for m in received for u in m.uavs)
+
+
+def test_a_lockstep_that_waits_says_for_whom(tmp_path):
+    """Before the first episode and at an episode start nothing has a deadline: the sim logs
+    which UAVs it waits for, first those without an agent, then those whose agent is silent."""
+    from feddpr_msgs.msg import UavAction
+
+    log_path = tmp_path / "sim.log"
+    with started_process(sim_cmd("-p", "stall_warning_s:=1.0"), log_path), \
+            ros_node("sim_test_quiet_agents") as node:
+        node.create_publisher(UavAction, "/feddpr/uav_1/action", 10)
+        wait_until(lambda: "for the agents of UAVs [2, 3] to appear" in log_path.read_text(),
+                   DISCOVERY_S, node.spin_once, "a warning naming the UAVs without an agent")
+        for j in (2, 3):
+            node.create_publisher(UavAction, f"/feddpr/uav_{j}/action", 10)
+        wait_until(lambda: "episode 0 step 0 has waited" in log_path.read_text(),
+                   DISCOVERY_S, node.spin_once, "a warning naming the silent UAVs")
+    assert "for UAVs [1, 2, 3]: their agents are on the graph but have not answered" in \
+        log_path.read_text()

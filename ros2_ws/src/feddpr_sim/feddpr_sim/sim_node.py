@@ -110,11 +110,13 @@ class SimNode(Node):
         self.altitude_m = float(self.declare_parameter("altitude_m", 100.0).value)
         self.monitoring_every = int(self.declare_parameter("monitoring_every_steps", 1).value)
         self.max_episodes = int(self.declare_parameter("max_episodes", 0).value)
+        self.stall_warning_s = float(self.declare_parameter("stall_warning_s", 30.0).value)
         require(self.mode in MODES, "mode", f"{self.mode!r} is not one of {list(MODES)}")
         require(self.rate_hz > 0, "rate_hz", "must be > 0 Hz")
         require(self.step_deadline_s > 0, "step_deadline_s", "must be > 0 s")
         require(self.monitoring_every >= 0, "monitoring_every_steps", "must be >= 0 (0 = off)")
         require(self.max_episodes >= 0, "max_episodes", "must be >= 0 (0 = unlimited)")
+        require(self.stall_warning_s > 0, "stall_warning_s", "must be > 0 s")
         self.lockstep_spin_s = declare_lockstep_spin(self)
         require(bool(self.world_frame), "world_frame", "must not be empty")
 
@@ -187,6 +189,7 @@ class SimNode(Node):
         self.finished = False
         self.started = self.mode == "realtime"
         self.step_published_at = time.monotonic()
+        self.stall_warned_at = -math.inf
         self.reset_episode(0)
         if self.mode == "lockstep":
             # Liveness, listeners, deadlines: the steps themselves are driven by the actions.
@@ -397,8 +400,34 @@ class SimNode(Node):
         # At step 0 agents may be training or waiting on the server: only a step in the
         # middle of an episode has a deadline; a lost agent is seen on the graph at once.
         mid_episode = self.world.step_index > 0
-        overdue = time.monotonic() - self.step_published_at > self.step_deadline_s
-        self.try_advance(deadline_passed=mid_episode and overdue)
+        waited = time.monotonic() - self.step_published_at
+        self.try_advance(deadline_passed=mid_episode and waited > self.step_deadline_s)
+        self.warn_if_stalled()
+
+    def warn_if_stalled(self) -> None:
+        """Say whom the lockstep waits for once it has waited stall_warning_s (and every
+        stall_warning_s after): a step without a deadline (step 0, or before the start) can
+        wait for ever, and the log is where a user looks."""
+        now = time.monotonic()
+        waited = now - self.step_published_at
+        if self.finished or self.world.done or waited < self.stall_warning_s:
+            return
+        if now - self.stall_warned_at < self.stall_warning_s:
+            return
+        self.stall_warned_at = now
+        alive = self.agents_seen
+        if not self.started:
+            missing = [self.uav_ids[r] for r in np.flatnonzero(~alive)]
+            self.get_logger().warning(f"waited {waited:.0f} s for the agents of UAVs {missing} "
+                                      "to appear on the graph (no publisher on their action "
+                                      "topic); the first episode starts with every agent")
+            return
+        silent = [self.uav_ids[r] for r in np.flatnonzero(alive & ~self.has_action)]
+        if silent:
+            self.get_logger().warning(
+                f"episode {self.episode} step {self.world.step_index} has waited {waited:.0f} s "
+                f"for UAVs {silent}: their agents are on the graph but have not answered (at "
+                "an episode start an agent may be waiting on the server)")
 
     def on_realtime_timer(self) -> None:
         self.refresh_listeners()
