@@ -36,11 +36,14 @@ SIZES = {
     # one process, and (c), the sim and all agents in one process (the default of
     # `scripts/feddpr train`, the one the <= 2 target is read on)
     "quick":  dict(reps=3, sim_episodes=3, fwd_calls=300, sb3_iters=4, rtt_reps=20,
-                   inproc_rounds=3, graph_rounds=1, graph_b_rounds=0, graph_tiny=True),
+                   inproc_rounds=3, graph_rounds=1, graph_b_rounds=0, graph_tiny=True,
+                   repro_rounds=3),
     "medium": dict(reps=5, sim_episodes=6, fwd_calls=1000, sb3_iters=8, rtt_reps=50,
-                   inproc_rounds=8, graph_rounds=4, graph_b_rounds=8, target_pairs=3),
+                   inproc_rounds=8, graph_rounds=4, graph_b_rounds=8, target_pairs=3,
+                   repro_rounds=12),
     "full":   dict(reps=7, sim_episodes=10, fwd_calls=2000, sb3_iters=12, rtt_reps=100,
-                   inproc_rounds=300, graph_rounds=4, graph_b_rounds=300, target_pairs=0),
+                   inproc_rounds=300, graph_rounds=4, graph_b_rounds=300, target_pairs=0,
+                   repro_rounds=40),
 }
 # The graph's process layouts, and the one the <= 2x target is read on (the main job's).
 LAYOUTS = (("graph_a", "(a) separate agent processes"), ("graph_b", "(b) agents in one process"),
@@ -48,6 +51,7 @@ LAYOUTS = (("graph_a", "(a) separate agent processes"), ("graph_b", "(b) agents 
 TARGET_LAYOUT = "graph_c"
 PAPER_PARAMS = 122_254            # the paper's model size (489,016 B as float32)
 COMPANION_BUDGET_MIB = 4096       # companion-computer RAM budget for the 12-node graph (target)
+REPRODUCTION_TARGET_S = 2 * 3600  # the whole reproduction at its default seeds, in process
 
 
 # ------------------------------------------------------------------ statistics
@@ -644,6 +648,42 @@ def target_pair(cfg, rounds: int, out_dir: Path, say) -> dict:
             "same_model": ip["final_model_sha256"] == g["final_model_sha256"]}
 
 
+def bench_reproduction(rounds: int, out_dir: Path, say) -> dict:
+    """Project the whole reproduction (scripts/feddpr reproduce, default seeds) from two
+    in-process runs of the paper's configuration side by side, one per core as its workers
+    run: train runs x R rounds x the measured seconds per round, plus each run's measured
+    fixed cost (start, final evaluation, files), divided by the workers. The sweep runs at
+    large K_max cost more than these (docs/experiments.md), so this is a lower bound."""
+    from reproduce import EXPERIMENTS, METHODS, Sizes, build_plan
+
+    jobs = [j for j in build_plan(Sizes.full(), METHODS, None, {}, EXPERIMENTS)
+            if j.kind == "train"]
+    workers = max(1, min(2, os.cpu_count() or 1))
+    results: list = [None] * workers
+
+    def one(k: int) -> None:
+        results[k] = inprocess_run({"fl.rounds": rounds, "method.name": METHODS[k],
+                                    "fl.seed": k}, out_dir / f"run{k}")
+
+    say(f"reproduction projection: {workers} in-process runs of {rounds} rounds side by side")
+    threads = [threading.Thread(target=one, args=(k,)) for k in range(workers)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    per_round, fixed = [], []
+    for run in results:
+        middle = [r["seconds"] for r in run["round_times"] if 0 < r["round"] < rounds - 1]
+        per_round += middle
+        fixed.append(run["wall_s"] - statistics.mean(middle) * rounds)
+    total_rounds = sum(j.attrs["rounds"] for j in jobs)
+    projected = (total_rounds * statistics.mean(per_round)
+                 + len(jobs) * max(0.0, statistics.mean(fixed))) / workers
+    return {"train_runs": len(jobs), "rounds_total": total_rounds, "workers": workers,
+            "sample_rounds": rounds, "round_s": summarize(per_round),
+            "fixed_s_per_run": statistics.mean(fixed), "projected_s": projected}
+
+
 def plain_round_s(rounds: list[dict]) -> list[float]:
     """Per-round seconds of the rounds that are not evaluation rounds; round 0 (warm-up) and
     the last round (final evaluation and model files) are excluded."""
@@ -771,6 +811,13 @@ def build_rows(res: dict) -> list[dict]:
                 "companion budget", "<= 1", 1.0,
                 f"sum of peak PSS {g['memory']['total_pss_peak_mib']:.0f} MiB")
     row("in-process run peak RSS", ip["peak_rss_mib"], None, "MiB", "-")
+    rp = res.get("reproduction")
+    if rp:
+        row(f"whole reproduction, projected ({rp['train_runs']} runs x "
+            f"{rp['rounds_total'] // rp['train_runs']} rounds, {rp['workers']} workers)",
+            rp["projected_s"] / 3600, REPRODUCTION_TARGET_S / 3600, "h", "2 h", "<= 1", 1.0,
+            f"from 2 runs side by side: {med(rp['round_s']):.3f} s per round; a lower bound "
+            "(the sweeps' large K_max cost more)")
     return rows
 
 
@@ -856,6 +903,8 @@ def main(argv=None) -> int:
         ip = inprocess_run({"fl.rounds": rounds}, tmp / "inproc")
         ip.update(rounds=rounds, num_uavs=cfg.env.num_uavs)
         res["whole_runs"] = {"inprocess": ip}
+        if size.get("repro_rounds"):
+            res["reproduction"] = bench_reproduction(size["repro_rounds"], tmp / "repro", say)
         res["inprocess_round_s"] = summarize(plain_round_s(ip["round_times"]))
         if size["graph_rounds"] and not args.no_graph:
             # --quick: one tiny graph (2 UAVs, 1 round, 5-step episodes) to exercise the path

@@ -50,6 +50,10 @@ def test_quick_bench_writes_json(tmp_path):
     cl = data["compute_limit"]
     assert cl["flops_per_round"] > 0 and cl["matmul_gflops"]["median"] > 0
     assert data["whole_runs"]["inprocess"]["wall_s"] > 0
+    rp = data["reproduction"]          # the projection of `scripts/feddpr reproduce`
+    assert rp["train_runs"] == 195 and rp["rounds_total"] == 195 * 300
+    assert rp["projected_s"] >= rp["rounds_total"] * rp["round_s"]["min"] / rp["workers"] > 0
+    assert any(r["figure"].startswith("whole reproduction, projected") for r in data["rows"])
 
     tr = data["transport"]
     assert {"model_rtt", "graph_a", "graph_b"} <= tr.keys()
