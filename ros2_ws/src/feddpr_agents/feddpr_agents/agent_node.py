@@ -529,10 +529,10 @@ def main_fleet(args=None) -> int:
 def main_sim_with_agents(args=None) -> int:
     """``sim_with_agents --uav-ids 1,...,J [--ros-args ...]`` -- the sim node and the agent
     nodes of UAVs 1..J composed in one process (as in a ROS 2 component container), on one
-    executor and thread. Same nodes, topics and numbers as in separate processes; a lockstep
-    message is handed over inside Fast DDS during publish, and the sim drives the step loop
-    (SimNode.drive_colocated), instead of shared memory and a wake-up per message
-    (docs/architecture.md)."""
+    executor and thread. Same nodes, topics and numbers as in separate processes; the sim
+    drives the step loop (SimNode.drive_colocated) and the lockstep messages between it and
+    the agents are handed over directly, as rclcpp's intra-process delivery does, published
+    on the topics while anyone else listens (docs/architecture.md, "Process layouts")."""
     from feddpr_sim.sim_node import SimNode
 
     argv = list(sys.argv if args is None else args)
