@@ -635,7 +635,7 @@ def graph_plain_round_s(g: dict) -> list[float]:
             if (int(r) - 1) % eval_interval and 0 < int(r) - 1 < last]
 
 
-def target_pair(cfg, rounds: int, out_dir: Path, say) -> dict:
+def target_pair(rounds: int, out_dir: Path, say) -> dict:
     """One in-process run and one run on the target layout, back to back, same rounds."""
     from feddpr_sim.config import load_config
 
@@ -816,7 +816,8 @@ def build_rows(res: dict) -> list[dict]:
         row(f"whole reproduction, projected ({rp['train_runs']} runs x "
             f"{rp['rounds_total'] // rp['train_runs']} rounds, {rp['workers']} workers)",
             rp["projected_s"] / 3600, REPRODUCTION_TARGET_S / 3600, "h", "2 h", "<= 1", 1.0,
-            f"from 2 runs side by side: {med(rp['round_s']):.3f} s per round; a lower bound "
+            f"from {rp['workers']} runs side by side: {med(rp['round_s']):.3f} s per round; "
+            "a lower bound "
             "(the sweeps' large K_max cost more)")
     return rows
 
@@ -941,8 +942,7 @@ def main(argv=None) -> int:
                     say(f"target pair {k + 1}/{size['target_pairs']}: in process, then "
                         f"{TARGET_LAYOUT}, {size['graph_b_rounds']} rounds each")
                     try:
-                        pairs.append(target_pair(cfg, size["graph_b_rounds"], tmp / f"pair{k}",
-                                                 say))
+                        pairs.append(target_pair(size["graph_b_rounds"], tmp / f"pair{k}", say))
                     except Exception as exc:
                         pairs.append({"skipped": f"failed: {exc!r}"})
             tr["target_pairs"] = pairs

@@ -133,8 +133,7 @@ class ClientGroup:
         self.finished = False
         self.actions_published = 0
         self.held_answer = False       # the current step's answer waits for the sim's reader
-        self.driver: Callable[[], None] | None = None   # sim_with_agents: the sim's drive loop
-        self.direct_sink: Callable[[FleetAction], None] | None = None   # and its answer inbox
+        self.colocated_sim = None      # sim_with_agents: the SimNode on this thread (add_colocated)
         self.download = ChunkAssembler(self.layout.total_size)
         self.wanted = {"round": 0, "chunk": 0}    # the first member's download, chunk by chunk
         self.downloaded: np.ndarray | None = None  # the process's one copy of theta_global(r)
@@ -187,21 +186,14 @@ class ClientGroup:
         """After answering a step, take the next observations on ``fleet_observation`` directly
         (SubscriptionWaiter.pump) while no service call is pending, then hand back to the
         executor. Composed with the sim on one thread, the sim drives instead."""
-        if self.driver is not None:
-            self.driver()
+        if self.colocated_sim is not None:
+            self.colocated_sim.pump()
             return
         self.waiter.pump(self.on_taken, lambda: not self.calls and not self.finished)
 
     def can_answer(self) -> bool:
         """A step is queued and nothing (a service call) holds it back."""
         return bool(self.pending) and not self.calls and not self.finished
-
-    def serve(self) -> bool:
-        """The sim's drive loop (sim_with_agents) asks: answer the steps it handed over
-        (accept_observation); True if an answer went out."""
-        answered = self.actions_published
-        self.process()
-        return self.actions_published > answered
 
     def on_taken(self, msg: FleetObservation) -> None:
         self.take_observation(msg)
@@ -260,13 +252,13 @@ class ClientGroup:
         not yet its ``fleet_action`` one. Until then the timer retries."""
         if not self.held_answer:
             return
-        if self.direct_sink is not None:
+        if self.colocated_sim is not None:
             # composed with the sim: hand it over; publish only for other listeners
             self.held_answer = False
             self.actions_published += 1
             if self.action_pub.get_subscription_count() > 1:
                 self.publish_answer()
-            self.direct_sink(self.action_msg)
+            self.colocated_sim.accept_colocated(self.action_msg)
             return
         if self.action_pub.get_subscription_count() == 0:
             return
@@ -543,14 +535,10 @@ def main_sim_with_agents(args=None) -> int:
     def make_nodes():
         sim = SimNode()
         agents = grouped([AgentNode(uav_id=j) for j in ids])
-        group = agents[0].group
-        # One thread for all: the sim's drive loop lets the group answer each step right after
-        # it is published (no thread hand-off, no GIL contention) and the answers come back
-        # directly; the executor runs the rest (timers, service replies) and restarts the loop.
-        sim.colocated_groups.append(group)
-        sim.colocated_ids.add(tuple(group.uav_ids))
-        group.driver = sim.pump
-        group.direct_sink = sim.accept_colocated
+        # One thread for all: the sim hands the group each step and takes its answer directly
+        # (no thread hand-off, no GIL contention); the executor runs the rest (timers,
+        # service replies) and restarts the sim's drive loop.
+        sim.add_colocated(agents[0].group)
         return [sim, *agents]
 
     return run_node(make_nodes, "sim_with_agents", argv)

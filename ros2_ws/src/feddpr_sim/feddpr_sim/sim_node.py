@@ -239,6 +239,14 @@ class SimNode(Node):
         if self.mode == "lockstep":
             self.pump()
 
+    def add_colocated(self, group) -> None:
+        """Compose an agent group (feddpr_agents ClientGroup) onto this node's thread: it gets
+        each step directly (accept_observation), answers when the drive loop asks (process)
+        and hands its answers back (accept_colocated)."""
+        self.colocated_groups.append(group)
+        self.colocated_ids.add(tuple(group.uav_ids))
+        group.colocated_sim = self
+
     def accept_colocated(self, msg: FleetAction) -> None:
         """An agent group on this thread hands its answer over directly (as rclcpp's
         intra-process delivery does for composed nodes); it publishes it on fleet_action too
@@ -311,7 +319,7 @@ class SimNode(Node):
         """Lockstep with agent groups in this process and on this thread (sim_with_agents),
         as rclcpp's intra-process delivery works for composed nodes: each step is handed to
         the groups directly (publish_state -> ClientGroup.accept_observation), they answer
-        (``serve``) and hand their answers back (accept_colocated), and so on, without
+        (``process``) and hand their answers back (accept_colocated), and so on, without
         waits, thread switches or DDS. The topics carry the same messages whenever anyone
         else listens (and every episode start), so what a ROS user sees and the numbers are
         those of any other layout. Hands back to the executor when nobody can answer (an
@@ -325,15 +333,14 @@ class SimNode(Node):
             until = time.monotonic() + PUMP_SLICE_S
             while not self.finished and not self.world.done and time.monotonic() < until:
                 for group in self.colocated_groups:
-                    group.serve()
+                    group.process()
                 if self.colocated_answers:
                     self.handle_fleet_action(self.colocated_answers.popleft())
                     continue
                 msg = self.fleet_waiter.take(0.0)   # a remote agent process's answer
                 if msg is None:
                     return
-                if tuple(msg.uav_ids) not in self.colocated_ids:
-                    self.handle_fleet_action(msg)
+                self.on_fleet_action(msg)   # (its pump() returns at once: we are driving)
         finally:
             self._driving = False
         # Out of time with work handed over but not done (it travels through no topic): go on
