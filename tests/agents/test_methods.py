@@ -5,7 +5,7 @@ import torch
 from feddpr_sim.config import ConfigError
 from feddpr_agents.client import LocalTrainer
 from feddpr_agents.methods import available_methods, get_method
-from feddpr_agents.methods.base import (MinibatchContext, add_proximal_gradient,
+from feddpr_agents.methods.base import (MinibatchContext, RowBlocks, add_proximal_gradient,
                                          add_proximal_gradients, proximal_term)
 from feddpr_agents.methods.fedkl import SQRT_EPS
 from feddpr_agents.networks import build_layout, init_parameters
@@ -124,3 +124,18 @@ def test_fmarl_step_is_scaled_by_decay_power():
     assert np.linalg.norm(deltas[1]) / np.linalg.norm(deltas[0]) == pytest.approx(0.98 ** 5, rel=1e-3)
     np.testing.assert_allclose(deltas[1], 0.98 ** 5 * deltas[0], atol=2e-7)
     assert np.abs(deltas[0]).max() > 0
+
+
+def test_row_blocks_reuse_views_of_tensors_changed_in_place():
+    # the trainer keeps one RowBlocks for its whole life: views made on the first step must
+    # still see the values written into theta / grad in place afterwards
+    g = torch.Generator().manual_seed(2)
+    theta, old, grad = (torch.randn(5, 301, generator=g) for _ in range(3))
+    blocks, scratch = RowBlocks(5), torch.empty(2, 301)
+    for _ in range(2):
+        expected = grad.clone()
+        add_proximal_gradient(expected, theta, old, 2e-3)
+        add_proximal_gradients(grad, theta, [(2e-3, old)], scratch, blocks)
+        assert torch.equal(grad, expected)
+        theta.mul_(0.5)
+        old.add_(1.0)

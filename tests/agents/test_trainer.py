@@ -95,3 +95,28 @@ def test_evaluate_shapes_and_per_uav_params():
                                   same["per_uav"]["cumulative_reward"])
     with pytest.raises(ValueError):
         evaluate(cfg, layout, np.stack([params] * 2), [1], world=world)
+
+
+def test_diagnostics_report_losses_without_changing_training():
+    # update(diagnostics=True) adds loss means, gradient norms and the proximal loss; the
+    # parameters must be the same bits as without, and the proximal loss its formula
+    cfg = toy_config("feddpr", **{"method.mu_local": 0.02})
+    layout = build_layout(TOY_OBS_DIM, cfg.ppo)
+    world = PointMassFleet(2, cfg.env.episode_steps, TOY_OBS_DIM)
+    g = init_parameters(layout, 7)
+    results = []
+    for diagnostics in (False, True):
+        trainer = LocalTrainer(cfg, layout, [0, 1], 0)
+        trainer.start_round(0, g, 0.03)
+        before = trainer.local_params()
+        stats = trainer.collect_and_update(world, [5], diagnostics=diagnostics)
+        results.append((trainer.local_params(), before, stats))
+    (plain, _, lean), (diag, before, full) = results
+    assert plain.tobytes() == diag.tobytes()
+    assert "proximal_loss" not in lean and "kl" in lean and "beta" in lean
+    for key in ("policy_loss", "value_loss", "grad_norm_policy", "grad_norm_value"):
+        assert full[key].shape == (2,) and np.all(np.isfinite(full[key]))
+    theta, old = diag.astype(np.float64), before.astype(np.float64)
+    expected = (0.5 * 0.02 * ((theta - old) ** 2).sum(1)
+                + 0.5 * 0.03 * ((theta - g.astype(np.float64)) ** 2).sum(1))
+    np.testing.assert_allclose(full["proximal_loss"], expected, rtol=1e-4)

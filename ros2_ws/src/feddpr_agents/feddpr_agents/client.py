@@ -24,7 +24,7 @@ import torch
 
 from feddpr_sim.config import ExperimentConfig
 
-from feddpr_agents.methods.base import (PROXIMAL_BLOCK_ROWS, MinibatchContext,
+from feddpr_agents.methods.base import (PROXIMAL_BLOCK_ROWS, MinibatchContext, RowBlocks,
                                          add_proximal_gradients, proximal_term)
 from feddpr_agents.methods.registry import get_method
 from feddpr_agents.networks import BatchedModel, ModelLayout
@@ -58,6 +58,7 @@ class LocalTrainer:
         self.theta_global = torch.zeros(c, p)
         self.theta_old = torch.zeros(c, p)
         self._scratch = torch.zeros(min(c, PROXIMAL_BLOCK_ROWS), p)
+        self._row_blocks = RowBlocks(c)
         self._zeros = torch.zeros(c)
         self.params = [view.detach().requires_grad_(True) for view in self.model.split(self.theta)]
         for leaf, grad in zip(self.params, self.model.split(self.theta_grad)):
@@ -79,6 +80,7 @@ class LocalTrainer:
                             for weight, bias in policy_layers]
         self._act_out = [torch.zeros(c, 1, weight.shape[1]) for weight, _ in policy_layers]
         self._act_mean = self._act_out[-1]
+        self._act_mean_np = self._act_mean.numpy()[:, 0]      # (C, A) view of the mean
         self._log_std_slice = layout.slice_of("policy.log_std")
         self._global_tensors = self.model.split(self.theta_global)
 
@@ -91,6 +93,16 @@ class LocalTrainer:
         capacity = cfg.env.episode_steps * self.ppo.episodes_per_iteration
         self.buffer = RolloutBuffer(c, capacity, layout.obs_dim, layout.action_dim)
         self._scaled_noise = torch.zeros(c, 0, layout.action_dim)   # std * N(0, 1), per step
+        self._noise_np = self._scaled_noise.numpy()
+        self._bind_rollout_views()
+
+    def _bind_rollout_views(self) -> None:
+        """Views act() writes and reads, made once per buffer allocation: a step costs
+        ~20 us of slicing and conversions otherwise, a fifth of a 10-client act() call."""
+        buf = self.buffer
+        self._obs_np = buf.obs.numpy()
+        self._actions_np = buf.actions.numpy()
+        self._obs_steps = [buf.obs[:, t:t + 1] for t in range(buf.capacity)]
 
     # ------------------------------------------------------------------ round control
     def start_round(self, round_index: int, global_params: np.ndarray, mu_global: float) -> None:
@@ -121,38 +133,44 @@ class LocalTrainer:
                           for rng in self.rngs])
         std = torch.exp(self.theta[:, self._log_std_slice]).unsqueeze(1)
         self._scaled_noise = torch.cat([self._scaled_noise, torch.from_numpy(block) * std], 1)
+        self._noise_np = self._scaled_noise.numpy()
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Sample a ~ N(mu(obs), exp(log_std)^2) per client, obs (C, obs_dim) -> (C, 2).
         The returned action is clipped to [-1, 1] (what the world applies anyway); the
-        unclipped sample is stored for the log-probabilities."""
+        unclipped sample is stored for the log-probabilities.
+
+        The forward is BatchedModel.mlp with layer views and outputs prepared once (same
+        kernels, same bits); the noise sum and the clip are float32 numpy operations on views
+        of the same buffers, which round exactly as torch.add / torch.clamp do (IEEE-754)."""
         if self.round_index < 0:
             raise RuntimeError("call start_round before act")
-        if self.buffer.pending:
+        buf = self.buffer
+        if buf.pending:
             raise RuntimeError("act called twice without observe")
-        t = self.buffer.size
-        if t >= self.buffer.capacity:
-            self.buffer.grow()
+        t = buf.size
+        if t >= buf.capacity:
+            buf.grow()
+            self._bind_rollout_views()
         if t >= self._scaled_noise.shape[1]:
             self._draw_noise()
-        with torch.inference_mode():
-            step_obs = self.buffer.obs[:, t:t + 1]
-            step_obs.copy_(torch.from_numpy(np.asarray(obs, dtype=np.float32)).view_as(step_obs))
-            # BatchedModel.mlp with the layer views and outputs prepared once (same kernels)
-            if self._act_generic is None:
-                x = step_obs
-                for (bias, weight_t), out in zip(self._act_layers, self._act_out):
-                    x = torch.baddbmm(bias, x, weight_t, out=out)
-                    if out is not self._act_mean:
-                        torch.tanh(x, out=x)
-                mean = self._act_mean[:, 0]
-            else:
-                mean = self.model.mlp(step_obs, self._act_generic)[:, 0]
-            action = self.buffer.actions[:, t]
-            torch.add(mean, self._scaled_noise[:, t], out=action)
-            clipped = torch.clamp(action, -1.0, 1.0)
-        self.buffer.pending = True
-        return clipped.numpy()
+        self._obs_np[:, t] = np.asarray(obs, dtype=np.float32).reshape(
+            self.num_clients, self.layout.obs_dim)
+        # theta does not require grad, so no autograd graph is recorded here
+        if self._act_generic is None:
+            x = self._obs_steps[t]
+            for (bias, weight_t), out in zip(self._act_layers, self._act_out):
+                x = torch.baddbmm(bias, x, weight_t, out=out)
+                if out is not self._act_mean:
+                    torch.tanh(x, out=x)
+            mean = self._act_mean_np
+        else:
+            with torch.inference_mode():
+                mean = self.model.mlp(self._obs_steps[t], self._act_generic)[:, 0].numpy()
+        action = self._actions_np[:, t]
+        np.add(mean, self._noise_np[:, t], out=action)
+        buf.pending = True
+        return np.clip(action, np.float32(-1.0), np.float32(1.0))
 
     def observe(self, reward: np.ndarray, done: bool) -> None:
         """Reward (C,) of the last action; ``done`` marks the last step of an episode."""
@@ -214,7 +232,7 @@ class LocalTrainer:
             raise RuntimeError("autograd did not accumulate into the flat gradient")
         with torch.no_grad():
             add_proximal_gradients(self.theta_grad, self.theta, self.method.proximal_anchors(ctx),
-                                   self._scratch)
+                                   self._scratch, self._row_blocks)
         return (policy_loss.detach(), v_loss.detach(),
                 self._zeros if extra is None else extra.detach())
 
@@ -233,8 +251,13 @@ class LocalTrainer:
         self.sgd_steps += 1
         return policy_norm, value_norm
 
-    def update(self) -> dict[str, np.ndarray]:
-        """One PPO update on the stored rollout (GAE, epochs x minibatches); per-client stats."""
+    def update(self, diagnostics: bool = False) -> dict[str, np.ndarray]:
+        """One PPO update on the stored rollout (GAE, epochs x minibatches); per-client stats.
+
+        Always: kl, beta, entropy, episode_return, num_samples and the method's own stats.
+        ``diagnostics=True`` adds the mean policy / value / extra loss and pre-clip gradient
+        norms over the SGD steps and the proximal loss; they cost ~1 ms per update in (C, P)
+        passes that training itself does not need, and they never change the parameters."""
         buf, ppo, c = self.buffer, self.ppo, self.num_clients
         n = buf.size
         if n == 0 or buf.pending:
@@ -293,7 +316,8 @@ class LocalTrainer:
                     parts = self._minibatch_gradient(mb, beta)
                     with torch.no_grad():
                         policy_norm, value_norm = self._sgd_step()
-                        totals += torch.stack(parts + (policy_norm, value_norm))
+                        if diagnostics:
+                            totals += torch.stack(parts + (policy_norm, value_norm))
                     steps += 1
         sums = dict(zip(("policy_loss", "value_loss", "extra_loss", "grad_norm_policy",
                          "grad_norm_value"), totals))
@@ -308,21 +332,25 @@ class LocalTrainer:
                                              self.model.log_std(self._global_tensors),
                                              new_mean, new_log_std)
                 measures["global_kl_norm"] = torch.sqrt(kl_global.clamp(min=0.0)).mean(1).numpy()
-            ctx = MinibatchContext(self.theta, self.theta_old, self.theta_global,
-                                   self.round_index, obs, new_mean, new_log_std)
-            proximal = sum((proximal_term(self.theta, ref, mu)
-                            for mu, ref in self.method.proximal_anchors(ctx)), torch.zeros(c))
+            if diagnostics:
+                ctx = MinibatchContext(self.theta, self.theta_old, self.theta_global,
+                                       self.round_index, obs, new_mean, new_log_std)
+                proximal = sum((proximal_term(self.theta, ref, mu)
+                                for mu, ref in self.method.proximal_anchors(ctx)),
+                               torch.zeros(c))
             entropy = gaussian_entropy(new_log_std).numpy()
         if self.method.policy_objective == "penalty":
             self.beta = adapt_beta(self.beta, measures["kl"], ppo)
         method_stats = self.method.after_iteration(measures)
 
         episodes = max(int(ends.sum()), 1)
-        stats = {k: (v / steps).numpy().astype(np.float64) for k, v in sums.items()}
+        stats = {}
+        if diagnostics:
+            stats = {k: (v / steps).numpy().astype(np.float64) for k, v in sums.items()}
+            stats["proximal_loss"] = proximal.numpy().astype(np.float64)
         stats.update({k: np.asarray(v, dtype=np.float64) for k, v in measures.items()})
         stats.update(method_stats)
         stats.update({
-            "proximal_loss": proximal.numpy().astype(np.float64),
             "beta": self.beta.copy(),
             "entropy": entropy.astype(np.float64),
             "episode_return": buf.rewards[:, :n].sum(1).astype(np.float64) / episodes,
@@ -341,7 +369,8 @@ class LocalTrainer:
     def num_samples(self) -> np.ndarray:
         return self._samples.copy()
 
-    def collect_and_update(self, world, episode_seeds: Sequence[int]) -> dict[str, np.ndarray]:
+    def collect_and_update(self, world, episode_seeds: Sequence[int],
+                           diagnostics: bool = False) -> dict[str, np.ndarray]:
         """One local iteration against a FleetWorld-like ``world``: for each seed (one per
         episode, ``ppo.episodes_per_iteration`` of them) reset the world with it and run the
         episode to its end, then ``update()``. Client j drives the row of UAV client_ids[j]; rows
@@ -368,7 +397,7 @@ class LocalTrainer:
                 done = bool(result.done)
                 self.observe(result.reward if own_all else result.reward[rows], done)
                 obs = result.obs
-        return self.update()
+        return self.update(diagnostics)
 
     def _world_rows(self, world) -> np.ndarray:
         """World row of each client. Client ids are 0-based UAV indices; a FleetWorld names

@@ -55,24 +55,56 @@ def add_proximal_gradient(grad: torch.Tensor, theta: torch.Tensor, reference: to
 PROXIMAL_BLOCK_ROWS = 2
 
 
+class RowBlocks:
+    """Row-block views (blocks of ``block_rows`` clients) of persistent (C, P) tensors, made
+    once and reused: slicing costs ~1.5 us a view, and a FedDPR minibatch step would slice
+    ~40 times. Holds a bounded number of tensors (a method may pass temporaries)."""
+
+    MAX_TENSORS = 8
+
+    def __init__(self, rows: int, block_rows: int = PROXIMAL_BLOCK_ROWS):
+        self.bounds = [(s, min(s + block_rows, rows)) for s in range(0, rows, block_rows)]
+        self._views: dict[int, tuple[torch.Tensor, list[torch.Tensor]]] = {}
+        self._scratch: tuple[torch.Tensor, list[torch.Tensor]] | None = None
+
+    def of(self, tensor: torch.Tensor) -> list[torch.Tensor]:
+        hit = self._views.get(id(tensor))
+        if hit is None or hit[0] is not tensor:
+            if len(self._views) >= self.MAX_TENSORS:
+                self._views.pop(next(iter(self._views)))
+            hit = (tensor, [tensor[s:e] for s, e in self.bounds])
+            self._views[id(tensor)] = hit
+        return hit[1]
+
+    def scratch(self, scratch: torch.Tensor) -> list[torch.Tensor]:
+        """Views of a (>= block_rows, P) scratch tensor, one per block, sized like it."""
+        if self._scratch is None or self._scratch[0] is not scratch:
+            self._scratch = (scratch, [scratch[:e - s] for s, e in self.bounds])
+        return self._scratch[1]
+
+
 def add_proximal_gradients(grad: torch.Tensor, theta: torch.Tensor,
                            anchors: list[tuple[float, torch.Tensor]],
-                           scratch: torch.Tensor) -> None:
+                           scratch: torch.Tensor, blocks: RowBlocks | None = None) -> None:
     """add_proximal_gradient for every (mu, reference) anchor, a block of clients at a time.
 
     Each element gets exactly the same operations in the same order as anchor-by-anchor
     calls over the whole (C, P) tensor (so the result is bit-identical), but a block's rows
     stay in cache between the anchors' passes; on this 2-core VM that halves the cost
-    (~1.0 -> 0.5 ms per FedDPR minibatch, memory-bound). ``scratch`` has >= block rows."""
+    (~1.0 -> 0.5 ms per FedDPR minibatch, memory-bound). ``scratch`` has >= block rows;
+    ``blocks`` (made once by the caller) holds the block views."""
     anchors = [(mu, ref) for mu, ref in anchors if mu != 0.0]
     if not anchors:
         return
-    rows = grad.shape[0]
-    for start in range(0, rows, PROXIMAL_BLOCK_ROWS):
-        stop = min(start + PROXIMAL_BLOCK_ROWS, rows)
-        for mu, reference in anchors:
-            add_proximal_gradient(grad[start:stop], theta[start:stop], reference[start:stop],
-                                  mu, scratch[:stop - start])
+    if blocks is None:
+        blocks = RowBlocks(grad.shape[0])
+    references = [(mu, blocks.of(ref)) for mu, ref in anchors]
+    for k, (grad_block, theta_block, diff) in enumerate(
+            zip(blocks.of(grad), blocks.of(theta), blocks.scratch(scratch))):
+        for mu, reference in references:
+            # add_proximal_gradient on the block: grad += mu * (theta - reference)
+            torch.sub(theta_block, reference[k], out=diff)
+            grad_block.add_(diff, alpha=mu)
 
 
 class FLMethod:
