@@ -105,7 +105,11 @@ def test_different_seed_different_model(tmp_path):
     assert a["final_model_sha256"] != b["final_model_sha256"]
 
 
-def test_crash_mid_round_resumes_bit_identical(tmp_path, monkeypatch):
+@pytest.mark.parametrize("interval_s", [0.0, 1e9])
+def test_crash_mid_round_resumes_bit_identical(tmp_path, monkeypatch, interval_s):
+    # interval 0: files after every round, the crash in round 2 keeps rounds 0-1; an interval
+    # longer than the run: no files between rounds, the crashed run starts over -- both end
+    # on the uninterrupted run's bits, and the directory says incomplete meanwhile
     from feddpr_agents.client import LocalTrainer
 
     cfg = tiny()
@@ -122,11 +126,14 @@ def test_crash_mid_round_resumes_bit_identical(tmp_path, monkeypatch):
 
     monkeypatch.setattr(LocalTrainer, "update", crashing_update)
     with pytest.raises(RuntimeError, match="power cut"):
-        run_training(cfg, tmp_path / "crashed")
+        run_training(cfg, tmp_path / "crashed", checkpoint_interval_s=interval_s)
     monkeypatch.undo()
     assert json.loads((tmp_path / "crashed/summary.json").read_text())["complete"] is False
-    assert len(read_metrics_csv(tmp_path / "crashed/metrics.csv")) == 2
-    resumed = run_training(cfg, tmp_path / "crashed")
+    if interval_s == 0.0:
+        assert len(read_metrics_csv(tmp_path / "crashed/metrics.csv")) == 2
+    else:
+        assert not (tmp_path / "crashed/checkpoint.npz").exists()
+    resumed = run_training(cfg, tmp_path / "crashed", checkpoint_interval_s=interval_s)
     assert resumed["final_model_sha256"] == full["final_model_sha256"]
     assert ((tmp_path / "crashed/metrics.csv").read_bytes()
             == (tmp_path / "full/metrics.csv").read_bytes())

@@ -211,8 +211,9 @@ class BatchedModel:
             if k < len(layers) - 1:
                 grad = torch.ops.aten.tanh_backward(grad, activations[k + 1])
             x = activations[k]
-            # the broadcast bias (C, 1, out): autograd reduces with sum(dim 1, keepdim)
-            grad_bias.copy_(grad.sum(1, keepdim=True).squeeze(1))
+            # the broadcast bias (C, 1, out): autograd reduces with sum(dim 1, keepdim); the
+            # same reduction written straight into the strided view (keepdim only shapes it)
+            torch.sum(grad, 1, out=grad_bias)
             if weight.shape[1] == 1:    # batched_linear's elementwise path: (x * w).sum(-1)
                 expanded = grad.expand(x.shape)
                 grad_weight.copy_((expanded * x).sum(1, keepdim=True))
@@ -220,8 +221,9 @@ class BatchedModel:
                     grad = expanded * weight
             else:                       # baddbmm(bias, x, weight^T)
                 # autograd forms (x^T grad)^T; grad^T x is the same products and sums in the
-                # same order (bit-identical, tested) without the slow transposed copy
-                grad_weight.copy_(torch.bmm(grad.transpose(1, 2), x))
+                # same order (bit-identical, tested) without the slow transposed copy, and
+                # out= lets the kernel write into theta_grad's view without a temporary
+                torch.bmm(grad.transpose(1, 2), x, out=grad_weight)
                 if k > 0:
                     grad = grad.bmm(weight)
 

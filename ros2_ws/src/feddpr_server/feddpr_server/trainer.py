@@ -11,7 +11,9 @@ Round r (global model theta^(r)):
    world with episode_seed(fl.seed, r * I + i) (times ppo.episodes_per_iteration, see
    ``feddpr_agents.client.episode_seeds_for``) and calling ``update()``;
 3. upload (n_j, theta_j) through ``submit``; close the round -> theta^(r+1);
-4. append CSV row r, write the checkpoint (atomic), the summary (complete: false), report.
+4. append CSV row r; write the CSV, the checkpoint (atomic) and the summary (complete:
+   false) -- after every round, or at most every ``checkpoint_interval_s`` (10 s in
+   ``run_training``) and always before a stop and after the last round; report.
 After round R-1: evaluate theta^(R) (row R), write the models, then the summary with
 ``complete: true`` -- the summary is written last, so ``complete`` marks a finished run.
 
@@ -152,10 +154,18 @@ class FederatedRun:
     """One run directory: set-up, resume, the round loop and the outputs."""
 
     def __init__(self, cfg: ExperimentConfig, out_dir: Path,
-                 progress: Callable[[Progress], Any] | None) -> None:
+                 progress: Callable[[Progress], Any] | None,
+                 checkpoint_interval_s: float = 0.0) -> None:
+        if not checkpoint_interval_s >= 0.0:
+            raise ValueError(f"checkpoint_interval_s must be >= 0, got {checkpoint_interval_s}")
         self.cfg = cfg
         self.paths = RunPaths(out_dir)
         self.progress = progress
+        # Files (CSV, checkpoint, partial summary) after every round when 0, else at most
+        # this often, and always before a stop and at the end (see record_round).
+        self.checkpoint_interval_s = float(checkpoint_interval_s)
+        self._files_round = -1                       # last round the files reflect
+        self._files_written_at = time.perf_counter()
         self.config_hash = config_hash(cfg)
         self.num_uavs = cfg.env.num_uavs
         self.world = FleetWorld(cfg.env)
@@ -342,7 +352,13 @@ class FederatedRun:
     def record_round(self, r: int, result: Any, train: dict[str, float],
                      evaluation: dict[str, Any] | None, local_params: np.ndarray) -> None:
         """CSV row r, checkpoint and summary after round r closed (then the progress report,
-        which may raise StopTraining)."""
+        which may raise StopTraining).
+
+        With ``checkpoint_interval_s`` > 0 the files are written only when that much time has
+        passed since they last were (they cost ~14 ms a round, ~5% of an in-process round:
+        the checkpoint's digest, zip and fsync, the summary's model hashes, the CSV), and
+        by ``write_files`` before a stop and at the end. A run killed outright (SIGKILL,
+        power loss) then resumes from at most that many seconds back, to the same results."""
         self.local_params = local_params
         self.log.append({
             "round": r, "mu_global": result.mu_global, "participants": result.participants,
@@ -350,10 +366,21 @@ class FederatedRun:
             "train_ee": train["ee"], "train_aoi": train["aoi"],
             "train_reward": train["reward"], **eval_row(evaluation)})
         self.next_round = r + 1
+        if (self.checkpoint_interval_s == 0.0 or time.perf_counter() - self._files_written_at
+                >= self.checkpoint_interval_s):
+            self.write_files()
+        self.report(r, result.mu_global, train, evaluation)
+
+    def write_files(self) -> None:
+        """Bring the CSV, the checkpoint and the partial summary up to the last closed round
+        (only between rounds: mid-round state is never written)."""
+        if self._files_round == self.next_round - 1:
+            return
         self.log.write()
         save_checkpoint(self.paths.checkpoint, self.checkpoint_state())
         write_summary(self.paths.summary, self.summary(False, None))
-        self.report(r, result.mu_global, train, evaluation)
+        self._files_round = self.next_round - 1
+        self._files_written_at = time.perf_counter()
 
     def finish(self) -> dict[str, Any]:
         """Evaluate theta^(R) (row R), write the models, then the complete summary."""
@@ -376,7 +403,9 @@ class FederatedRun:
             try:
                 self.record_round(r, result, train, evaluation, self.local_params)
             except StopTraining:
+                self.write_files()
                 return self.summary(False, None)
+        self.write_files()   # the checkpoint after the last round, as with every-round files
         return self.finish()
 
     def write_models(self) -> None:
@@ -390,19 +419,28 @@ class FederatedRun:
                            uav=uav, **meta)
 
 
+# In process a round takes ~0.3 s, so the files are brought up to date every 10 s: a run
+# interrupted mid-round (Ctrl-C, SIGTERM, SIGKILL) resumes from at most 10 s back; a
+# StopTraining from the progress callback writes them first and loses nothing.
+INPROCESS_CHECKPOINT_INTERVAL_S = 10.0
+
+
 def run_training(cfg: ExperimentConfig, out_dir: str | Path, resume: bool = True,
-                 progress: Callable[[Progress], Any] | None = None) -> dict[str, Any]:
+                 progress: Callable[[Progress], Any] | None = None,
+                 checkpoint_interval_s: float = INPROCESS_CHECKPOINT_INTERVAL_S
+                 ) -> dict[str, Any]:
     """Run (or resume) Algorithm 1 for ``cfg.method`` into ``out_dir``; returns the summary.
 
     With ``resume`` an existing checkpoint of the same configuration is continued (a finished
     run returns its summary at once); without it the directory's outputs are replaced.
     ``progress(Progress)`` is called after every round; raising ``StopTraining`` there stops
-    cleanly after that round's checkpoint.
+    cleanly after that round's checkpoint. ``checkpoint_interval_s`` (0 = every round): see
+    ``FederatedRun.record_round``.
     """
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(1)   # one thread: reproducible sums and no oversubscription
     try:
-        return FederatedRun(cfg, Path(out_dir), progress).execute(resume)
+        return FederatedRun(cfg, Path(out_dir), progress, checkpoint_interval_s).execute(resume)
     finally:
         torch.set_num_threads(previous_threads)
 
