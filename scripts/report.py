@@ -767,6 +767,28 @@ def _wall_time_line(res: Results) -> str:
             "core-hours in all (summaries' wall_time_s)")
 
 
+def _verification_lines(out: Path) -> list[str]:
+    """The header line citing verification.json (scripts/verify_results.py), if present."""
+    path = out / "verification.json"
+    if not path.exists():
+        return []
+    try:
+        v = json.loads(path.read_text(encoding="utf-8"))
+        rerun, train, floor = v["rerun"], v["train"], v["floor"]
+    except (OSError, json.JSONDecodeError, KeyError, TypeError):
+        return ["- **Verified:** verification.json is unreadable"]
+    line = (f"- **Verified:** a rerun at commit `{rerun.get('git_commit')}`"
+            + (" (its working tree had uncommitted changes)" if rerun.get("git_dirty") else "")
+            + f", `{rerun.get('command')}` ({rerun.get('started_utc')} → "
+            f"{rerun.get('updated_utc')}), reproduced {train['identical']} of "
+            f"{train['compared']} training runs (final model hash and metrics.csv bytes) and "
+            f"{floor['identical']} of {floor['compared']} floors bit for bit")
+    differ = train["differ"] + floor["differ"]
+    if differ:
+        line += "; **differ:** " + ", ".join(f"{d['id']} ({d['why']})" for d in differ)
+    return [line]
+
+
 def generate_report(out: str | Path) -> Path:
     out = Path(out)
     res = load_results(out)
@@ -813,6 +835,7 @@ def generate_report(out: str | Path) -> Path:
         f"- **Commit:** `{m.get('git_commit')}`" + (" (working tree had uncommitted changes)"
                                                     if m.get("git_dirty") else ""),
         f"- **Command:** `{m.get('command')}`",
+        *_verification_lines(out),
         f"- **Date (UTC):** {m.get('started_utc')} → {m.get('updated_utc')}; status "
         f"`{m.get('status')}`",
         f"- **Machine:** {machine.get('hostname')}, {machine.get('platform')}, "

@@ -221,9 +221,9 @@ class BatchedModel:
                     grad = expanded * weight
             else:                       # baddbmm(bias, x, weight^T)
                 # autograd forms (x^T grad)^T; grad^T x is the same products and sums in the
-                # same order (bit-identical, tested) without the slow transposed copy, and
-                # out= lets the kernel write into theta_grad's view without a temporary
-                torch.bmm(grad.transpose(1, 2), x, out=grad_weight)
+                # same order (bit-identical, tested) without the slow transposed copy. (out=
+                # into the strided view is no faster: ATen then runs one gemm per client.)
+                grad_weight.copy_(torch.bmm(grad.transpose(1, 2), x))
                 if k > 0:
                     grad = grad.bmm(weight)
 

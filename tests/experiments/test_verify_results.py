@@ -1,0 +1,55 @@
+"""scripts/verify_results.py: a rerun compared with committed results, cited by the report."""
+import json
+import shutil
+
+import report
+import verify_results
+
+from test_report import job, write_run
+
+
+def make_results(root, with_floor=True):
+    jobs = []
+    for method, seed in (("feddpr", 0), ("fedavg", 0), ("fedkl", 1)):
+        write_run(root, f"{method}-s{seed}", method, seed)
+        jobs.append(job(f"{method}-s{seed}", method, seed, ["fig3"]))
+    if with_floor:
+        floor = root / "runs" / "floor-hover-s0"
+        floor.mkdir(parents=True)
+        (floor / "floor.json").write_text(json.dumps({"complete": True, "eval_ee": 0.5}))
+    (root / "manifest.json").write_text(json.dumps({
+        "status": "complete", "command": "scripts/feddpr reproduce --seeds 0",
+        "git_commit": "feedc0de", "git_dirty": False, "started_utc": "t0",
+        "updated_utc": "t1", "sizes": {"name": "fixture"}, "jobs": jobs}))
+
+
+def test_identical_rerun_is_verified_and_cited_in_the_report(tmp_path, capsys):
+    committed, rerun = tmp_path / "results", tmp_path / "rerun"
+    make_results(committed)
+    make_results(rerun)
+    shutil.rmtree(rerun / "runs" / "fedkl-s1")        # the rerun covered a subset
+    assert verify_results.main(["--rerun", str(rerun), "--results", str(committed)]) == 0
+    record = json.loads((committed / "verification.json").read_text())
+    assert record["train"] == {"compared": 2, "identical": 2, "differ": []}
+    assert record["floor"] == {"compared": 1, "identical": 1, "differ": []}
+    assert record["rerun"]["git_commit"] == "feedc0de"
+    text = report.generate_report(committed).read_text()
+    assert ("reproduced 2 of 2 training runs (final model hash and metrics.csv bytes) and 1 of "
+            "1 floors bit for bit") in text
+    assert "`scripts/feddpr reproduce --seeds 0`" in text
+
+
+def test_a_changed_trajectory_or_floor_is_reported(tmp_path):
+    committed, rerun = tmp_path / "results", tmp_path / "rerun"
+    make_results(committed)
+    make_results(rerun)
+    csv_path = rerun / "runs" / "fedavg-s0" / "metrics.csv"
+    csv_path.write_text(csv_path.read_text().replace("11.", "12.", 1))   # one round's metric
+    (rerun / "runs" / "floor-hover-s0" / "floor.json").write_text(
+        json.dumps({"complete": True, "eval_ee": 0.6}))
+    assert verify_results.main(["--rerun", str(rerun), "--results", str(committed)]) == 1
+    record = json.loads((committed / "verification.json").read_text())
+    assert record["train"]["differ"] == [{"id": "fedavg-s0", "why": "metrics.csv differs"}]
+    assert record["floor"]["differ"] == [{"id": "floor-hover-s0", "why": "floor.json differs"}]
+    assert "**differ:** fedavg-s0 (metrics.csv differs)" in report.generate_report(
+        committed).read_text()
