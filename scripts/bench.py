@@ -652,8 +652,10 @@ def bench_reproduction(rounds: int, out_dir: Path, say) -> dict:
     """Project the whole reproduction (scripts/feddpr reproduce, default seeds) from two
     in-process runs of the paper's configuration side by side, one per core as its workers
     run: train runs x R rounds x the measured seconds per round, plus each run's measured
-    fixed cost (start, final evaluation, files), divided by the workers. The sweep runs at
-    large K_max cost more than these (docs/experiments.md), so this is a lower bound."""
+    fixed cost (start, final evaluation, files), divided by the workers. Measured on a real
+    invocation (every configuration at seed 0, docs/experiments.md), the sweep points cost
+    the same as the paper's configuration within noise and the five methods within +-8 % of
+    their mean, so the FedDPR + FedAvg pair stands for the plan's mix."""
     from reproduce import EXPERIMENTS, METHODS, Sizes, build_plan
 
     jobs = [j for j in build_plan(Sizes.full(), METHODS, None, {}, EXPERIMENTS)
@@ -816,9 +818,8 @@ def build_rows(res: dict) -> list[dict]:
         row(f"whole reproduction, projected ({rp['train_runs']} runs x "
             f"{rp['rounds_total'] // rp['train_runs']} rounds, {rp['workers']} workers)",
             rp["projected_s"] / 3600, REPRODUCTION_TARGET_S / 3600, "h", "2 h", "<= 1", 1.0,
-            f"from {rp['workers']} runs side by side: {med(rp['round_s']):.3f} s per round; "
-            "a lower bound "
-            "(the sweeps' large K_max cost more)")
+            f"from {rp['workers']} runs side by side (FedDPR, FedAvg): "
+            f"{med(rp['round_s']):.3f} s per round")
     return rows
 
 
