@@ -767,6 +767,16 @@ def _wall_time_line(res: Results) -> str:
             "core-hours in all (summaries' wall_time_s)")
 
 
+def dirty_note(manifest: dict, subject: str = "working tree") -> str:
+    """" (<subject> had uncommitted changes[: paths])" for a manifest's git fields, or ""."""
+    if not manifest.get("git_dirty"):
+        return ""
+    paths = manifest.get("git_dirty_paths") or []
+    shown = ", ".join(f"`{p}`" for p in paths[:6]) + (f" and {len(paths) - 6} more"
+                                                     if len(paths) > 6 else "")
+    return f" ({subject} had uncommitted changes{': ' + shown if paths else ''})"
+
+
 def _verification_lines(out: Path) -> list[str]:
     """The header line citing verification.json (scripts/verify_results.py), if present."""
     path = out / "verification.json"
@@ -778,7 +788,7 @@ def _verification_lines(out: Path) -> list[str]:
     except (OSError, json.JSONDecodeError, KeyError, TypeError):
         return ["- **Verified:** verification.json is unreadable"]
     line = (f"- **Verified:** a rerun at commit `{rerun.get('git_commit')}`"
-            + (" (its working tree had uncommitted changes)" if rerun.get("git_dirty") else "")
+            + dirty_note(rerun, "its working tree")
             + f", `{rerun.get('command')}` ({rerun.get('started_utc')} → "
             f"{rerun.get('updated_utc')}), reproduced {train['identical']} of "
             f"{train['compared']} training runs (final model hash and metrics.csv bytes) and "
@@ -832,8 +842,7 @@ def generate_report(out: str | Path) -> Path:
     lines = [
         "# FedDPR reproduction report",
         "",
-        f"- **Commit:** `{m.get('git_commit')}`" + (" (working tree had uncommitted changes)"
-                                                    if m.get("git_dirty") else ""),
+        f"- **Commit:** `{m.get('git_commit')}`" + dirty_note(m),
         f"- **Command:** `{m.get('command')}`",
         *_verification_lines(out),
         f"- **Date (UTC):** {m.get('started_utc')} → {m.get('updated_utc')}; status "

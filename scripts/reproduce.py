@@ -349,6 +349,12 @@ def excluded_pathspec(out: Path) -> list[str]:
     return [f":(exclude){rel.as_posix()}"] if rel.parts else []
 
 
+def dirty_paths(status_lines: str) -> list[str]:
+    """The paths of ``git status --porcelain`` lines (the first line's leading blank may have
+    been stripped with the output's)."""
+    return [line.split(maxsplit=1)[1] for line in status_lines.splitlines() if line.strip()]
+
+
 def machine_info() -> dict[str, Any]:
     info = {"hostname": socket.gethostname(), "platform": platform.platform(),
             "python": platform.python_version(), "cpu_count": os.cpu_count()}
@@ -386,6 +392,7 @@ def write_manifest(out: Path, *, argv: list[str], sizes: Sizes, methods: Sequenc
         "command": " ".join(["scripts/feddpr", "reproduce", *argv]), "argv": argv,
         "git_commit": _git("rev-parse", "HEAD"),
         "git_dirty": None if status_lines is None else bool(status_lines),
+        "git_dirty_paths": None if status_lines is None else dirty_paths(status_lines),
         "started_utc": started,
         "updated_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "machine": machine_info(),

@@ -83,7 +83,8 @@ def verify(rerun: Path, committed: Path) -> dict[str, Any]:
         "format": "feddpr-verification", "version": 1,
         "date_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "rerun": {k: manifest.get(k) for k in ("command", "git_commit", "git_dirty",
-                                               "started_utc", "updated_utc", "status")},
+                                               "git_dirty_paths", "started_utc",
+                                               "updated_utc", "status")},
         "rerun_dir": str(rerun), "train": counts["train"], "floor": counts["floor"],
         "rerun_jobs_not_in_results": not_committed,
     }

@@ -92,6 +92,9 @@ def test_quick_reproduction_end_to_end(tmp_path):
     assert manifest["status"] == "complete" and manifest["counts"]["failed"] == 0
     assert manifest["command"].startswith("scripts/feddpr reproduce --quick")
     assert manifest["git_commit"] and manifest["machine"]["cpu_count"] >= 1
+    # which files were uncommitted, so a reader can tell code changes from doc edits
+    assert isinstance(manifest["git_dirty_paths"], list)
+    assert manifest["git_dirty"] == bool(manifest["git_dirty_paths"])
     assert manifest["sizes"]["name"] == "quick"
     jobs = manifest["jobs"]
     for job in jobs:
@@ -130,3 +133,9 @@ def test_the_results_directory_does_not_count_as_uncommitted_code(tmp_path):
                            cwd=reproduce.REPO, capture_output=True, text=True)
     assert probe.returncode == 0, probe.stderr   # git accepts the pathspec
     assert not any(line[3:].startswith("results/") for line in probe.stdout.splitlines())
+
+
+def test_dirty_paths_survive_the_stripped_first_line():
+    # _git() strips the output, which eats the first line's leading status blank
+    lines = "M docs/a.md\n M scripts/b.py\nR  old.py -> new.py"
+    assert reproduce.dirty_paths(lines) == ["docs/a.md", "scripts/b.py", "old.py -> new.py"]

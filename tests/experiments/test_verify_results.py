@@ -33,10 +33,15 @@ def test_identical_rerun_is_verified_and_cited_in_the_report(tmp_path, capsys):
     assert record["train"] == {"compared": 2, "identical": 2, "differ": []}
     assert record["floor"] == {"compared": 1, "identical": 1, "differ": []}
     assert record["rerun"]["git_commit"] == "feedc0de"
+    manifest = json.loads((rerun / "manifest.json").read_text())
+    manifest.update(git_dirty=True, git_dirty_paths=["docs/experiments.md"])
+    (rerun / "manifest.json").write_text(json.dumps(manifest))
+    assert verify_results.main(["--rerun", str(rerun), "--results", str(committed)]) == 0
     text = report.generate_report(committed).read_text()
     assert ("reproduced 2 of 2 training runs (final model hash and metrics.csv bytes) and 1 of "
             "1 floors bit for bit") in text
     assert "`scripts/feddpr reproduce --seeds 0`" in text
+    assert ("its working tree had uncommitted changes: `docs/experiments.md`)" in text)
 
 
 def test_a_changed_trajectory_or_floor_is_reported(tmp_path):
