@@ -607,10 +607,13 @@ json.dump({"marks": marks, "wall_s": wall, "final_model_sha256": summary["final_
 """
 
 
-def inprocess_run(overrides: dict, out_dir: Path) -> dict:
-    """run_training in a child process (its own peak RSS, single-threaded torch)."""
+def inprocess_run(overrides: dict | list, out_dir: Path, env: dict | None = None) -> dict:
+    """run_training in a child process (its own peak RSS, single-threaded torch).
+    ``overrides``: what load_config takes (a dict, or "KEY=VALUE" strings); ``env``: the
+    child's environment (default this one's; scripts/bench_compare.py points PYTHONPATH at
+    another revision's cores)."""
     result = out_dir / "inprocess.json"
-    env = dict(os.environ, OMP_NUM_THREADS="1")
+    env = dict(os.environ if env is None else env, OMP_NUM_THREADS="1")
     subprocess.run([sys.executable, "-c", INPROC_CHILD, str(REPO / "scripts"),
                     json.dumps(overrides), str(out_dir / "run"), str(result)],
                    env=env, check=True)

@@ -12,69 +12,62 @@ model hash: when the change is meant to keep results bit for bit (the committed
 results/ must stay reproducible), both sides must end on the same hashes.
 
 The base revision is checked out into a temporary git worktree (removed afterwards); both
-sides import the ROS-free cores from their own ros2_ws/src, so no build is needed.
+sides run bench.py's in-process child (``inprocess_run``) with the ROS-free cores of their
+own ros2_ws/src, so no build is needed, and read their rounds as bench.py does
+(``plain_round_s``).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+SCRIPTS = Path(__file__).resolve().parent
+REPO = SCRIPTS.parent
 CORES = ("feddpr_sim", "feddpr_agents", "feddpr_server")
+if str(SCRIPTS) not in sys.path:
+    sys.path.insert(0, str(SCRIPTS))
 
-# One run, in a child process: per-round wall times from the progress callback.
-CHILD = r"""
-import json, sys, tempfile, time
-import torch
-torch.set_num_threads(1)
-from pathlib import Path
-from feddpr_sim.config import load_config
-from feddpr_server.trainer import run_training
-method, rounds, extra = sys.argv[1], int(sys.argv[2]), json.loads(sys.argv[3])
-cfg = load_config(None, [*extra, f"method.name={method}", f"fl.rounds={rounds}"])
-marks = [time.perf_counter()]
-rows = []
-def progress(p):
-    marks.append(time.perf_counter())
-    rows.append({"round": p.round, "eval": p.eval_reward is not None,
-                 "seconds": marks[-1] - marks[-2]})
-with tempfile.TemporaryDirectory() as out:
-    summary = run_training(cfg, Path(out), progress=progress)
-plain = [r["seconds"] for r in rows if not r["eval"] and 0 < r["round"] < rounds - 1]
-print(json.dumps({"method": method, "round_s": sorted(plain)[len(plain) // 2],
-                  "final_model_sha256": summary["final_model_sha256"]}))
-"""
+from bench import inprocess_run, plain_round_s  # noqa: E402
 
 
 def tree_env(tree: Path) -> dict[str, str]:
     env = dict(os.environ)
     paths = [str(tree / "ros2_ws" / "src" / pkg) for pkg in CORES]
     env["PYTHONPATH"] = os.pathsep.join(paths + [env.get("PYTHONPATH", "")])
-    env["OMP_NUM_THREADS"] = "1"
     return env
 
 
-def side_by_side(tree: Path, methods: list[str], rounds: int, overrides: list[str]
-                 ) -> list[dict]:
-    """One run per method, all at once (one per core); their JSON results."""
+def side_by_side(tree: Path, methods: list[str], rounds: int, overrides: list[str],
+                 scratch: Path) -> list[dict]:
+    """One in-process run per method with ``tree``'s cores, all at once (one per core, as the
+    reproduction's workers run): {"round_s": median plain round, "final_model_sha256"}."""
     env = tree_env(tree)
-    procs = [subprocess.Popen([sys.executable, "-c", CHILD, m, str(rounds),
-                               json.dumps(overrides)], env=env,
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for m in methods]
-    results = []
-    for proc in procs:
-        out, err = proc.communicate()
-        if proc.returncode != 0:
-            raise RuntimeError(f"run in {tree} failed:\n{err[-2000:]}")
-        results.append(json.loads(out.strip().splitlines()[-1]))
+    results: list = [None] * len(methods)
+    errors: list[BaseException] = []
+
+    def one(k: int) -> None:
+        try:
+            run = inprocess_run([*overrides, f"method.name={methods[k]}", f"fl.rounds={rounds}"],
+                                Path(tempfile.mkdtemp(dir=scratch)), env)
+            results[k] = {"round_s": statistics.median(plain_round_s(run["round_times"])),
+                          "final_model_sha256": run["final_model_sha256"]}
+        except BaseException as exc:   # noqa: BLE001 -- re-raised in the caller's thread
+            errors.append(exc)
+
+    threads = [threading.Thread(target=one, args=(k,)) for k in range(len(methods))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    if errors:
+        raise RuntimeError(f"a run with the cores of {tree} failed: {errors[0]}") from errors[0]
     return results
 
 
@@ -114,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
                 order = [("base", base_tree), ("this", REPO)]
                 if k % 2:
                     order.reverse()
-                got = {name: side_by_side(tree, methods, args.rounds, overrides)
+                got = {name: side_by_side(tree, methods, args.rounds, overrides, Path(tmp))
                        for name, tree in order}
                 base_s = statistics.mean(r["round_s"] for r in got["base"])
                 this_s = statistics.mean(r["round_s"] for r in got["this"])

@@ -26,9 +26,9 @@ if str(SCRIPTS) not in sys.path:
     sys.path.insert(0, str(SCRIPTS))
 
 import feddpr_results as results  # noqa: E402
+from reproduce import FLOOR_FILE  # noqa: E402
 
 VERIFICATION_FILE = "verification.json"
-FLOOR_FILE = "floor.json"
 
 
 def _read_json(path: Path) -> Any:
@@ -45,15 +45,16 @@ def compare_run(rerun: Path, committed: Path) -> tuple[str, str | None]:
             return "floor", "no committed floor.json"
         same = _read_json(rerun / FLOOR_FILE) == _read_json(committed / FLOOR_FILE)
         return "floor", None if same else "floor.json differs"
-    new, old = _read_json(rerun / "summary.json"), _read_json(committed / "summary.json")
-    if not new or not new.get("complete"):
+    if not results.is_complete(rerun):
         return "skip", None              # the rerun did not finish this job
-    if not old or not old.get("complete"):
+    if not results.is_complete(committed):
         return "train", "the committed run is not complete"
+    new, old = results.read_summary(rerun), results.read_summary(committed)
     if new.get("final_model_sha256") != old.get("final_model_sha256"):
         return "train", "final model hash differs"
     try:
-        same_csv = (rerun / "metrics.csv").read_bytes() == (committed / "metrics.csv").read_bytes()
+        same_csv = (results.metrics_path(rerun).read_bytes()
+                    == results.metrics_path(committed).read_bytes())
     except OSError as exc:
         return "train", f"metrics.csv unreadable: {exc}"
     return "train", None if same_csv else "metrics.csv differs"

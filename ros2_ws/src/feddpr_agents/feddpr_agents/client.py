@@ -319,8 +319,6 @@ class LocalTrainer:
                         if diagnostics:
                             totals += torch.stack(parts + (policy_norm, value_norm))
                     steps += 1
-        sums = dict(zip(("policy_loss", "value_loss", "extra_loss", "grad_norm_policy",
-                         "grad_norm_value"), totals))
 
         with torch.no_grad():
             new_mean = self.model.policy_mean(current, obs)
@@ -346,7 +344,9 @@ class LocalTrainer:
         episodes = max(int(ends.sum()), 1)
         stats = {}
         if diagnostics:
-            stats = {k: (v / steps).numpy().astype(np.float64) for k, v in sums.items()}
+            names = ("policy_loss", "value_loss", "extra_loss", "grad_norm_policy",
+                     "grad_norm_value")
+            stats = {k: (v / steps).numpy().astype(np.float64) for k, v in zip(names, totals)}
             stats["proximal_loss"] = proximal.numpy().astype(np.float64)
         stats.update({k: np.asarray(v, dtype=np.float64) for k, v in measures.items()})
         stats.update(method_stats)
