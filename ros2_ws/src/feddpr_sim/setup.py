@@ -13,7 +13,7 @@ setup(
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/config", glob("config/*.yaml")),
     ],
-    package_data={package_name: ["*.yaml", "presets/*.yaml"]},
+    package_data={package_name: ["*.yaml", "presets/*.yaml", "native/*.c"]},
     install_requires=["setuptools"],
     zip_safe=False,
     maintainer="feddpr maintainers",

@@ -28,7 +28,7 @@ import numpy as np
 
 from .config import EnvConfig
 from .observation import ObservationBuilder, ObservationLayout, hardware_features
-from . import physics
+from . import native, physics
 from .physics import HardwareProfile, hardware_for_ids
 
 # Domain tags of the seed streams, so that the UE layout and the episode draws never share one
@@ -207,6 +207,10 @@ class FleetWorld:
         self._w_ue_dist = np.empty((j, n))
         self._w_ue_cov = np.empty((j, n), dtype=bool)
         self._w_backlog = np.empty((j, n))
+        # The C step (native/fleet_step.c) where it gives the numpy step's bits: unit time
+        # step, so that AoI stays integer-valued and every row sum of the step is exact.
+        self._native = native.load() if cfg.step_s == 1.0 else None
+        self._native_static: tuple | None = None
 
     # ----------------------------------------------------------------- read-only state
     def _points(self, complex_array: np.ndarray) -> np.ndarray:
@@ -316,6 +320,7 @@ class FleetWorld:
          self._sum_reward) = self._sums
         self._num_collisions = np.zeros(j, dtype=np.int64)
         self._has_episode = True
+        self._bind_native()
         return self.observe()
 
     def _draw_obstacles(self, rng: np.random.Generator, start_m: np.ndarray,
@@ -399,6 +404,15 @@ class FleetWorld:
                                f"call reset(seed) before stepping again")
         j = self.num_uavs
         one, zero = self._c_one, self._c_zero
+
+        if self._native_static is not None and (active is None or np.all(active)):
+            action = np.ascontiguousarray(actions, dtype=np.float64)   # read, not written
+            if action.shape != self._action_shape:
+                raise ValueError(f"actions must have shape ({j}, 2), got {action.shape}")
+            active_mask = np.ones(j, dtype=bool)
+            if active is not None and np.shape(active) != (j,):
+                raise ValueError(f"active must have shape ({j},), got {np.shape(active)}")
+            return self._step_native(action, active_mask)
 
         # 1. Action: a C-ordered float64 copy (the caller's array is untouched), made finite.
         action = np.array(actions, dtype=np.float64, order="C")
@@ -656,4 +670,69 @@ class FleetWorld:
             self._backlog_kb = backlog
         if obstacles is not None:
             self._install_obstacles(centers_list, radii_list)
+        self._bind_native()
         return self.observe()
+
+    # ----------------------------------------------------------------- the C step
+    def _bind_native(self) -> None:
+        """The C step's arguments that live for the episode (arrays it reads, and the state
+        it updates in place), or None where the numpy step must run: no module, or state
+        (set_state) whose row sums would not be exact (non-integer AoI or backlog)."""
+        self._native_static = None
+        if self._native is None:
+            return
+        cfg, b = self.cfg, self._builder
+        exact = (np.array_equal(self._aoi_s, np.floor(self._aoi_s))
+                 and (not self._backlog_rule
+                      or (float(cfg.ue_data_per_step_kb).is_integer()
+                          and float(cfg.data_per_service_kb).is_integer()
+                          and np.array_equal(self._backlog_kb, np.floor(self._backlog_kb)))))
+        m = self._obst_r.shape[1]
+        if not exact or m > 4096 or cfg.num_ues > 4096:
+            return
+        f = {field.name: field.start for field in self.layout.fields}
+        doubles = [cfg.max_speed_mps, cfg.map_size_m, 1e-30, self._induced_coeff,
+                   self._blade_coeff, physics.INDUCED_POWER_W, physics.BLADE_PROFILE_POWER_W,
+                   cfg.ue_data_per_step_kb, cfg.data_per_service_kb, 1.0 / cfg.num_ues,
+                   cfg.reward_task_weight, cfg.reward_energy_weight, cfg.reward_aoi_weight,
+                   cfg.reward_collision_weight, 2.0 * b._inv_map_m, b._inv_map_m,
+                   b._inv_speed_mps, b._inv_aoi_s, b._inv_steps]
+        ints = [self.num_uavs, cfg.num_ues, m, b._k, b._take, cfg.k_max,
+                int(self._backlog_rule), int(b._pad_mask is not None), self.obs_dim,
+                f["position"], f["velocity"], f["hardware"], f["time"],
+                f["ue_relative_position"], f["ue_aoi"], f["ue_in_coverage"], f["obstacles"]]
+        hardware = f["hardware"]
+        pad_mask = (np.zeros(0) if b._pad_mask is None
+                    else np.ascontiguousarray(b._pad_mask.ravel()))
+        self._native_static = (
+            np.array(doubles, dtype=np.float64), np.array(ints, dtype=np.int64),
+            np.ascontiguousarray(self._max_accel_mps2, dtype=np.float64),
+            np.ascontiguousarray(self._coverage_col_m.ravel(), dtype=np.float64),
+            np.ascontiguousarray(self._parasite_coeff, dtype=np.float64),
+            self._ue_c, self._obst_c, self._obst_r, np.ascontiguousarray(b._sort_radii_m),
+            np.ascontiguousarray(b._features[:, 2]), pad_mask,
+            np.ascontiguousarray(b._buffer[:, hardware:hardware + 3]),
+            self._aoi_s, self._served_ever, self._backlog_kb, self._sums,
+            self._num_collisions)
+
+    def _step_native(self, action: np.ndarray, active_mask: np.ndarray) -> StepResult:
+        j = self.num_uavs
+        new_position = np.empty(j, dtype=np.complex128)
+        new_velocity = np.empty(j, dtype=np.complex128)
+        rows = np.empty((5, j))
+        num_served = np.empty(j, dtype=np.int64)
+        collision = np.empty(j, dtype=bool)
+        served = np.empty((j, self.cfg.num_ues), dtype=bool)
+        obs = np.empty((j, self.obs_dim), dtype=np.float32)
+        self._native.step(self._native_static, action, self._pos_c, self._vel_c, new_position,
+                          new_velocity, rows, num_served, collision, served, obs,
+                          self._step_index + 1)
+        self._pos_c = new_position
+        self._vel_c = new_velocity
+        self._step_index += 1
+        energy_j, data_kb, aoi_served_mean, aoi_all_mean, reward = rows
+        info = StepInfo(energy_j, data_kb, num_served, aoi_served_mean, aoi_all_mean, collision,
+                        new_position.view(np.float64).reshape(j, 2).copy(),
+                        new_velocity.view(np.float64).reshape(j, 2).copy(),
+                        active_mask, served)
+        return StepResult(obs, reward, self._step_index >= self._episode_steps, info)
