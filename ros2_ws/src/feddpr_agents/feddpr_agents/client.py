@@ -33,6 +33,9 @@ from feddpr_agents.ppo import (RolloutBuffer, adapt_beta, clip_coefficients, cli
                                normalize_per_client, penalty_policy_loss, value_loss)
 
 
+_MINUS_ONE, _ONE = np.float32(-1.0), np.float32(1.0)
+
+
 class LocalTrainer:
     def __init__(self, cfg: ExperimentConfig, layout: ModelLayout, client_ids: Sequence[int],
                  seed: int):
@@ -170,7 +173,9 @@ class LocalTrainer:
         action = self._actions_np[:, t]
         np.add(mean, self._noise_np[:, t], out=action)
         buf.pending = True
-        return np.clip(action, np.float32(-1.0), np.float32(1.0))
+        # np.clip's bits at a third of its cost (its Python wrapper is ~1.4 us of a step)
+        clipped = np.maximum(action, _MINUS_ONE)
+        return np.minimum(clipped, _ONE, out=clipped)
 
     def observe(self, reward: np.ndarray, done: bool) -> None:
         """Reward (C,) of the last action; ``done`` marks the last step of an episode."""
