@@ -793,6 +793,11 @@ def _verification_lines(out: Path) -> list[str]:
             f"{rerun.get('updated_utc')}), reproduced {train['identical']} of "
             f"{train['compared']} training runs (final model hash and metrics.csv bytes) and "
             f"{floor['identical']} of {floor['compared']} floors bit for bit")
+    earlier = v.get("rerun_earlier_invocations") or []
+    if earlier:
+        line += ("; the rerun resumed runs of earlier invocations: " + ", ".join(
+            f"`{h.get('command')}` at commit `{h.get('git_commit')}` ({h.get('started_utc')} → "
+            f"{h.get('updated_utc')})" for h in earlier))
     differ = train["differ"] + floor["differ"]
     if differ:
         line += "; **differ:** " + ", ".join(f"{d['id']} ({d['why']})" for d in differ)

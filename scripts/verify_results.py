@@ -86,6 +86,10 @@ def verify(rerun: Path, committed: Path) -> dict[str, Any]:
         "rerun": {k: manifest.get(k) for k in ("command", "git_commit", "git_dirty",
                                                "git_dirty_paths", "started_utc",
                                                "updated_utc", "status")},
+        # a rerun resumed over several invocations: the earlier ones made part of its runs
+        "rerun_earlier_invocations": [
+            {k: h.get(k) for k in ("command", "git_commit", "started_utc", "updated_utc")}
+            for h in manifest.get("history") or []],
         "rerun_dir": str(rerun), "train": counts["train"], "floor": counts["floor"],
         "rerun_jobs_not_in_results": not_committed,
     }

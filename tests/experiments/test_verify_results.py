@@ -42,6 +42,22 @@ def test_identical_rerun_is_verified_and_cited_in_the_report(tmp_path, capsys):
             "1 floors bit for bit") in text
     assert "`scripts/feddpr reproduce --seeds 0`" in text
     assert ("its working tree had uncommitted changes: `docs/experiments.md`)" in text)
+    assert "resumed runs of earlier invocations" not in text
+
+
+def test_a_rerun_resumed_over_invocations_names_them_all(tmp_path):
+    committed, rerun = tmp_path / "results", tmp_path / "rerun"
+    make_results(committed)
+    make_results(rerun)
+    manifest = json.loads((rerun / "manifest.json").read_text())
+    manifest["history"] = [{"command": "scripts/feddpr reproduce --seeds 0 --sweep-seeds 0",
+                            "git_commit": "0ddba11", "started_utc": "t-2",
+                            "updated_utc": "t-1", "status": "complete"}]
+    (rerun / "manifest.json").write_text(json.dumps(manifest))
+    assert verify_results.main(["--rerun", str(rerun), "--results", str(committed)]) == 0
+    text = report.generate_report(committed).read_text()
+    assert ("the rerun resumed runs of earlier invocations: `scripts/feddpr reproduce --seeds 0 "
+            "--sweep-seeds 0` at commit `0ddba11` (t-2 → t-1)") in text
 
 
 def test_a_changed_trajectory_or_floor_is_reported(tmp_path):
