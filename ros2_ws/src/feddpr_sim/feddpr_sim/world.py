@@ -691,12 +691,12 @@ class FleetWorld:
         if not exact or m > 4096 or cfg.num_ues > 4096:
             return
         f = {field.name: field.start for field in self.layout.fields}
-        doubles = [cfg.max_speed_mps, cfg.map_size_m, 1e-30, self._induced_coeff,
-                   self._blade_coeff, physics.INDUCED_POWER_W, physics.BLADE_PROFILE_POWER_W,
-                   cfg.ue_data_per_step_kb, cfg.data_per_service_kb, 1.0 / cfg.num_ues,
-                   cfg.reward_task_weight, cfg.reward_energy_weight, cfg.reward_aoi_weight,
-                   cfg.reward_collision_weight, 2.0 * b._inv_map_m, b._inv_map_m,
-                   b._inv_speed_mps, b._inv_aoi_s, b._inv_steps]
+        # the very constants of the numpy step and builder (fleet_step.c's D_* order)
+        doubles = [self._c_max_speed, self._c_map_size, self._c_tiny_move,
+                   self._c_induced_coeff, self._c_blade_coeff, self._c_induced_w,
+                   self._c_blade_w, self._c_ue_data, self._c_service_kb, self._c_inv_num_ues,
+                   self._c_w_task, self._c_w_energy, self._c_w_aoi, self._c_w_collision,
+                   b._c_pos_scale, b._c_inv_map, b._c_inv_speed, b._c_inv_aoi, b._inv_steps]
         ints = [self.num_uavs, cfg.num_ues, m, b._k, b._take, cfg.k_max,
                 int(self._backlog_rule), int(b._pad_mask is not None), self.obs_dim,
                 f["position"], f["velocity"], f["hardware"], f["time"],
