@@ -24,8 +24,9 @@ import torch
 
 from feddpr_sim.config import ExperimentConfig
 
-from feddpr_agents.methods.base import (PROXIMAL_BLOCK_ROWS, MinibatchContext, RowBlocks,
-                                         add_proximal_gradients, proximal_term)
+from feddpr_agents.loss_head import head_gradients
+from feddpr_agents.methods.base import (PROXIMAL_BLOCK_ROWS, FLMethod, MinibatchContext,
+                                         RowBlocks, add_proximal_gradients, proximal_term)
 from feddpr_agents.methods.registry import get_method
 from feddpr_agents.networks import BatchedModel, ModelLayout
 from feddpr_agents.ppo import (RolloutBuffer, adapt_beta, clip_coefficients, clip_policy_loss,
@@ -74,6 +75,10 @@ class LocalTrainer:
         self._grad_policy = self.model.layers(grad_views, "policy")
         self._grad_value = self.model.layers(grad_views, "value")
         self._log_std_grad = self.theta_grad[:, layout.slice_of("policy.log_std")]
+        self._log_std_now = self.model.log_std(theta_views)       # (C, 1, A) view of theta
+        # The loss head's gradient by hand (loss_head.py, autograd's bits at ~40 % of its
+        # cost) unless the method adds its own terms to the loss: those stay on autograd.
+        self._hand_head = type(self.method).extra_loss is FLMethod.extra_loss
         # act(): per policy layer (bias (C, 1, out), weight^T (C, in, out)), views of theta
         # made once, and preallocated (C, 1, out) outputs; the last one is the mean.
         # A width-1 layer (batched_linear's elementwise path) takes the generic BatchedModel.mlp.
@@ -204,16 +209,20 @@ class LocalTrainer:
             parts = self._minibatch_gradient(mb, beta)
         return dict(zip(("policy_loss", "value_loss", "extra_loss"), parts))
 
-    def _minibatch_gradient(self, mb: dict, beta: torch.Tensor
-                            ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """minibatch_gradient without the warnings filter (update() sets it once).
+    def _minibatch_gradient(self, mb: dict, beta: torch.Tensor, losses: bool = True
+                            ) -> tuple[torch.Tensor | None, torch.Tensor | None, torch.Tensor]:
+        """minibatch_gradient without the warnings filter (update() sets it once);
+        ``losses=False`` may skip computing the loss values (None is returned for them).
 
-        The MLPs run forward without autograd (keeping their activations); autograd only
-        sees the loss head, from leaf means / values / log-std, and the MLP gradients are
-        back-propagated by hand (BatchedModel.mlp_backward) straight into theta_grad."""
+        The MLPs run forward without autograd (keeping their activations) and their
+        gradients are back-propagated by hand (BatchedModel.mlp_backward) straight into
+        theta_grad. The loss head on top of them is differentiated by hand too
+        (loss_head.head_gradients), or by autograd for a method with an extra loss."""
         with torch.no_grad():
             policy_acts = self.model.mlp_with_activations(mb["obs"], self._theta_policy)
             value_acts = self.model.mlp_with_activations(mb["obs"], self._theta_value)
+            if self._hand_head:
+                return self._hand_head_gradient(mb, beta, policy_acts, value_acts, losses)
         mean = policy_acts[-1].requires_grad_(True)
         value_out = value_acts[-1].requires_grad_(True)
         log_std = self.model.log_std(self.params)
@@ -240,6 +249,27 @@ class LocalTrainer:
                                    self._scratch, self._row_blocks)
         return (policy_loss.detach(), v_loss.detach(),
                 self._zeros if extra is None else extra.detach())
+
+    def _hand_head_gradient(self, mb: dict, beta: torch.Tensor, policy_acts: list,
+                            value_acts: list, losses: bool):
+        """_minibatch_gradient's rest with the loss head's gradient by hand (under no_grad)."""
+        mean, log_std = policy_acts[-1], self._log_std_now
+        head = head_gradients(self.method.policy_objective, mb, mean, log_std, value_acts[-1],
+                              beta, self.ppo.clip_ratio, self.ppo.value_coef, losses)
+        # autograd's AccumulateGrad adds into the zeroed log-std gradient (0 + g, not g:
+        # the two differ on -0.0)
+        self._log_std_grad.zero_()
+        self._log_std_grad += head.log_std.squeeze(1)
+        self.model.mlp_backward(head.mean, policy_acts, self._theta_policy, self._grad_policy)
+        self.model.mlp_backward(head.value, value_acts, self._theta_value, self._grad_value)
+        ctx = MinibatchContext(self.theta, self.theta_old, self.theta_global, self.round_index,
+                               mb["obs"], mean, log_std)
+        if self.method.needs_global_policy:
+            ctx.global_mean = mb["global_mean"]
+            ctx.global_log_std = self.model.log_std(self._global_tensors)
+        add_proximal_gradients(self.theta_grad, self.theta, self.method.proximal_anchors(ctx),
+                               self._scratch, self._row_blocks)
+        return head.policy_loss, head.value_loss, self._zeros
 
     def _sgd_step(self) -> tuple[torch.Tensor, torch.Tensor]:
         """theta -= lr * lambda^k * clip(grad); returns pre-clip policy/value grad norms."""
@@ -318,7 +348,7 @@ class LocalTrainer:
                     mb = {k: v[c * s:c * e].view(c, b, -1) if v.dim() == 2
                           else v[c * s:c * e].view(c, b) for k, v in gathered.items()}
                     mb["old_log_std"] = old_log_std
-                    parts = self._minibatch_gradient(mb, beta)
+                    parts = self._minibatch_gradient(mb, beta, losses=diagnostics)
                     with torch.no_grad():
                         policy_norm, value_norm = self._sgd_step()
                         if diagnostics:

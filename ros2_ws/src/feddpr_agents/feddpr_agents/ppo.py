@@ -24,17 +24,38 @@ _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 def gaussian_log_prob(mean: torch.Tensor, log_std: torch.Tensor,
                       actions: torch.Tensor) -> torch.Tensor:
     """log N(actions; mean, diag(exp(log_std))^2), summed over the action axis -> (C, N)."""
-    z = (actions - mean) * torch.exp(-log_std)
-    return (-0.5 * z * z - log_std - _LOG_SQRT_2PI).sum(-1)
+    return gaussian_log_prob_parts(mean, log_std, actions)[0]
+
+
+def gaussian_log_prob_parts(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor):
+    """gaussian_log_prob and the intermediates its gradient reads (loss_head.py):
+    (log_prob, actions - mean, exp(-log_std), z, -0.5 z); the ops of -0.5 z^2 - log_std - c."""
+    diff = actions - mean
+    inv_std = torch.exp(-log_std)
+    z = diff * inv_std
+    half_neg_z = -0.5 * z
+    return (half_neg_z * z - log_std - _LOG_SQRT_2PI).sum(-1), diff, inv_std, z, half_neg_z
 
 
 def diag_gaussian_kl(mean_p: torch.Tensor, log_std_p: torch.Tensor,
                      mean_q: torch.Tensor, log_std_q: torch.Tensor) -> torch.Tensor:
     """Closed-form KL(p || q) of diagonal Gaussians, summed over the action axis -> (C, N):
     sum_d [log s_q - log s_p + (s_p^2 + (m_p - m_q)^2) / (2 s_q^2) - 1/2]."""
+    return diag_gaussian_kl_parts(mean_p, log_std_p, mean_q, log_std_q)[0]
+
+
+def diag_gaussian_kl_parts(mean_p: torch.Tensor, log_std_p: torch.Tensor,
+                           mean_q: torch.Tensor, log_std_q: torch.Tensor, terms: bool = True):
+    """diag_gaussian_kl (None unless ``terms``) and the intermediates its gradient reads
+    (loss_head.py): (kl, s_p^2 / s_q^2, m_p - m_q, (m_p - m_q)^2, 1 / s_q^2)."""
     var_ratio = torch.exp(2.0 * (log_std_p - log_std_q))
-    mean_term = (mean_p - mean_q) ** 2 * torch.exp(-2.0 * log_std_q)
-    return (log_std_q - log_std_p + 0.5 * (var_ratio + mean_term) - 0.5).sum(-1)
+    mean_diff = mean_p - mean_q
+    mean_diff_sq = mean_diff ** 2
+    inv_var = torch.exp(-2.0 * log_std_q)
+    kl = None
+    if terms:
+        kl = (log_std_q - log_std_p + 0.5 * (var_ratio + mean_diff_sq * inv_var) - 0.5).sum(-1)
+    return kl, var_ratio, mean_diff, mean_diff_sq, inv_var
 
 
 def gaussian_entropy(log_std: torch.Tensor) -> torch.Tensor:
