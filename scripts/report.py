@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import datetime as _dt
 import io
 import json
 import math
@@ -777,6 +778,18 @@ def dirty_note(manifest: dict, subject: str = "working tree") -> str:
     return f" ({subject} had uncommitted changes{': ' + shown if paths else ''})"
 
 
+def time_span(started: Any, updated: Any) -> str:
+    """"<started> → <updated>", with the elapsed time when both are ISO-8601 timestamps."""
+    span = f"{started} → {updated}"
+    try:
+        seconds = (_dt.datetime.fromisoformat(str(updated))
+                   - _dt.datetime.fromisoformat(str(started))).total_seconds()
+    except (TypeError, ValueError):
+        return span
+    hours, minutes = divmod(round(seconds / 60.0), 60)
+    return span + (f", {hours} h {minutes:02d} min" if hours else f", {minutes} min")
+
+
 def _verification_lines(out: Path) -> list[str]:
     """The header line citing verification.json (scripts/verify_results.py), if present."""
     path = out / "verification.json"
@@ -789,15 +802,16 @@ def _verification_lines(out: Path) -> list[str]:
         return ["- **Verified:** verification.json is unreadable"]
     line = (f"- **Verified:** a rerun at commit `{rerun.get('git_commit')}`"
             + dirty_note(rerun, "its working tree")
-            + f", `{rerun.get('command')}` ({rerun.get('started_utc')} → "
-            f"{rerun.get('updated_utc')}), reproduced {train['identical']} of "
+            + f", `{rerun.get('command')}` "
+            f"({time_span(rerun.get('started_utc'), rerun.get('updated_utc'))}), "
+            f"reproduced {train['identical']} of "
             f"{train['compared']} training runs (final model hash and metrics.csv bytes) and "
             f"{floor['identical']} of {floor['compared']} floors bit for bit")
     earlier = v.get("rerun_earlier_invocations") or []
     if earlier:
         line += ("; the rerun resumed runs of earlier invocations: " + ", ".join(
-            f"`{h.get('command')}` at commit `{h.get('git_commit')}` ({h.get('started_utc')} → "
-            f"{h.get('updated_utc')})" for h in earlier))
+            f"`{h.get('command')}` at commit `{h.get('git_commit')}` "
+            f"({time_span(h.get('started_utc'), h.get('updated_utc'))})" for h in earlier))
     differ = train["differ"] + floor["differ"]
     if differ:
         line += "; **differ:** " + ", ".join(f"{d['id']} ({d['why']})" for d in differ)

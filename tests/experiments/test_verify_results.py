@@ -74,3 +74,18 @@ def test_a_changed_trajectory_or_floor_is_reported(tmp_path):
     assert record["floor"]["differ"] == [{"id": "floor-hover-s0", "why": "floor.json differs"}]
     assert "**differ:** fedavg-s0 (metrics.csv differs)" in report.generate_report(
         committed).read_text()
+
+
+def test_the_verified_line_gives_the_reruns_elapsed_time(tmp_path):
+    committed, rerun = tmp_path / "results", tmp_path / "rerun"
+    make_results(committed)
+    make_results(rerun)
+    manifest = json.loads((rerun / "manifest.json").read_text())
+    manifest.update(started_utc="2026-12-15T04:47:06+00:00",
+                    updated_utc="2026-12-15T06:39:40+00:00")
+    (rerun / "manifest.json").write_text(json.dumps(manifest))
+    assert verify_results.main(["--rerun", str(rerun), "--results", str(committed)]) == 0
+    text = report.generate_report(committed).read_text()
+    assert "(2026-12-15T04:47:06+00:00 → 2026-12-15T06:39:40+00:00, 1 h 53 min)" in text
+    assert report.time_span("2026-12-15T04:47:06+00:00", "2026-12-15T05:29:00+00:00").endswith(
+        ", 42 min")

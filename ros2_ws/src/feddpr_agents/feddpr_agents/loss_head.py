@@ -3,8 +3,9 @@
 The "head" is what sits on top of the two MLPs on a minibatch: the Gaussian log-probability,
 the policy objective (PPO-Penalty with its KL(pi_old || pi_theta), or PPO-Clip) and the value
 loss, per client. Its inputs are the policy means (C, B, A), the log-std (C, 1, A) and the
-values (C, B, 1). Under autograd it costs ~0.6 ms a minibatch, two thirds of it graph
-bookkeeping (~60 nodes for ~40 small tensors): ~15 % of a FedDPR round on this machine.
+values (C, B, 1). Under autograd it cost 0.3-0.6 ms a minibatch on this VM (whose speed
+moves), more than half of it the graph's bookkeeping (~40 nodes over small tensors): about
+15 % of a FedDPR round. By hand it takes under half of that.
 
 ``head_gradients`` computes d(sum_j loss_j) / d(means, log-std, values) as autograd does:
 - each node's backward formula as autograd's derivatives define it, the same ATen op on the

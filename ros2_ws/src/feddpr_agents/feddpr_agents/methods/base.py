@@ -121,7 +121,9 @@ class FLMethod:
         self.mu_global = float(mu_global)
 
     def extra_loss(self, ctx: MinibatchContext) -> torch.Tensor | None:
-        """Per-client extra loss (C,) added to the PPO loss, or None."""
+        """Per-client extra loss (C,) added to the PPO loss, or None. A method that overrides
+        this is differentiated by autograd; the others get the PPO head's gradient by hand
+        (loss_head.py), with the same bits."""
         return None
 
     def proximal_anchors(self, ctx: MinibatchContext) -> list[tuple[float, torch.Tensor]]:
