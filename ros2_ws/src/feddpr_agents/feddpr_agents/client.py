@@ -76,7 +76,7 @@ class LocalTrainer:
         self._grad_value = self.model.layers(grad_views, "value")
         self._log_std_grad = self.theta_grad[:, layout.slice_of("policy.log_std")]
         self._log_std_now = self.model.log_std(theta_views)       # (C, 1, A) view of theta
-        # The loss head's gradient by hand (loss_head.py, autograd's bits at ~40 % of its
+        # The loss head's gradient by hand (loss_head.py, autograd's bits at under half its
         # cost) unless the method adds its own terms to the loss: those stay on autograd.
         self._hand_head = type(self.method).extra_loss is FLMethod.extra_loss
         # act(): per policy layer (bias (C, 1, out), weight^T (C, in, out)), views of theta
@@ -229,19 +229,13 @@ class LocalTrainer:
         policy_loss = self._policy_loss(mb, mean, log_std, beta)
         values = value_out.squeeze(-1)
         v_loss = value_loss(values, mb["returns"], self.ppo.value_coef)
-        ctx = MinibatchContext(self.theta, self.theta_old, self.theta_global, self.round_index,
-                               mb["obs"], mean, log_std)
-        if self.method.needs_global_policy:
-            ctx.global_mean = mb["global_mean"]
-            ctx.global_log_std = self.model.log_std(self._global_tensors)
+        ctx = self._context(mb, mean, log_std)
         extra = self.method.extra_loss(ctx)
         loss = policy_loss + v_loss if extra is None else policy_loss + v_loss + extra
         self._log_std_grad.zero_()   # the only leaf autograd accumulates into
         loss.sum().backward()   # clients' losses are independent: d(sum)/d(loss_j) = 1
         with torch.no_grad():
-            self.model.mlp_backward(mean.grad, policy_acts, self._theta_policy, self._grad_policy)
-            self.model.mlp_backward(value_out.grad, value_acts, self._theta_value,
-                                    self._grad_value)
+            self._mlp_gradients(mean.grad, value_out.grad, policy_acts, value_acts)
         if self.params[self.model.log_std_index].grad.data_ptr() != self._log_std_grad.data_ptr():
             raise RuntimeError("autograd did not accumulate into the flat gradient")
         with torch.no_grad():
@@ -249,6 +243,21 @@ class LocalTrainer:
                                    self._scratch, self._row_blocks)
         return (policy_loss.detach(), v_loss.detach(),
                 self._zeros if extra is None else extra.detach())
+
+    def _context(self, mb: dict, mean: torch.Tensor, log_std: torch.Tensor) -> MinibatchContext:
+        """What the method sees on this minibatch (pi_global's outputs if it asks for them)."""
+        ctx = MinibatchContext(self.theta, self.theta_old, self.theta_global, self.round_index,
+                               mb["obs"], mean, log_std)
+        if self.method.needs_global_policy:
+            ctx.global_mean = mb["global_mean"]
+            ctx.global_log_std = self.model.log_std(self._global_tensors)
+        return ctx
+
+    def _mlp_gradients(self, mean_grad: torch.Tensor, value_grad: torch.Tensor,
+                       policy_acts: list, value_acts: list) -> None:
+        """Back-propagate d loss / d (means, values) through both MLPs into theta_grad."""
+        self.model.mlp_backward(mean_grad, policy_acts, self._theta_policy, self._grad_policy)
+        self.model.mlp_backward(value_grad, value_acts, self._theta_value, self._grad_value)
 
     def _hand_head_gradient(self, mb: dict, beta: torch.Tensor, policy_acts: list,
                             value_acts: list, losses: bool):
@@ -260,13 +269,8 @@ class LocalTrainer:
         # the two differ on -0.0)
         self._log_std_grad.zero_()
         self._log_std_grad += head.log_std.squeeze(1)
-        self.model.mlp_backward(head.mean, policy_acts, self._theta_policy, self._grad_policy)
-        self.model.mlp_backward(head.value, value_acts, self._theta_value, self._grad_value)
-        ctx = MinibatchContext(self.theta, self.theta_old, self.theta_global, self.round_index,
-                               mb["obs"], mean, log_std)
-        if self.method.needs_global_policy:
-            ctx.global_mean = mb["global_mean"]
-            ctx.global_log_std = self.model.log_std(self._global_tensors)
+        self._mlp_gradients(head.mean, head.value, policy_acts, value_acts)
+        ctx = self._context(mb, mean, log_std)
         add_proximal_gradients(self.theta_grad, self.theta, self.method.proximal_anchors(ctx),
                                self._scratch, self._row_blocks)
         return head.policy_loss, head.value_loss, self._zeros
