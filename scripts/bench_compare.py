@@ -2,6 +2,7 @@
 """Before/after: the in-process round of this working tree against another git revision.
 
     scripts/feddpr bench_compare --base REV [--rounds 12] [--pairs 3] [--methods feddpr,fedavg]
+    scripts/feddpr bench_compare --base HEAD --env MKL_CBWR=COMPATIBLE   # a numeric mode's cost
 
 The reproduction runs two in-process runs side by side, one per core, so that is what is
 timed: for each pair, two runs of the base revision side by side (one per method), then two
@@ -37,18 +38,18 @@ if str(SCRIPTS) not in sys.path:
 from bench import inprocess_run, plain_round_s  # noqa: E402
 
 
-def tree_env(tree: Path) -> dict[str, str]:
-    env = dict(os.environ)
+def tree_env(tree: Path, extra: dict[str, str] | None = None) -> dict[str, str]:
+    env = {**os.environ, **(extra or {})}
     paths = [str(tree / "ros2_ws" / "src" / pkg) for pkg in CORES]
     env["PYTHONPATH"] = os.pathsep.join(paths + [env.get("PYTHONPATH", "")])
     return env
 
 
 def side_by_side(tree: Path, methods: list[str], rounds: int, overrides: list[str],
-                 scratch: Path) -> list[dict]:
+                 scratch: Path, extra_env: dict[str, str] | None = None) -> list[dict]:
     """One in-process run per method with ``tree``'s cores, all at once (one per core, as the
     reproduction's workers run): {"round_s": median plain round, "final_model_sha256"}."""
-    env = tree_env(tree)
+    env = tree_env(tree, extra_env)
     results: list = [None] * len(methods)
     errors: list[BaseException] = []
 
@@ -80,7 +81,13 @@ def main(argv: list[str] | None = None) -> int:
                         help="runs side by side, comma-separated (one per core)")
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         metavar="KEY=VALUE", help="config override for both sides (tests)")
+    parser.add_argument("--env", dest="env", action="append", default=[], metavar="KEY=VALUE",
+                        help="environment variable for this tree's runs only, e.g. a numeric "
+                             "mode (MKL_CBWR=COMPATIBLE, ATEN_CPU_CAPABILITY=avx2)")
     args = parser.parse_args(argv)
+    if any("=" not in item for item in args.env):
+        parser.error("--env takes KEY=VALUE")
+    this_env = dict(item.split("=", 1) for item in args.env)
     overrides = list(args.overrides)   # KEY=VALUE strings, parsed as load_config parses them
     if args.rounds < 4 or args.pairs < 1:
         parser.error("--rounds must be >= 4 and --pairs >= 1")
@@ -95,8 +102,8 @@ def main(argv: list[str] | None = None) -> int:
                                 cwd=REPO, text=True, capture_output=True).stdout.strip())
     print(f"[bench_compare] base {rev.stdout.strip()} vs this tree (HEAD {head}"
           f"{', uncommitted changes in ros2_ws/src' if dirty else ''}); {args.pairs} pairs of "
-          f"{len(methods)} runs side by side ({', '.join(methods)}), {args.rounds} rounds each",
-          flush=True)
+          f"{len(methods)} runs side by side ({', '.join(methods)}), {args.rounds} rounds each"
+          + (f"; this tree with {' '.join(args.env)}" if args.env else ""), flush=True)
     with tempfile.TemporaryDirectory(prefix="feddpr-base-") as tmp:
         base_tree = Path(tmp) / "tree"
         subprocess.run(["git", "worktree", "add", "--detach", "--quiet", str(base_tree),
@@ -107,7 +114,8 @@ def main(argv: list[str] | None = None) -> int:
                 order = [("base", base_tree), ("this", REPO)]
                 if k % 2:
                     order.reverse()
-                got = {name: side_by_side(tree, methods, args.rounds, overrides, Path(tmp))
+                got = {name: side_by_side(tree, methods, args.rounds, overrides, Path(tmp),
+                                          this_env if name == "this" else None)
                        for name, tree in order}
                 base_s = statistics.mean(r["round_s"] for r in got["base"])
                 this_s = statistics.mean(r["round_s"] for r in got["this"])

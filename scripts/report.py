@@ -38,6 +38,7 @@ import numpy as np  # noqa: E402
 
 import feddpr_plots as plots  # noqa: E402
 import feddpr_stats as st  # noqa: E402
+from feddpr_sim import numerics  # noqa: E402
 from feddpr_results import (METRICS, RunData, atomic_write_text, last_window, load_run,  # noqa: E402
                             window_means)
 
@@ -812,6 +813,11 @@ def _verification_lines(out: Path) -> list[str]:
         line += ("; the rerun resumed runs of earlier invocations: " + ", ".join(
             f"`{h.get('command')}` at commit `{h.get('git_commit')}` "
             f"({time_span(h.get('started_utc'), h.get('updated_utc'))})" for h in earlier))
+    klass = v.get("numeric_class") or {"same": True}
+    if not klass["same"]:
+        line += (f"; of another numeric class ({'; '.join(klass['differences'])}), "
+                 f"{train.get('agree', 0)} training runs and {floor.get('agree', 0)} floors "
+                 "agree within the numeric contract")
     differ = train["differ"] + floor["differ"]
     if differ:
         line += "; **differ:** " + ", ".join(f"{d['id']} ({d['why']})" for d in differ)
@@ -869,6 +875,10 @@ def generate_report(out: str | Path) -> Path:
         f"- **Machine:** {machine.get('hostname')}, {machine.get('platform')}, "
         f"{machine.get('cpu_count')} CPUs, Python {machine.get('python')}, torch "
         f"{machine.get('torch')}",
+        "- **Numeric class:** " + (numerics.describe(machine["numerics"]) if machine.get("numerics")
+                                   else "not recorded (before the numeric contract)")
+        + " — runs of this class reproduce these bit for bit, others within the contract's "
+        "tolerance (docs/experiments.md, \"The numeric contract\")",
         f"- **Size:** `{sizes.get('name')}` — seeds {sizes.get('seeds')} (Fig. 3, ablations), "
         f"{sizes.get('sweep_seeds')} (sweeps), overrides {sizes.get('base_overrides') or 'none'}"
         f"{', user overrides ' + json.dumps(m.get('overrides')) if m.get('overrides') else ''}",

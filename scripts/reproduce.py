@@ -360,8 +360,11 @@ def machine_info() -> dict[str, Any]:
             "python": platform.python_version(), "cpu_count": os.cpu_count()}
     try:
         import torch
+        import feddpr_agents  # noqa: F401 -- pins MKL's reproducible mode, as the workers do
+        from feddpr_sim import numerics
 
         info["torch"] = torch.__version__
+        info["numerics"] = numerics.fingerprint()   # which runs can be bit-identical to these
     except ImportError:
         pass
     return info

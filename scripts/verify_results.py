@@ -9,7 +9,14 @@ configuration hash) is compared: a training run by its final model hash and the 
 metrics.csv (every round's metrics at full precision, so the whole trajectory), a floor by
 its floor.json. The outcome, with the rerun's commit and command from its manifest, is written
 to ``<results>/verification.json``, which the report cites next to the commit that produced
-the results. Exit status 1 when anything differs or nothing could be compared.
+the results.
+
+What counts as reproduced is the numeric contract's (docs/experiments.md): where the rerun
+is of the results' numeric class (``machine.numerics`` of both manifests), only bits do.
+Elsewhere a run that is not bit-identical *agrees* when each of its last-window training
+means (EE, AoI, reward) lies within ``AGREE_Z`` standard deviations of the committed seeds of
+its configuration from the committed run, and a floor when its numbers agree to ``FLOOR_RTOL``.
+Exit status 1 when anything differs beyond that, or nothing could be compared.
 """
 
 from __future__ import annotations
@@ -17,6 +24,9 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import json
+import math
+import re
+import statistics
 import sys
 from pathlib import Path
 from typing import Any, Sequence
@@ -26,9 +36,13 @@ if str(SCRIPTS) not in sys.path:
     sys.path.insert(0, str(SCRIPTS))
 
 import feddpr_results as results  # noqa: E402
+from feddpr_sim import numerics  # noqa: E402
 from reproduce import FLOOR_FILE  # noqa: E402
 
 VERIFICATION_FILE = "verification.json"
+AGREE_Z = 3.0          # a rerun's last-window means within 3 seed standard deviations
+FLOOR_RTOL = 1e-6
+_SEED_PART = re.compile(r"-s\d+-[0-9a-f]+$")
 
 
 def _read_json(path: Path) -> Any:
@@ -60,12 +74,62 @@ def compare_run(rerun: Path, committed: Path) -> tuple[str, str | None]:
     return "train", None if same_csv else "metrics.csv differs"
 
 
+def numbers_agree(a: Any, b: Any, rtol: float) -> bool:
+    """Same structure, strings and flags equal, numbers within ``rtol`` (relative)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(numbers_agree(a[k], b[k], rtol) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(numbers_agree(x, y, rtol) for x, y in zip(a, b))
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)) and not isinstance(a, bool):
+        return math.isclose(a, b, rel_tol=rtol, abs_tol=0.0) or (a != a and b != b)
+    return a == b
+
+
+def seed_spreads(committed_runs: Path) -> dict[str, dict[str, float]]:
+    """Configuration (job id less its seed) -> standard deviation over its committed seeds of
+    each last-window training mean."""
+    groups: dict[str, list[dict]] = {}
+    for run in committed_runs.iterdir():
+        if run.is_dir() and results.is_complete(run) and not (run / FLOOR_FILE).exists():
+            window = results.read_summary(run).get("train_last_rounds") or {}
+            groups.setdefault(_SEED_PART.sub("", run.name), []).append(window)
+    return {key: {m: statistics.stdev(w[m] for w in windows)
+                  for m in ("ee", "aoi", "reward") if all(w.get(m) is not None for w in windows)}
+            for key, windows in groups.items() if len(windows) >= 2}
+
+
+def run_agrees(rerun: Path, committed: Path, spreads: dict) -> str | None:
+    """Why a run that is not bit-identical is outside the contract's agreement, or None."""
+    if (rerun / FLOOR_FILE).exists():
+        return None if numbers_agree(_read_json(rerun / FLOOR_FILE),
+                                     _read_json(committed / FLOOR_FILE), FLOOR_RTOL) \
+            else f"floor.json differs beyond rtol {FLOOR_RTOL:g}"
+    spread = spreads.get(_SEED_PART.sub("", committed.name))
+    if not spread:
+        return "no other committed seeds of this configuration to judge the drift by"
+    new = results.read_summary(rerun).get("train_last_rounds") or {}
+    old = results.read_summary(committed).get("train_last_rounds") or {}
+    for metric, sd in spread.items():
+        z = abs(new[metric] - old[metric]) / sd if sd > 0 else math.inf
+        if z > AGREE_Z:
+            return (f"last-window {metric} {new[metric]:.4g} vs committed {old[metric]:.4g}: "
+                    f"{z:.1f} seed standard deviations apart (> {AGREE_Z:g})")
+    return None
+
+
 def verify(rerun: Path, committed: Path) -> dict[str, Any]:
     rerun_runs, committed_runs = rerun / "runs", committed / "runs"
     if not rerun_runs.is_dir():
         raise SystemExit(f"[verify_results] {rerun_runs} does not exist: run scripts/feddpr "
                          f"reproduce --out {rerun} first")
-    counts = {kind: {"compared": 0, "identical": 0, "differ": []} for kind in ("train", "floor")}
+    counts = {kind: {"compared": 0, "identical": 0, "agree": 0, "differ": []}
+              for kind in ("train", "floor")}
+    manifest = _read_json(rerun / "manifest.json") or {}
+    committed_manifest = _read_json(committed / "manifest.json") or {}
+    class_differences = numerics.differences(
+        (committed_manifest.get("machine") or {}).get("numerics"),
+        (manifest.get("machine") or {}).get("numerics"))
+    spreads = seed_spreads(committed_runs) if class_differences else {}
     not_committed = 0
     for run in sorted(p for p in rerun_runs.iterdir() if p.is_dir()):
         if not (committed_runs / run.name).is_dir():
@@ -77,9 +141,12 @@ def verify(rerun: Path, committed: Path) -> dict[str, Any]:
         counts[kind]["compared"] += 1
         if why is None:
             counts[kind]["identical"] += 1
+        elif class_differences and (beyond := run_agrees(run, committed_runs / run.name,
+                                                         spreads)) is None:
+            counts[kind]["agree"] += 1
         else:
-            counts[kind]["differ"].append({"id": run.name, "why": why})
-    manifest = _read_json(rerun / "manifest.json") or {}
+            counts[kind]["differ"].append({"id": run.name, "why": beyond if class_differences
+                                           else why + " (same numeric class: bits promised)"})
     return {
         "format": "feddpr-verification", "version": 1,
         "date_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
@@ -91,8 +158,23 @@ def verify(rerun: Path, committed: Path) -> dict[str, Any]:
             {k: h.get(k) for k in ("command", "git_commit", "started_utc", "updated_utc")}
             for h in manifest.get("history") or []],
         "rerun_dir": str(rerun), "train": counts["train"], "floor": counts["floor"],
+        "numeric_class": {"same": not class_differences, "differences": class_differences},
         "rerun_jobs_not_in_results": not_committed,
     }
+
+
+def verdict(report: dict[str, Any]) -> str:
+    """One line: what was reproduced, and which promise applied."""
+    train, floor = report["train"], report["floor"]
+    counts = (f"training runs {train['identical']} of {train['compared']} bit-identical, "
+              f"{train.get('agree', 0)} agree; floors {floor['identical']} of "
+              f"{floor['compared']} bit-identical, {floor.get('agree', 0)} agree")
+    klass = report.get("numeric_class") or {"same": True}
+    promise = ("same numeric class as the results: bits promised" if klass["same"] else
+               "another numeric class (" + "; ".join(klass["differences"]) + "): agreement "
+               f"within the seed spread promised (|Δ| ≤ {AGREE_Z:g} sd of the committed seeds)")
+    differ = len(train["differ"]) + len(floor["differ"])
+    return (f"{'REPRODUCED' if not differ else f'{differ} DIFFER'}: {counts}; {promise}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -107,9 +189,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     results.atomic_write_json(args.results / VERIFICATION_FILE, report)
     compared = report["train"]["compared"] + report["floor"]["compared"]
     differ = report["train"]["differ"] + report["floor"]["differ"]
-    print(f"[verify_results] training runs: {report['train']['identical']} of "
-          f"{report['train']['compared']} identical; floors: {report['floor']['identical']} of "
-          f"{report['floor']['compared']} identical -> {args.results / VERIFICATION_FILE}")
+    print(f"[verify_results] {verdict(report)} -> {args.results / VERIFICATION_FILE}")
     for item in differ:
         print(f"  DIFFERS {item['id']}: {item['why']}")
     return 0 if compared and not differ else 1

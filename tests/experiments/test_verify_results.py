@@ -7,8 +7,16 @@ import verify_results
 
 from test_report import job, write_run
 
+# the fingerprint of a machine (feddpr_sim.numerics.fingerprint), and one of another CPU
+INTEL = {"cpu": {"vendor": "GenuineIntel", "family": "6", "model": "143",
+                 "isa": ["avx2", "avx512f"]}, "torch": "2.13.0+cpu", "mkl": "2024.2",
+         "mkl_mode": "AUTO,STRICT", "aten_cpu_capability": "AVX512", "torch_threads": 1,
+         "numpy": "2.4.6", "numpy_simd": ["X86_V3", "X86_V4"], "env": {}}
+AMD = {**INTEL, "cpu": {"vendor": "AuthenticAMD", "family": "23", "model": "1",
+                        "isa": ["avx2"]}, "aten_cpu_capability": "AVX2"}
 
-def make_results(root, with_floor=True):
+
+def make_results(root, with_floor=True, fingerprint=INTEL):
     jobs = []
     for method, seed in (("feddpr", 0), ("fedavg", 0), ("fedkl", 1)):
         write_run(root, f"{method}-s{seed}", method, seed)
@@ -20,7 +28,8 @@ def make_results(root, with_floor=True):
     (root / "manifest.json").write_text(json.dumps({
         "status": "complete", "command": "scripts/feddpr reproduce --seeds 0",
         "git_commit": "feedc0de", "git_dirty": False, "started_utc": "t0",
-        "updated_utc": "t1", "sizes": {"name": "fixture"}, "jobs": jobs}))
+        "updated_utc": "t1", "sizes": {"name": "fixture"}, "jobs": jobs,
+        "machine": {"numerics": fingerprint}}))
 
 
 def test_identical_rerun_is_verified_and_cited_in_the_report(tmp_path, capsys):
@@ -30,8 +39,8 @@ def test_identical_rerun_is_verified_and_cited_in_the_report(tmp_path, capsys):
     shutil.rmtree(rerun / "runs" / "fedkl-s1")        # the rerun covered a subset
     assert verify_results.main(["--rerun", str(rerun), "--results", str(committed)]) == 0
     record = json.loads((committed / "verification.json").read_text())
-    assert record["train"] == {"compared": 2, "identical": 2, "differ": []}
-    assert record["floor"] == {"compared": 1, "identical": 1, "differ": []}
+    assert record["train"] == {"compared": 2, "identical": 2, "agree": 0, "differ": []}
+    assert record["floor"] == {"compared": 1, "identical": 1, "agree": 0, "differ": []}
     assert record["rerun"]["git_commit"] == "feedc0de"
     manifest = json.loads((rerun / "manifest.json").read_text())
     manifest.update(git_dirty=True, git_dirty_paths=["docs/experiments.md"])
@@ -70,10 +79,56 @@ def test_a_changed_trajectory_or_floor_is_reported(tmp_path):
         json.dumps({"complete": True, "eval_ee": 0.6}))
     assert verify_results.main(["--rerun", str(rerun), "--results", str(committed)]) == 1
     record = json.loads((committed / "verification.json").read_text())
-    assert record["train"]["differ"] == [{"id": "fedavg-s0", "why": "metrics.csv differs"}]
-    assert record["floor"]["differ"] == [{"id": "floor-hover-s0", "why": "floor.json differs"}]
-    assert "**differ:** fedavg-s0 (metrics.csv differs)" in report.generate_report(
+    promised = " (same numeric class: bits promised)"
+    assert record["train"]["differ"] == [{"id": "fedavg-s0", "why": "metrics.csv differs"
+                                          + promised}]
+    assert record["floor"]["differ"] == [{"id": "floor-hover-s0", "why": "floor.json differs"
+                                          + promised}]
+    assert record["numeric_class"] == {"same": True, "differences": []}
+    assert f"**differ:** fedavg-s0 (metrics.csv differs{promised})" in report.generate_report(
         committed).read_text()
+
+
+def seeds_of_one_configuration(root, fingerprint, ee_by_seed, floor_ee=0.5):
+    """Three seeds of one configuration, named as reproduce names them, with their
+    last-window means; and a floor."""
+    for seed, ee in ee_by_seed.items():
+        run = root / "runs" / f"fedavg-k10-L300-a0.03-s{seed}-0123abcd"
+        run.mkdir(parents=True)
+        (run / "metrics.csv").write_text(f"round,train_ee\n0,{ee}\n")
+        (run / "summary.json").write_text(json.dumps({
+            "complete": True, "final_model_sha256": f"{ee:.17g}",
+            "train_last_rounds": {"rounds": 1, "ee": ee, "aoi": 20.0 + ee / 100,
+                                  "reward": 100 * ee}}))
+    floor = root / "runs" / "floor-hover-k10-L300-a0.03-s0-0123abcd"
+    floor.mkdir(parents=True)
+    (floor / "floor.json").write_text(json.dumps({"complete": True, "eval_ee": floor_ee}))
+    (root / "manifest.json").write_text(json.dumps({
+        "status": "complete", "command": "c", "git_commit": "feedc0de", "jobs": [],
+        "machine": {"numerics": fingerprint}}))
+
+
+def test_another_cpu_is_judged_by_the_seed_spread_not_by_bits(tmp_path, capsys):
+    committed, rerun = tmp_path / "results", tmp_path / "rerun"
+    seeds_of_one_configuration(committed, INTEL, {0: 17.0, 1: 17.4, 2: 16.8})
+    # last-bits drift amplified over the rounds: other hashes, means well inside the spread
+    seeds_of_one_configuration(rerun, AMD, {0: 17.05, 1: 17.38}, floor_ee=0.5 * (1 + 1e-9))
+    assert verify_results.main(["--rerun", str(rerun), "--results", str(committed)]) == 0
+    record = json.loads((committed / "verification.json").read_text())
+    assert record["train"] == {"compared": 2, "identical": 0, "agree": 2, "differ": []}
+    assert record["floor"] == {"compared": 1, "identical": 0, "agree": 1, "differ": []}
+    assert any("vendor" in d for d in record["numeric_class"]["differences"])
+    out = capsys.readouterr().out
+    assert "REPRODUCED" in out and "another numeric class" in out
+    # a real change (here seed 1's EE 1.5 Kbits/J off, > 3 sd of 0.31) is still caught
+    shutil.rmtree(rerun)
+    seeds_of_one_configuration(rerun, AMD, {0: 17.05, 1: 18.9}, floor_ee=0.55)
+    assert verify_results.main(["--rerun", str(rerun), "--results", str(committed)]) == 1
+    record = json.loads((committed / "verification.json").read_text())
+    assert [d["id"] for d in record["train"]["differ"]] == [
+        "fedavg-k10-L300-a0.03-s1-0123abcd"]
+    assert "seed standard deviations apart" in record["train"]["differ"][0]["why"]
+    assert record["floor"]["agree"] == 0 and len(record["floor"]["differ"]) == 1
 
 
 def test_the_verified_line_gives_the_reruns_elapsed_time(tmp_path):

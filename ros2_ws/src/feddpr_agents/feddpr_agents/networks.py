@@ -220,10 +220,11 @@ class BatchedModel:
                 if k > 0:
                     grad = expanded * weight
             else:                       # baddbmm(bias, x, weight^T)
-                # autograd forms (x^T grad)^T; grad^T x is the same products and sums in the
-                # same order (bit-identical, tested) without the slow transposed copy. (out=
-                # into the strided view is no faster: ATen then runs one gemm per client.)
-                grad_weight.copy_(torch.bmm(grad.transpose(1, 2), x))
+                # exactly autograd's op for mat2 = weight^T: x^T grad, then transposed. The
+                # shorter grad^T x has the same products but MKL may order its sums by shape
+                # and batch size (on AMD it did for the 2-wide output layer: batched and
+                # alone then differed); the transposed copy costs nothing measurable here.
+                grad_weight.copy_(torch.bmm(x.transpose(1, 2), grad).transpose(1, 2))
                 if k > 0:
                     grad = grad.bmm(weight)
 

@@ -37,6 +37,7 @@ import numpy as np
 import torch
 
 from feddpr_sim.config import ExperimentConfig, load_config, save_config
+from feddpr_sim import numerics
 from feddpr_sim.hashing import config_hash, model_hash, param_checksum
 from feddpr_sim.world import FleetWorld
 
@@ -167,6 +168,7 @@ class FederatedRun:
         self._files_round = -1                       # last round the files reflect
         self._files_written_at = time.perf_counter()
         self.config_hash = config_hash(cfg)
+        self.numerics = numerics.fingerprint()   # which machines can give these bits
         self.num_uavs = cfg.env.num_uavs
         self.world = FleetWorld(cfg.env)
         self.layout = build_layout(self.world.obs_dim, cfg.ppo)
@@ -249,6 +251,7 @@ class FederatedRun:
                                   "aoi": mean("train_aoi"), "reward": mean("train_reward")},
             "refused_uploads": self.refused, "episodes_done": self.episodes_done,
             "torch_version": torch.__version__,
+            "numerics": self.numerics,
         }
 
     # ---- one round ------------------------------------------------------------------------
