@@ -25,6 +25,7 @@ import numpy as np  # noqa: E402
 from feddpr_results import METRIC_LABELS, METRICS, RunData, atomic_write_with, load_run  # noqa: E402
 from feddpr_stats import t_quantile  # noqa: E402
 
+FLOOR_STYLES = ("--", ":", "-.", (0, (6, 2, 1, 2, 1, 2)), (0, (1, 3)))
 PANEL_TITLES = {"ee": "(a) energy efficiency", "aoi": "(b) waiting time (AoI)",
                 "reward": "(c) cumulative reward"}
 
@@ -75,11 +76,13 @@ def _save(fig, out_png: str | Path) -> Path:
 
 
 def plot_learning_curves(runs: Mapping[str, object], out_png: str | Path, title: str,
-                         source: str = "train", smooth: int = 1) -> Path:
+                         source: str = "train", smooth: int = 1,
+                         floors: Mapping[str, Mapping[str, float]] | None = None) -> Path:
     """Three panels (EE, AoI, reward) vs round; ``runs``: label -> path or list of paths
     (metrics CSV or run directory). ``source``: 'train' (every round's rollouts) or 'eval'
     (held-out evaluations). ``smooth``: trailing moving average over that many points,
-    applied per seed before the mean and CI."""
+    applied per seed before the mean and CI. ``floors``: scripted policy -> {metric: value}
+    on the held-out layouts, drawn as dashed horizontal lines (what learning has to beat)."""
     if source not in ("train", "eval"):
         raise ValueError(f"source must be 'train' or 'eval', got {source!r}")
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
@@ -98,6 +101,10 @@ def plot_learning_curves(runs: Mapping[str, object], out_png: str | Path, title:
                               marker="o" if rounds.size < 12 else None, markersize=3)
             if n > 1:
                 ax.fill_between(rounds, lo, hi, color=line.get_color(), alpha=0.2, linewidth=0)
+        for k, (policy, values) in enumerate(sorted((floors or {}).items())):
+            if values.get(metric) is not None:
+                ax.axhline(values[metric], linestyle=FLOOR_STYLES[k % len(FLOOR_STYLES)],
+                           linewidth=1.1, color="0.25", label=f"floor: {policy}")
         ax.set_title(PANEL_TITLES[metric])
         ax.set_xlabel("FL round")
         ax.set_ylabel(METRIC_LABELS[metric])
@@ -128,6 +135,10 @@ def plot_sweep(points: Mapping[str, Mapping[float, Mapping[str, tuple[float, flo
             offset = (i - (len(points) - 1) / 2) * 0.01 * span
             ax.errorbar(np.array(xs, dtype=np.float64) + offset, mean, yerr=err, marker="o",
                         capsize=3, label=method)
+        for k, (policy, values) in enumerate(sorted((floors or {}).items())):
+            if values.get(metric) is not None:
+                ax.axhline(values[metric], linestyle=FLOOR_STYLES[k % len(FLOOR_STYLES)],
+                           linewidth=1.1, color="0.25", label=f"floor: {policy}")
         ax.set_title(PANEL_TITLES[metric])
         ax.set_xlabel(xlabel)
         ax.set_ylabel(METRIC_LABELS[metric])
@@ -152,6 +163,10 @@ def plot_bars(groups: Mapping[str, Mapping[str, tuple[float, float, float]]],
         ax.bar(x, np.nan_to_num(mean), yerr=err, capsize=3, color="tab:blue", alpha=0.7)
         ax.set_xticks(x)
         ax.set_xticklabels(labels, rotation=30, ha="right", fontsize=8)
+        for k, (policy, values) in enumerate(sorted((floors or {}).items())):
+            if values.get(metric) is not None:
+                ax.axhline(values[metric], linestyle=FLOOR_STYLES[k % len(FLOOR_STYLES)],
+                           linewidth=1.1, color="0.25", label=f"floor: {policy}")
         ax.set_title(PANEL_TITLES[metric])
         ax.set_ylabel(METRIC_LABELS[metric])
         ax.grid(alpha=0.3, axis="y")

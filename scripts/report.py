@@ -704,13 +704,19 @@ def make_figures(res: Results, figures: Path) -> dict[str, Path]:
         runs = {method_label(m): [p.run for p in fig3 if p.attrs["method"] == m]
                 for m in methods_present(fig3)}
         total = fig3[0].run.rounds_total
+        a = fig3[0].attrs
+        env = {"k_max": a["k_max"], "map_size_m": a["map_size_m"], "alpha": a["alpha"]}
+        floors = {policy: {m: float(np.mean([p.values[f"eval_{m}"] for p in group]))
+                           for m in METRICS}
+                  for policy, group in floor_points(res, env).items()}
         made["fig3"] = plots.plot_learning_curves(
             runs, figures / "fig3_learning_curves.png",
             f"Fig. 3: learning curves, training rollouts (moving average over "
-            f"{max(1, total // 30)} rounds)", source="train", smooth=max(1, total // 30))
+            f"{max(1, total // 30)} rounds; floors: held-out)", source="train",
+            smooth=max(1, total // 30), floors=floors)
         made["fig3_eval"] = plots.plot_learning_curves(
             runs, figures / "fig3_eval_curves.png", "Fig. 3 (held-out evaluations)",
-            source="eval")
+            source="eval", floors=floors)
     for experiment, axis, name, xlabel in (("kmax", "k_max", "fig4_kmax", "K_max"),
                                            ("mapsize", "map_size_m", "fig5_mapsize", "L (m)")):
         if res.select(experiment):

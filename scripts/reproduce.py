@@ -10,8 +10,9 @@ What runs (docs/experiments.md has the sizes and the time it takes):
 - ablation: FedDPR without the local term (mu_local = 0), without annealing (constant
   mu_global), with the variance-adaptive schedule; heterogeneity: alpha in {0, 0.03, 0.06} for
   FedDPR and FedProx; seeds --seeds;
-- floors: scripted policies (hover, uniform random acceleration, lawnmower sweep) on the same
-  held-out layouts (fl.eval_seed + k) for every environment setting above.
+- floors: the scripted policies of feddpr_sim.scripted (hover, uniform random acceleration,
+  lawnmower sweep, densest disc then hover, densest disc then orbit) on the same held-out
+  layouts (fl.eval_seed + k) for every environment setting above.
 
 Jobs are deduplicated by configuration hash (the K_max = 10 and L = 300 points are the fig3
 runs), run in parallel in separate processes (one torch thread each) and resume: a run whose
@@ -62,11 +63,12 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 from feddpr_sim.config import ConfigError, ExperimentConfig, load_config  # noqa: E402
 from feddpr_sim.hashing import config_hash  # noqa: E402
+from feddpr_sim.scripted import POLICIES as SCRIPTED_POLICIES  # noqa: E402
 
 import feddpr_results as results  # noqa: E402
 
 METHODS = ("feddpr", "fedavg", "fedprox", "fedkl", "fmarl")
-FLOOR_POLICIES = ("hover", "random", "lawnmower")
+FLOOR_POLICIES = SCRIPTED_POLICIES   # every scripted policy is a floor
 EXPERIMENTS = ("fig3", "kmax", "mapsize", "ablation", "heterogeneity", "floors")
 FLOOR_FILE = "floor.json"
 
@@ -210,76 +212,11 @@ def _floor_jobs(train_jobs: list[Job], config_path: Path | None, sizes: Sizes,
 
 
 # ------------------------------------------------------------------------------- floors
-def _lawnmower_waypoints(size_m: float, radius_m: float) -> list[complex]:
-    """Boustrophedon lanes 2r apart, r from the edges, so the coverage discs tile the area."""
-    lane = max(radius_m, 1.0)
-    ys, y = [], lane
-    while y <= size_m - lane + 1e-9:
-        ys.append(y)
-        y += 2.0 * lane
-    if not ys:
-        ys = [size_m / 2.0]
-    points = []
-    for i, y in enumerate(ys):
-        xs = (lane, size_m - lane) if i % 2 == 0 else (size_m - lane, lane)
-        points += [complex(xs[0], y), complex(xs[1], y)]
-    return points
-
-
 def run_floor(cfg: ExperimentConfig, policy: str) -> dict[str, Any]:
-    """Evaluate a scripted policy with FleetWorld on the held-out layouts fl.eval_seed + k."""
-    import numpy as np
-    from feddpr_sim.world import FleetWorld
+    """A scripted policy (feddpr_sim.scripted) on the held-out layouts fl.eval_seed + k."""
+    from feddpr_sim.scripted import evaluate_floor
 
-    world = FleetWorld(cfg.env)
-    j = world.num_uavs
-    rng = np.random.default_rng([cfg.fl.seed, 7_000_003])   # the random floor's own stream
-    cruise = 0.5 * cfg.env.max_speed_mps                     # slower flight costs less energy
-    fleet, per_uav = [], []
-    for k in range(cfg.fl.eval_episodes):
-        world.reset(cfg.fl.eval_seed + k)
-        paths = [_lawnmower_waypoints(cfg.env.map_size_m, float(r))
-                 for r in world.coverage_radius_m]
-        target = []
-        for row, path in enumerate(paths):    # start at the nearest waypoint
-            here = complex(*world.position_m[row])
-            target.append(int(np.argmin([abs(p - here) for p in path])))
-        done = False
-        while not done:
-            if policy == "hover":
-                action = np.zeros((j, 2))
-            elif policy == "random":
-                action = rng.uniform(-1.0, 1.0, size=(j, 2))
-            elif policy == "lawnmower":
-                action = np.zeros((j, 2))
-                pos, vel, amax = world.position_m, world.velocity_mps, world.max_accel_mps2
-                for row, path in enumerate(paths):
-                    here = complex(*pos[row])
-                    if abs(path[target[row]] - here) < max(5.0, cruise * cfg.env.step_s):
-                        target[row] = (target[row] + 1) % len(path)
-                    delta = path[target[row]] - here
-                    want = delta / abs(delta) * min(cruise, abs(delta) / cfg.env.step_s) \
-                        if abs(delta) > 0 else 0j
-                    accel = (want - complex(*vel[row])) / cfg.env.step_s
-                    action[row] = (accel.real / amax[row], accel.imag / amax[row])
-                action = np.clip(action, -1.0, 1.0)
-            else:
-                raise ValueError(f"unknown floor policy {policy!r}; known: {FLOOR_POLICIES}")
-            done = bool(world.step(action).done)
-        m = world.episode_metrics()
-        fleet.append((m.fleet.energy_efficiency_kbits_per_j, m.fleet.avg_aoi_s,
-                      m.fleet.avg_aoi_all_s, m.fleet.cumulative_reward))
-        per_uav.append(np.stack([m.per_uav.energy_efficiency_kbits_per_j, m.per_uav.avg_aoi_s,
-                                 m.per_uav.cumulative_reward]))
-    mean = np.mean(np.array(fleet), axis=0)
-    uav = np.mean(np.stack(per_uav), axis=0)
-    return {"complete": True, "policy": policy, "seed": cfg.fl.seed,
-            "config_hash": config_hash(cfg),
-            "eval_seeds": [cfg.fl.eval_seed + k for k in range(cfg.fl.eval_episodes)],
-            "eval_ee": float(mean[0]), "eval_aoi": float(mean[1]),
-            "eval_aoi_all": float(mean[2]), "eval_reward": float(mean[3]),
-            "ee_per_uav": uav[0].tolist(), "aoi_per_uav": uav[1].tolist(),
-            "reward_per_uav": uav[2].tolist()}
+    return evaluate_floor(cfg, policy)
 
 
 # ------------------------------------------------------------------------------- workers

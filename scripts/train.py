@@ -79,14 +79,27 @@ def print_progress(p) -> None:
           f"{p.elapsed_s:.0f} s{eta}", flush=True)
 
 
-def make_plots(out_dir: Path, method: str) -> list[Path]:
-    from feddpr_plots import plot_learning_curves
+CURVE_FLOORS = ("hover", "densest_hover")   # the plain and the strongest scripted floor
 
+
+def make_plots(out_dir: Path, method: str, cfg=None) -> list[Path]:
+    """Training and evaluation curves, with scripted floors on the run's held-out layouts
+    (``cfg``: the run's configuration; without it, no floors)."""
+    from feddpr_plots import plot_learning_curves
+    from feddpr_sim.scripted import evaluate_floor
+
+    floors = None
+    if cfg is not None:
+        floors = {}
+        for name in CURVE_FLOORS:
+            floor = evaluate_floor(cfg, name)
+            floors[name] = {m: floor[f"eval_{m}"] for m in ("ee", "aoi", "reward")}
     written = [plot_learning_curves({method: out_dir}, out_dir / "learning_curves.png",
-                                    f"{method}: training rollouts", source="train")]
+                                    f"{method}: training rollouts (floors: held-out)",
+                                    source="train", floors=floors)]
     written.append(plot_learning_curves({method: out_dir}, out_dir / "evaluation_curves.png",
                                         f"{method}: global policy on held-out layouts",
-                                        source="eval"))
+                                        source="eval", floors=floors))
     return written
 
 
@@ -129,7 +142,7 @@ def main(argv=None) -> int:
         print(f"\ninterrupted: {out_dir} is resumable (summary.json says complete: false); "
               f"run again with --out {out_dir}", file=sys.stderr)
         return 130
-    plots = make_plots(out_dir, cfg.method.name)
+    plots = make_plots(out_dir, cfg.method.name, cfg)
     final = summary.get("final_eval") or {}
     first = summary.get("initial_eval") or {}
     train = summary.get("train_last_rounds") or {}

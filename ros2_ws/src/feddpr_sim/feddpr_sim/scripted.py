@@ -1,0 +1,269 @@
+"""Scripted policies: the floors a learned policy has to beat (ROS-free, numpy only).
+
+Each policy sees what a practitioner's script would see, the FleetWorld's true state (UAV
+positions and velocities, UE positions and AoI, the no-fly discs), and returns the fleet's
+action (J, 2) in [-1, 1] (a fraction of each UAV's maximum acceleration), like a learned
+policy's. ``evaluate_floor`` runs one on the held-out evaluation layouts of a configuration,
+exactly the episodes the learned global models are evaluated on.
+
+- ``hover``: stay where the episode starts.
+- ``random``: uniform random acceleration.
+- ``lawnmower``: boustrophedon lanes two coverage radii apart, at half the maximum speed.
+- ``densest_hover``: fly to the point whose coverage disc holds the most UEs (outside every
+  no-fly zone, the nearest such point on ties), sliding around no-fly discs on the way, then
+  hover there.
+- ``densest_orbit``: as ``densest_hover``, but circle that point at the speed of least power
+  instead of hovering: a rotary-wing UAV draws less power at ~10 m/s than in a hover (eq. 6:
+  ~126 W against ~168 W), so an orbit that keeps the UEs covered serves them for less energy.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import numpy as np
+
+from .config import EnvConfig, ExperimentConfig
+from .hashing import config_hash
+from .world import FleetWorld
+
+POLICIES = ("hover", "random", "lawnmower", "densest_hover", "densest_orbit")
+GRID_STEP_M = 5.0          # candidate hover points: a 5 m grid over the area
+OBSTACLE_MARGIN_M = 4.0    # keep this far outside a no-fly disc (targets and detours)
+LOOKAHEAD_S = 3.0          # start sliding around a disc this long before reaching it
+
+
+def _lawnmower_waypoints(size_m: float, radius_m: float) -> list[complex]:
+    """Boustrophedon lanes 2r apart, r from the edges, so the coverage discs tile the area."""
+    lane = max(radius_m, 1.0)
+    ys, y = [], lane
+    while y <= size_m - lane + 1e-9:
+        ys.append(y)
+        y += 2.0 * lane
+    if not ys:
+        ys = [size_m / 2.0]
+    points = []
+    for i, y in enumerate(ys):
+        xs = (lane, size_m - lane) if i % 2 == 0 else (size_m - lane, lane)
+        points += [complex(xs[0], y), complex(xs[1], y)]
+    return points
+
+
+def _velocity_action(want: complex, vel: complex, step_s: float, amax: float) -> tuple:
+    """The acceleration that reaches velocity ``want`` in one step, as a fraction of amax."""
+    accel = (want - vel) / step_s
+    return accel.real / amax, accel.imag / amax
+
+
+def _towards(delta: complex, cruise: float, step_s: float) -> complex:
+    """Velocity that covers ``delta`` at ``cruise`` speed and stops on it."""
+    return delta / abs(delta) * min(cruise, abs(delta) / step_s) if abs(delta) > 0 else 0j
+
+
+def _slide_around(here: complex, want: complex, centers: np.ndarray,
+                  radii: np.ndarray) -> complex:
+    """``want`` with its component into any no-fly disc ahead removed (it slides along the
+    disc's edge instead), for every disc within LOOKAHEAD_S at this speed."""
+    for c, r in zip(centers, radii):
+        to_c = complex(*c) - here
+        dist = abs(to_c)
+        if dist == 0.0 or dist > r + OBSTACLE_MARGIN_M + abs(want) * LOOKAHEAD_S:
+            continue
+        inward = to_c / dist
+        into = (want * inward.conjugate()).real          # speed component towards the disc
+        if into > 0.0:
+            side = inward * 1j
+            tangent = side if (want * side.conjugate()).real >= 0 else -side
+            want = want - into * inward + into * tangent  # keep the speed, turn it aside
+    return want
+
+
+# Actions tried when the one wanted would end a move in a no-fly disc: 16 headings at full
+# and half acceleration, and none.
+_HEADINGS = np.exp(2j * np.pi * np.arange(16) / 16)
+_CANDIDATES = np.concatenate([_HEADINGS, 0.5 * _HEADINGS, [0j]])
+
+
+def _safe_action(want: complex, here: complex, vel: complex, amax: float, cfg: EnvConfig,
+                 centers: np.ndarray, radii: np.ndarray) -> tuple[float, float]:
+    """The action nearest to reaching velocity ``want`` whose move (the world's eqs (4)-(5))
+    stays clear of every no-fly disc by 1 m plus the braking distance at its new speed; the
+    clearest one if none does."""
+    step_s = cfg.step_s
+    ideal = (want - vel) / (step_s * amax)
+    ideal = complex(np.clip(ideal.real, -1, 1), np.clip(ideal.imag, -1, 1))
+    actions = np.concatenate([[ideal], _CANDIDATES])
+    actions = np.clip(actions.real, -1, 1) + 1j * np.clip(actions.imag, -1, 1)
+    new_vel = vel + amax * actions * step_s
+    speed = np.abs(new_vel)
+    new_vel = np.where(speed > cfg.max_speed_mps, new_vel / np.maximum(speed, 1e-12)
+                       * cfg.max_speed_mps, new_vel)
+    end = here + new_vel * step_s
+    end = np.clip(end.real, 0, cfg.map_size_m) + 1j * np.clip(end.imag, 0, cfg.map_size_m)
+    clearance = np.full(actions.shape, np.inf)
+    move = end - here
+    for c, r in zip(centers, radii):
+        to_c = complex(*c) - here
+        t = np.clip((to_c * np.conj(move)).real / np.maximum(np.abs(move) ** 2, 1e-12), 0, 1)
+        clearance = np.minimum(clearance, np.abs(to_c - t * move) - r)
+    # after the move the UAV must still be able to brake: keep its braking distance too
+    safe = clearance > 1.0 + 0.5 * np.abs(new_vel) ** 2 / amax
+    if safe[0]:
+        best = 0
+    elif safe.any():
+        best = int(np.flatnonzero(safe)[np.argmin(np.abs(new_vel[safe] - want))])
+    else:
+        best = int(np.argmax(clearance))
+    return float(actions[best].real), float(actions[best].imag)
+
+
+def densest_points(world: FleetWorld) -> np.ndarray:
+    """(J, 2): per area, the grid point whose coverage disc holds the most UEs, outside every
+    no-fly disc (with a margin); among equals, the one nearest the UAV."""
+    size = world.cfg.map_size_m
+    axis = np.arange(GRID_STEP_M / 2, size, GRID_STEP_M)
+    grid = np.stack(np.meshgrid(axis, axis, indexing="ij"), -1).reshape(-1, 2)
+    targets = np.empty((world.num_uavs, 2))
+    for row in range(world.num_uavs):
+        ues = world.ue_positions_m[row]
+        radius = float(world.coverage_radius_m[row])
+        d2 = ((grid[:, None, :] - ues[None, :, :]) ** 2).sum(-1)
+        count = (d2 <= radius * radius).sum(1).astype(float)
+        centers, radii = world.obstacles(row)
+        if len(radii):
+            gap = np.sqrt(((grid[:, None, :] - centers[None]) ** 2).sum(-1)) - radii[None]
+            count[(gap < OBSTACLE_MARGIN_M).any(1)] = -1.0
+        travel = np.sqrt(((grid - world.position_m[row]) ** 2).sum(-1))
+        best = np.flatnonzero(count == count.max())
+        targets[row] = grid[best[np.argmin(travel[best])]]
+    return targets
+
+
+class ScriptedPolicy:
+    """reset(world) at each episode start, then act(world) -> (J, 2) every step."""
+
+    def __init__(self, cfg: EnvConfig, seed: int):
+        self.cfg = cfg
+        self.cruise = 0.5 * cfg.max_speed_mps      # slower flight costs less energy
+
+    def reset(self, world: FleetWorld) -> None:
+        pass
+
+    def act(self, world: FleetWorld) -> np.ndarray:
+        raise NotImplementedError
+
+
+class Hover(ScriptedPolicy):
+    def act(self, world):
+        return np.zeros((world.num_uavs, 2))
+
+
+class UniformRandom(ScriptedPolicy):
+    def __init__(self, cfg, seed):
+        super().__init__(cfg, seed)
+        self.rng = np.random.default_rng([seed, 7_000_003])   # its own stream, all episodes
+
+    def act(self, world):
+        return self.rng.uniform(-1.0, 1.0, size=(world.num_uavs, 2))
+
+
+class Lawnmower(ScriptedPolicy):
+    def reset(self, world):
+        self.paths = [_lawnmower_waypoints(self.cfg.map_size_m, float(r))
+                      for r in world.coverage_radius_m]
+        self.target = []
+        for row, path in enumerate(self.paths):       # start at the nearest waypoint
+            here = complex(*world.position_m[row])
+            self.target.append(int(np.argmin([abs(p - here) for p in path])))
+
+    def act(self, world):
+        action = np.zeros((world.num_uavs, 2))
+        pos, vel, amax = world.position_m, world.velocity_mps, world.max_accel_mps2
+        step_s = self.cfg.step_s
+        for row, path in enumerate(self.paths):
+            here = complex(*pos[row])
+            if abs(path[self.target[row]] - here) < max(5.0, self.cruise * step_s):
+                self.target[row] = (self.target[row] + 1) % len(path)
+            want = _towards(path[self.target[row]] - here, self.cruise, step_s)
+            action[row] = _velocity_action(want, complex(*vel[row]), step_s, amax[row])
+        return np.clip(action, -1.0, 1.0)
+
+
+class DensestHover(ScriptedPolicy):
+    orbit = False
+
+    def reset(self, world):
+        self.targets = [complex(*t) for t in densest_points(world)]
+
+    def act(self, world):
+        action = np.zeros((world.num_uavs, 2))
+        pos, vel, amax = world.position_m, world.velocity_mps, world.max_accel_mps2
+        step_s = self.cfg.step_s
+        for row, target in enumerate(self.targets):
+            here = complex(*pos[row])
+            if self.orbit:
+                target = self._orbit_point(world, row, here, target)
+            want = _towards(target - here, self.cruise, step_s)
+            centers, radii = world.obstacles(row)
+            want = _slide_around(here, want, centers, radii)
+            action[row] = _safe_action(want, here, complex(*vel[row]), float(amax[row]),
+                                       self.cfg, centers, radii)
+        return action
+
+    def _orbit_point(self, world, row, here, centre):
+        return centre
+
+
+class DensestOrbit(DensestHover):
+    """Circle the densest point at ~v* (least power) on a radius the UAV can turn: v^2/a."""
+    orbit = True
+
+    def _orbit_point(self, world, row, here, centre):
+        offset = here - centre
+        speed = min(self.cruise, 10.0)
+        radius = speed * speed / (0.8 * float(world.max_accel_mps2[row]))
+        radius = min(radius, 0.5 * float(world.coverage_radius_m[row]))
+        if abs(offset) > 2.0 * radius + self.cruise * self.cfg.step_s:
+            return centre                             # not there yet: fly to the centre
+        angle = np.angle(offset) if abs(offset) > 0 else 0.0
+        ahead = angle + speed * self.cfg.step_s / max(radius, 1e-6)   # one step along
+        return centre + radius * complex(np.cos(ahead), np.sin(ahead))
+
+
+_CLASSES: dict[str, Callable[[EnvConfig, int], ScriptedPolicy]] = {
+    "hover": Hover, "random": UniformRandom, "lawnmower": Lawnmower,
+    "densest_hover": DensestHover, "densest_orbit": DensestOrbit}
+
+
+def make_policy(name: str, cfg: EnvConfig, seed: int) -> ScriptedPolicy:
+    if name not in _CLASSES:
+        raise ValueError(f"unknown scripted policy {name!r}; known: {', '.join(POLICIES)}")
+    return _CLASSES[name](cfg, seed)
+
+
+def evaluate_floor(cfg: ExperimentConfig, name: str) -> dict[str, Any]:
+    """The scripted policy ``name`` on the held-out layouts fl.eval_seed + k (k <
+    fl.eval_episodes): fleet means and per-UAV means, as floor.json holds them."""
+    world = FleetWorld(cfg.env)
+    policy = make_policy(name, cfg.env, cfg.fl.seed)
+    fleet, per_uav = [], []
+    for k in range(cfg.fl.eval_episodes):
+        world.reset(cfg.fl.eval_seed + k)
+        policy.reset(world)
+        done = False
+        while not done:
+            done = bool(world.step(policy.act(world)).done)
+        m = world.episode_metrics()
+        fleet.append((m.fleet.energy_efficiency_kbits_per_j, m.fleet.avg_aoi_s,
+                      m.fleet.avg_aoi_all_s, m.fleet.cumulative_reward))
+        per_uav.append(np.stack([m.per_uav.energy_efficiency_kbits_per_j, m.per_uav.avg_aoi_s,
+                                 m.per_uav.cumulative_reward]))
+    mean = np.mean(np.array(fleet), axis=0)
+    uav = np.mean(np.stack(per_uav), axis=0)
+    return {"complete": True, "policy": name, "seed": cfg.fl.seed,
+            "config_hash": config_hash(cfg),
+            "eval_seeds": [cfg.fl.eval_seed + k for k in range(cfg.fl.eval_episodes)],
+            "eval_ee": float(mean[0]), "eval_aoi": float(mean[1]),
+            "eval_aoi_all": float(mean[2]), "eval_reward": float(mean[3]),
+            "ee_per_uav": uav[0].tolist(), "aoi_per_uav": uav[1].tolist(),
+            "reward_per_uav": uav[2].tolist()}

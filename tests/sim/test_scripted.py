@@ -1,0 +1,67 @@
+"""Scripted floors (feddpr_sim.scripted): what a learned policy has to beat."""
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from feddpr_sim.config import load_config
+from feddpr_sim.scripted import POLICIES, densest_points, evaluate_floor, make_policy
+from feddpr_sim.world import FleetWorld
+
+RUNS = Path(__file__).resolve().parents[2] / "results" / "runs"
+
+
+@pytest.mark.parametrize("policy", ["hover", "random", "lawnmower"])
+def test_the_committed_floors_come_out_of_the_module_bit_for_bit(policy):
+    committed = sorted(RUNS.glob(f"floor-{policy}-k10-L300-a0.03-s1-*"))
+    assert len(committed) == 1
+    expected = json.loads((committed[0] / "floor.json").read_text())
+    assert evaluate_floor(load_config(overrides={"fl.seed": 1}), policy) == expected
+
+
+def test_densest_point_holds_the_most_ues_outside_every_no_fly_zone():
+    cfg = load_config(overrides={"env.num_uavs": 4, "fl.min_clients": 4})
+    world = FleetWorld(cfg.env)
+    world.reset(1_000_000)
+    targets = densest_points(world)
+    for row, target in enumerate(targets):
+        ues, radius = world.ue_positions_m[row], world.coverage_radius_m[row]
+        covered = int((np.hypot(*(ues - target).T) <= radius).sum())
+        for probe in ues:     # no UE-centred disc holds more (the grid is 5 m fine)
+            assert (np.hypot(*(ues - probe).T) <= radius).sum() <= covered + 2
+        centers, radii = world.obstacles(row)
+        assert np.all(np.hypot(*(centers - target).T) > radii)
+
+
+def test_densest_hover_flies_around_no_fly_zones_and_beats_the_plain_floors():
+    cfg = load_config(overrides={"fl.eval_episodes": 2})
+    world = FleetWorld(cfg.env)
+    policy = make_policy("densest_hover", cfg.env, seed=0)
+    for episode in range(2):
+        world.reset(cfg.fl.eval_seed + episode)
+        policy.reset(world)
+        while not world.step(policy.act(world)).done:
+            pass
+        assert world.episode_metrics().fleet.collisions == 0
+    densest, hover, random = (evaluate_floor(cfg, p) for p in ("densest_hover", "hover",
+                                                                  "random"))
+    assert densest["eval_ee"] > 1.5 * hover["eval_ee"]
+    assert densest["eval_reward"] > max(hover["eval_reward"], random["eval_reward"])
+    assert densest["policy"] == "densest_hover" and len(densest["ee_per_uav"]) == 10
+
+
+def test_every_policy_acts_within_the_action_box_and_unknown_names_are_refused():
+    cfg = load_config(overrides={"env.num_uavs": 3, "fl.min_clients": 3, "env.episode_steps": 10})
+    world = FleetWorld(cfg.env)
+    for name in POLICIES:
+        policy = make_policy(name, cfg.env, seed=0)
+        world.reset(5)
+        policy.reset(world)
+        while True:
+            action = policy.act(world)
+            assert action.shape == (3, 2) and np.all(np.abs(action) <= 1.0)
+            if world.step(action).done:
+                break
+    with pytest.raises(ValueError, match="densest_hover"):
+        make_policy("teleport", cfg.env, seed=0)
