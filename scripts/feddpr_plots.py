@@ -135,10 +135,6 @@ def plot_sweep(points: Mapping[str, Mapping[float, Mapping[str, tuple[float, flo
             offset = (i - (len(points) - 1) / 2) * 0.01 * span
             ax.errorbar(np.array(xs, dtype=np.float64) + offset, mean, yerr=err, marker="o",
                         capsize=3, label=method)
-        for k, (policy, values) in enumerate(sorted((floors or {}).items())):
-            if values.get(metric) is not None:
-                ax.axhline(values[metric], linestyle=FLOOR_STYLES[k % len(FLOOR_STYLES)],
-                           linewidth=1.1, color="0.25", label=f"floor: {policy}")
         ax.set_title(PANEL_TITLES[metric])
         ax.set_xlabel(xlabel)
         ax.set_ylabel(METRIC_LABELS[metric])
@@ -163,10 +159,6 @@ def plot_bars(groups: Mapping[str, Mapping[str, tuple[float, float, float]]],
         ax.bar(x, np.nan_to_num(mean), yerr=err, capsize=3, color="tab:blue", alpha=0.7)
         ax.set_xticks(x)
         ax.set_xticklabels(labels, rotation=30, ha="right", fontsize=8)
-        for k, (policy, values) in enumerate(sorted((floors or {}).items())):
-            if values.get(metric) is not None:
-                ax.axhline(values[metric], linestyle=FLOOR_STYLES[k % len(FLOOR_STYLES)],
-                           linewidth=1.1, color="0.25", label=f"floor: {policy}")
         ax.set_title(PANEL_TITLES[metric])
         ax.set_ylabel(METRIC_LABELS[metric])
         ax.grid(alpha=0.3, axis="y")

@@ -865,6 +865,7 @@ def generate_report(out: str | Path) -> Path:
         counts[c.verdict["train"]] = counts.get(c.verdict["train"], 0) + 1
     machine = m.get("machine", {})
     sizes = m.get("sizes", {})
+    recorded = sum(bool((p.summary or {}).get("numerics")) for p in res.points)
 
     def figure(key: str, caption: str) -> str:
         return f"![{caption}](figures/{made[key].name})\n\n*{caption}*\n" if key in made else \
@@ -881,10 +882,13 @@ def generate_report(out: str | Path) -> Path:
         f"- **Machine:** {machine.get('hostname')}, {machine.get('platform')}, "
         f"{machine.get('cpu_count')} CPUs, Python {machine.get('python')}, torch "
         f"{machine.get('torch')}",
-        "- **Numeric class:** " + (numerics.describe(machine["numerics"]) if machine.get("numerics")
-                                   else "not recorded (before the numeric contract)")
-        + " — runs of this class reproduce these bit for bit, others within the contract's "
-        "tolerance (docs/experiments.md, \"The numeric contract\")",
+        "- **Numeric class of the last invocation:** "
+        + (numerics.describe(machine["numerics"]) if machine.get("numerics")
+           else "not recorded (before the numeric contract)")
+        + f"; {recorded} of {len(res.points)} runs and floors record their own (summary.json, "
+        "floor.json). A rerun of a run's class reproduces it bit for bit, another class "
+        "within the contract's tolerances; runs that record none predate the contract and "
+        "are checked by tolerance (docs/experiments.md, \"The numeric contract\")",
         f"- **Size:** `{sizes.get('name')}` — seeds {sizes.get('seeds')} (Fig. 3, ablations), "
         f"{sizes.get('sweep_seeds')} (sweeps), overrides {sizes.get('base_overrides') or 'none'}"
         f"{', user overrides ' + json.dumps(m.get('overrides')) if m.get('overrides') else ''}",

@@ -213,10 +213,13 @@ def _floor_jobs(train_jobs: list[Job], config_path: Path | None, sizes: Sizes,
 
 # ------------------------------------------------------------------------------- floors
 def run_floor(cfg: ExperimentConfig, policy: str) -> dict[str, Any]:
-    """A scripted policy (feddpr_sim.scripted) on the held-out layouts fl.eval_seed + k."""
+    """A scripted policy (feddpr_sim.scripted) on the held-out layouts fl.eval_seed + k, with
+    the numeric fingerprint of the machine that evaluated it."""
+    import feddpr_agents  # noqa: F401 -- the fingerprint's MKL mode is the workers'
+    from feddpr_sim import numerics
     from feddpr_sim.scripted import evaluate_floor
 
-    return evaluate_floor(cfg, policy)
+    return {**evaluate_floor(cfg, policy), "numerics": numerics.fingerprint()}
 
 
 # ------------------------------------------------------------------------------- workers

@@ -11,8 +11,9 @@ its floor.json. The outcome, with the rerun's commit and command from its manife
 to ``<results>/verification.json``, which the report cites next to the commit that produced
 the results.
 
-What counts as reproduced is the numeric contract's (docs/experiments.md): where the rerun
-is of the results' numeric class (``machine.numerics`` of both manifests), only bits do.
+What counts as reproduced is the numeric contract's (docs/experiments.md): where a rerun's
+run is of its committed run's numeric class (the ``numerics`` each summary.json and
+floor.json records), only bits do.
 Elsewhere a run that is not bit-identical *agrees* when each of its last-window training
 means (EE, AoI, reward) lies within ``AGREE_Z`` standard deviations of the committed seeds of
 its configuration from the committed run, and a floor when its numbers agree to ``FLOOR_RTOL``.
@@ -52,12 +53,24 @@ def _read_json(path: Path) -> Any:
         return None
 
 
+def run_fingerprint(run: Path) -> dict | None:
+    """The numeric fingerprint a run or floor recorded (None: made before fingerprints)."""
+    data = _read_json(run / FLOOR_FILE) if (run / FLOOR_FILE).exists() else \
+        results.read_summary(run)
+    return (data or {}).get("numerics")
+
+
+def _floor_numbers(run: Path) -> Any:
+    data = _read_json(run / FLOOR_FILE)
+    return {k: v for k, v in data.items() if k != "numerics"} if isinstance(data, dict) else data
+
+
 def compare_run(rerun: Path, committed: Path) -> tuple[str, str | None]:
     """("train" | "floor" | "skip", why it differs or None)."""
     if (rerun / FLOOR_FILE).exists():
         if not (committed / FLOOR_FILE).exists():
             return "floor", "no committed floor.json"
-        same = _read_json(rerun / FLOOR_FILE) == _read_json(committed / FLOOR_FILE)
+        same = _floor_numbers(rerun) == _floor_numbers(committed)
         return "floor", None if same else "floor.json differs"
     if not results.is_complete(rerun):
         return "skip", None              # the rerun did not finish this job
@@ -101,8 +114,8 @@ def seed_spreads(committed_runs: Path) -> dict[str, dict[str, float]]:
 def run_agrees(rerun: Path, committed: Path, spreads: dict) -> str | None:
     """Why a run that is not bit-identical is outside the contract's agreement, or None."""
     if (rerun / FLOOR_FILE).exists():
-        return None if numbers_agree(_read_json(rerun / FLOOR_FILE),
-                                     _read_json(committed / FLOOR_FILE), FLOOR_RTOL) \
+        return None if numbers_agree(_floor_numbers(rerun), _floor_numbers(committed),
+                                     FLOOR_RTOL) \
             else f"floor.json differs beyond rtol {FLOOR_RTOL:g}"
     spread = spreads.get(_SEED_PART.sub("", committed.name))
     if not spread:
@@ -125,11 +138,8 @@ def verify(rerun: Path, committed: Path) -> dict[str, Any]:
     counts = {kind: {"compared": 0, "identical": 0, "agree": 0, "differ": []}
               for kind in ("train", "floor")}
     manifest = _read_json(rerun / "manifest.json") or {}
-    committed_manifest = _read_json(committed / "manifest.json") or {}
-    class_differences = numerics.differences(
-        (committed_manifest.get("machine") or {}).get("numerics"),
-        (manifest.get("machine") or {}).get("numerics"))
-    spreads = seed_spreads(committed_runs) if class_differences else {}
+    spreads = seed_spreads(committed_runs)
+    classes_apart: set[str] = set()
     not_committed = 0
     for run in sorted(p for p in rerun_runs.iterdir() if p.is_dir()):
         if not (committed_runs / run.name).is_dir():
@@ -139,13 +149,15 @@ def verify(rerun: Path, committed: Path) -> dict[str, Any]:
         if kind == "skip":
             continue
         counts[kind]["compared"] += 1
+        apart = numerics.differences(run_fingerprint(committed_runs / run.name),
+                                     run_fingerprint(run))
+        classes_apart.update(apart)
         if why is None:
             counts[kind]["identical"] += 1
-        elif class_differences and (beyond := run_agrees(run, committed_runs / run.name,
-                                                         spreads)) is None:
+        elif apart and (beyond := run_agrees(run, committed_runs / run.name, spreads)) is None:
             counts[kind]["agree"] += 1
         else:
-            counts[kind]["differ"].append({"id": run.name, "why": beyond if class_differences
+            counts[kind]["differ"].append({"id": run.name, "why": beyond if apart
                                            else why + " (same numeric class: bits promised)"})
     return {
         "format": "feddpr-verification", "version": 1,
@@ -158,7 +170,7 @@ def verify(rerun: Path, committed: Path) -> dict[str, Any]:
             {k: h.get(k) for k in ("command", "git_commit", "started_utc", "updated_utc")}
             for h in manifest.get("history") or []],
         "rerun_dir": str(rerun), "train": counts["train"], "floor": counts["floor"],
-        "numeric_class": {"same": not class_differences, "differences": class_differences},
+        "numeric_class": {"same": not classes_apart, "differences": sorted(classes_apart)},
         "rerun_jobs_not_in_results": not_committed,
     }
 

@@ -7,8 +7,8 @@ actions, updates and aggregation -- a change to the trainer, the methods or the 
 up here, long before anyone reruns the 195 runs.
 
 How equal is the numeric contract's (docs/experiments.md, "The numeric contract"): on a
-machine of the numeric class the results were recorded in (results/manifest.json,
-``machine.numerics``) the rows must match character for character. On another class (another
+machine of the numeric class the results were recorded in (the ``numerics`` of
+the run's summary.json) the rows must match character for character. On another class (another
 CPU, other kernel paths) they must agree to ``RTOL``: there the same seed drifts by up to
 1e-9 (relative) in round 0 and 4e-8 by round 2 (measured: results recorded on Intel with
 MKL's default dispatch, rerun on an AMD EPYC in the strict mode), while a changed seed moves
@@ -73,9 +73,9 @@ def largest_drift(ours: list[dict], committed: list[dict]) -> tuple[float, str]:
     return worst, where
 
 
-def recorded_fingerprint() -> dict | None:
-    manifest = json.loads((RESULTS / "manifest.json").read_text(encoding="utf-8"))
-    return (manifest.get("machine") or {}).get("numerics")
+def recorded_fingerprint(run: Path) -> dict | None:
+    summary = json.loads((run / "summary.json").read_text(encoding="utf-8"))
+    return summary.get("numerics")
 
 
 def rerun(run: Path, tmp_path: Path, **overrides) -> list[dict]:
@@ -90,7 +90,7 @@ def test_first_rounds_of_committed_runs_are_reproduced(method, tmp_path):
     ours, committed = rerun(run, tmp_path), rows(run / "metrics.csv")
     if all(a == b for _, _, a, b in compared_cells(ours, committed)):
         return                                           # bit for bit
-    differences = numerics.differences(recorded_fingerprint(), numerics.fingerprint())
+    differences = numerics.differences(recorded_fingerprint(run), numerics.fingerprint())
     worst, where = largest_drift(ours, committed)
     assert differences, (f"{method}: this machine is of the numeric class the results were "
                          f"recorded in, so bits are promised; first drift at {where}")

@@ -20,16 +20,19 @@ def make_results(root, with_floor=True, fingerprint=INTEL):
     jobs = []
     for method, seed in (("feddpr", 0), ("fedavg", 0), ("fedkl", 1)):
         write_run(root, f"{method}-s{seed}", method, seed)
+        summary_path = root / "runs" / f"{method}-s{seed}" / "summary.json"
+        summary = json.loads(summary_path.read_text())
+        summary_path.write_text(json.dumps({**summary, "numerics": fingerprint}))
         jobs.append(job(f"{method}-s{seed}", method, seed, ["fig3"]))
     if with_floor:
         floor = root / "runs" / "floor-hover-s0"
         floor.mkdir(parents=True)
-        (floor / "floor.json").write_text(json.dumps({"complete": True, "eval_ee": 0.5}))
+        (floor / "floor.json").write_text(json.dumps({"complete": True, "eval_ee": 0.5,
+                                                      "numerics": fingerprint}))
     (root / "manifest.json").write_text(json.dumps({
         "status": "complete", "command": "scripts/feddpr reproduce --seeds 0",
         "git_commit": "feedc0de", "git_dirty": False, "started_utc": "t0",
-        "updated_utc": "t1", "sizes": {"name": "fixture"}, "jobs": jobs,
-        "machine": {"numerics": fingerprint}}))
+        "updated_utc": "t1", "sizes": {"name": "fixture"}, "jobs": jobs}))
 
 
 def test_identical_rerun_is_verified_and_cited_in_the_report(tmp_path, capsys):
@@ -76,7 +79,7 @@ def test_a_changed_trajectory_or_floor_is_reported(tmp_path):
     csv_path = rerun / "runs" / "fedavg-s0" / "metrics.csv"
     csv_path.write_text(csv_path.read_text().replace("11.", "12.", 1))   # one round's metric
     (rerun / "runs" / "floor-hover-s0" / "floor.json").write_text(
-        json.dumps({"complete": True, "eval_ee": 0.6}))
+        json.dumps({"complete": True, "eval_ee": 0.6, "numerics": INTEL}))
     assert verify_results.main(["--rerun", str(rerun), "--results", str(committed)]) == 1
     record = json.loads((committed / "verification.json").read_text())
     promised = " (same numeric class: bits promised)"
@@ -97,15 +100,15 @@ def seeds_of_one_configuration(root, fingerprint, ee_by_seed, floor_ee=0.5):
         run.mkdir(parents=True)
         (run / "metrics.csv").write_text(f"round,train_ee\n0,{ee}\n")
         (run / "summary.json").write_text(json.dumps({
-            "complete": True, "final_model_sha256": f"{ee:.17g}",
+            "complete": True, "final_model_sha256": f"{ee:.17g}", "numerics": fingerprint,
             "train_last_rounds": {"rounds": 1, "ee": ee, "aoi": 20.0 + ee / 100,
                                   "reward": 100 * ee}}))
     floor = root / "runs" / "floor-hover-k10-L300-a0.03-s0-0123abcd"
     floor.mkdir(parents=True)
-    (floor / "floor.json").write_text(json.dumps({"complete": True, "eval_ee": floor_ee}))
+    (floor / "floor.json").write_text(json.dumps({"complete": True, "eval_ee": floor_ee,
+                                                  "numerics": fingerprint}))
     (root / "manifest.json").write_text(json.dumps({
-        "status": "complete", "command": "c", "git_commit": "feedc0de", "jobs": [],
-        "machine": {"numerics": fingerprint}}))
+        "status": "complete", "command": "c", "git_commit": "feedc0de", "jobs": []}))
 
 
 def test_another_cpu_is_judged_by_the_seed_spread_not_by_bits(tmp_path, capsys):

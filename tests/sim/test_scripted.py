@@ -17,6 +17,7 @@ def test_the_committed_floors_come_out_of_the_module_bit_for_bit(policy):
     committed = sorted(RUNS.glob(f"floor-{policy}-k10-L300-a0.03-s1-*"))
     assert len(committed) == 1
     expected = json.loads((committed[0] / "floor.json").read_text())
+    expected.pop("numerics", None)       # the machine that evaluated it, not the numbers
     assert evaluate_floor(load_config(overrides={"fl.seed": 1}), policy) == expected
 
 
