@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+import torch
 
 from feddpr_agents.client import LocalTrainer
 from feddpr_agents.evaluation import evaluate
@@ -120,3 +121,36 @@ def test_diagnostics_report_losses_without_changing_training():
     expected = (0.5 * 0.02 * ((theta - old) ** 2).sum(1)
                 + 0.5 * 0.03 * ((theta - g.astype(np.float64)) ** 2).sum(1))
     np.testing.assert_allclose(full["proximal_loss"], expected, rtol=1e-4)
+
+
+def test_adam_step_is_torch_adams_on_the_clipped_gradient():
+    cfg = toy_config("fedavg", **{"ppo.optimizer": "adam", "ppo.learning_rate": 1e-3,
+                                  "ppo.max_grad_norm": 1.0})
+    layout = build_layout(TOY_OBS_DIM, cfg.ppo)
+    trainer = LocalTrainer(cfg, layout, [0, 1], seed=0)
+    trainer.start_round(0, init_parameters(layout, 3), 0.0)
+    reference = torch.nn.Parameter(trainer.theta.clone())
+    adam = torch.optim.Adam([reference], lr=1e-3, betas=(0.9, 0.999), eps=1e-8)
+    g = torch.Generator().manual_seed(0)
+    split = layout.policy_size
+    for _ in range(3):
+        grad = torch.randn(trainer.theta.shape, generator=g)
+        trainer.theta_grad.copy_(grad)
+        trainer._sgd_step()
+        clipped = grad.clone()     # each part of each client clipped to norm 1 ("separate")
+        for part in (slice(0, split), slice(split, None)):
+            clipped[:, part] /= clipped[:, part].norm(dim=1, keepdim=True).clamp(min=1.0)
+        reference.grad = clipped
+        adam.step()
+    torch.testing.assert_close(trainer.theta, reference.detach(), rtol=1e-5, atol=1e-7)
+    trainer.start_round(1, init_parameters(layout, 3), 0.0)   # moments start afresh
+    assert not trainer._adam_m.any() and not trainer._adam_v.any()
+
+
+def test_adam_runs_batched_equals_alone_too():
+    cfg = toy_config("feddpr", **{"ppo.optimizer": "adam", "ppo.learning_rate": 1e-3})
+    batched, _ = train_rounds(cfg, [0, 1], rounds=2)
+    alone, _ = train_rounds(cfg, [1], rounds=2)
+    assert alone.local_params()[0].tobytes() == batched.local_params()[1].tobytes()
+    sgd, _ = train_rounds(toy_config("feddpr"), [1], rounds=2)
+    assert not np.allclose(sgd.local_params(), alone.local_params())

@@ -174,3 +174,36 @@ def test_cli_runs(tmp_path, capsys):
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "round 1/1" in out and "complete: final model" in out
+
+
+def test_drift_columns_show_a_binding_proximal_term(tmp_path):
+    # mu = 10 at lr 0.02 pulls 1 - 0.8^8 = 83 % of the drift back per round (8 local steps;
+    # the gradient clip takes part of it): local_drift must show it, and the paper's mu =
+    # 1e-3 (0.02 %) must not. Round 0 compares like with like: every run starts from theta0.
+    def drift(out, *overrides):
+        run_training(tiny(*overrides), tmp_path / out)
+        rows = read_metrics_csv(tmp_path / out / "metrics.csv")[:3]
+        return np.array([[r["local_drift"], r["global_step"]] for r in rows], dtype=float)
+
+    fedavg = drift("fedavg", "method.name=fedavg")
+    paper = drift("paper", "method.name=fedprox", "method.fedprox_mu=0.001")
+    bound = drift("bound", "method.name=fedprox", "method.fedprox_mu=10.0")
+    assert np.all(fedavg > 0) and np.all(np.isfinite(fedavg))
+    assert np.all(fedavg[:, 1] <= fedavg[:, 0] + 1e-12)   # the mean of 2 moves no further
+    np.testing.assert_allclose(paper[0, 0], fedavg[0, 0], rtol=0.01)
+    assert bound[0, 0] < 0.7 * fedavg[0, 0]
+
+
+def test_proximal_sweep_spans_three_decades_and_predicts_the_sgd_pull():
+    import sys
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[2] / "scripts"))
+    import proximal_sweep
+
+    labels = [label for label, _ in proximal_sweep.grid()]
+    mus = [o["method.fedprox_mu"] for _, o in proximal_sweep.grid() if "method.fedprox_mu" in o]
+    assert max(mus) / min(mus) >= 1e3 and any(label.startswith("fedavg") for label in labels)
+    locals_ = [o["method.mu_local"] for _, o in proximal_sweep.grid() if "method.mu_local" in o]
+    assert max(locals_) / 1e-3 >= 1e3            # from the paper's 1e-3
+    cfg = load_config()                          # 45 local steps of SGD at lr 0.02
+    assert proximal_sweep.predicted_pull(cfg, 1e-3) == pytest.approx(1 - (1 - 2e-5) ** 45)
+    assert proximal_sweep.predicted_pull(cfg, 1e-3) == pytest.approx(9.0e-4, rel=0.01)

@@ -16,6 +16,7 @@ computation mixes clients, so its parameters are bit-identical whether it is tra
 
 from __future__ import annotations
 
+import math
 import warnings
 from typing import Any, Sequence
 
@@ -92,6 +93,9 @@ class LocalTrainer:
         self._log_std_slice = layout.slice_of("policy.log_std")
         self._global_tensors = self.model.split(self.theta_global)
 
+        if self.ppo.optimizer == "adam":
+            self._adam_m, self._adam_v = torch.zeros(c, p), torch.zeros(c, p)
+            self._adam_g, self._adam_d = torch.zeros(c, p), torch.zeros(c, p)
         self.round_index = -1
         self.mu_global = 0.0
         self.iteration = 0             # local iterations done this round
@@ -128,6 +132,9 @@ class LocalTrainer:
         self.method.start_round(self.round_index, self.mu_global)
         self.iteration = 0
         self.sgd_steps = 0
+        if self.ppo.optimizer == "adam":     # the moments start afresh with the global model
+            self._adam_m.zero_()
+            self._adam_v.zero_()
         self._samples[:] = 0
         self.buffer.clear()
         self._scaled_noise = self._scaled_noise[:, :0]
@@ -276,19 +283,35 @@ class LocalTrainer:
         return head.policy_loss, head.value_loss, self._zeros
 
     def _sgd_step(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """theta -= lr * lambda^k * clip(grad); returns pre-clip policy/value grad norms."""
+        """theta -= lr * lambda^k * clip(grad) (SGD), or Adam's step on clip(grad) with the
+        same lr * lambda^k; returns the pre-clip policy/value gradient norms."""
         ppo, split = self.ppo, self.layout.policy_size
         policy_coef, value_coef, policy_norm, value_norm = clip_coefficients(
             self.theta_grad, split, ppo.max_grad_norm, ppo.grad_clip_mode)
         scale = self.method.step_scale(self.sgd_steps)
         step = -ppo.learning_rate * scale
-        self.theta[:, :split].addcmul_(self.theta_grad[:, :split], policy_coef.unsqueeze(1),
-                                       value=step)
-        self.theta[:, split:].addcmul_(self.theta_grad[:, split:], value_coef.unsqueeze(1),
-                                       value=step)
+        if ppo.optimizer == "adam":
+            self._adam_step(policy_coef, value_coef, step)
+        else:
+            self.theta[:, :split].addcmul_(self.theta_grad[:, :split],
+                                           policy_coef.unsqueeze(1), value=step)
+            self.theta[:, split:].addcmul_(self.theta_grad[:, split:],
+                                           value_coef.unsqueeze(1), value=step)
         self.last_step_scales.append(scale)
         self.sgd_steps += 1
         return policy_norm, value_norm
+
+    def _adam_step(self, policy_coef, value_coef, step: float) -> None:
+        """Adam (Kingma & Ba) on the clipped gradient, batched over clients."""
+        ppo, split, g = self.ppo, self.layout.policy_size, self._adam_g
+        torch.mul(self.theta_grad[:, :split], policy_coef.unsqueeze(1), out=g[:, :split])
+        torch.mul(self.theta_grad[:, split:], value_coef.unsqueeze(1), out=g[:, split:])
+        b1, b2, t = ppo.adam_beta1, ppo.adam_beta2, self.sgd_steps + 1
+        self._adam_m.mul_(b1).add_(g, alpha=1.0 - b1)
+        self._adam_v.mul_(b2).addcmul_(g, g, value=1.0 - b2)
+        denominator = torch.sqrt(self._adam_v, out=self._adam_d)
+        denominator.div_(math.sqrt(1.0 - b2 ** t)).add_(ppo.adam_eps)
+        self.theta.addcdiv_(self._adam_m, denominator, value=step / (1.0 - b1 ** t))
 
     def update(self, diagnostics: bool = False) -> dict[str, np.ndarray]:
         """One PPO update on the stored rollout (GAE, epochs x minibatches); per-client stats.

@@ -2,7 +2,7 @@
 
 CSV row ``r`` describes global model theta^(r) and round r (columns in docs/server.md):
 the evaluation of theta^(r) (on eval rounds, blank otherwise) and the training of round r
-(mu_global, participants, bytes, local-rollout metrics). The last row, r = R, holds only the
+(mu_global, participants, bytes, local-rollout metrics, how far the models moved). The last row, r = R, holds only the
 evaluation of the final model. The whole file is rewritten through a temp file + rename
 after every round, so a crash never leaves a partial row; the rows also live in the
 checkpoint, so a resumed run rewrites exactly the rows it had.
@@ -27,6 +27,10 @@ from .checkpoint import atomic_write_bytes
 
 ROUND_COLUMNS = ("round", "mu_global", "participants", "bytes_down", "bytes_up")
 TRAIN_COLUMNS = ("train_ee", "train_aoi", "train_reward")
+# How far the round moved the models (L2 norms of parameter vectors): the participants' mean
+# ||theta_j - theta^(r)|| after local training, and ||theta^(r+1) - theta^(r)||. Whether a
+# proximal term binds shows here: it shrinks local_drift (docs/learning.md).
+DRIFT_COLUMNS = ("local_drift", "global_step")
 EVAL_COLUMNS = ("eval_ee", "eval_aoi", "eval_aoi_all", "eval_reward")
 EVAL_PER_UAV = ("ee", "aoi", "reward")
 
@@ -34,7 +38,7 @@ EVAL_PER_UAV = ("ee", "aoi", "reward")
 def metrics_columns(num_uavs: int) -> tuple[str, ...]:
     """All CSV columns; per-UAV eval columns are ``eval_<metric>_uav<j>`` with 0-based j."""
     per_uav = tuple(f"eval_{m}_uav{j}" for m in EVAL_PER_UAV for j in range(num_uavs))
-    return ROUND_COLUMNS + TRAIN_COLUMNS + EVAL_COLUMNS + per_uav
+    return ROUND_COLUMNS + TRAIN_COLUMNS + DRIFT_COLUMNS + EVAL_COLUMNS + per_uav
 
 
 def _cell(value: Any) -> str:

@@ -174,6 +174,7 @@ class FederatedRun:
         self.layout = build_layout(self.world.obs_dim, cfg.ppo)
         theta0 = init_parameters(self.layout, cfg.fl.seed, cfg.ppo.initial_log_std)
         self.rounds = RoundState.from_config(cfg, theta0, make_schedule(cfg.method))
+        self._round_start_global = np.array(self.rounds.global_params)   # theta^(next round)
         self.clients = LocalTrainer(cfg, self.layout, range(self.num_uavs), cfg.fl.seed)
         self.log = MetricsLog(self.paths.metrics, self.num_uavs)
         self.next_round = 0
@@ -208,6 +209,7 @@ class FederatedRun:
                 f"{state['config_hash'][:12]} vs {self.config_hash[:12]}); use another output "
                 "directory or resume=False to start over")
         self.rounds.load_state_dict(state["round_state"])
+        self._round_start_global = np.array(self.rounds.global_params)
         self.clients.load_state_dict(state["clients"])
         self.next_round = int(state["next_round"])
         self.local_params = state["local_params"]
@@ -363,11 +365,19 @@ class FederatedRun:
         by ``write_files`` before a stop and at the end. A run killed outright (SIGKILL,
         power loss) then resumes from at most that many seconds back, to the same results."""
         self.local_params = local_params
+        start = np.asarray(self._round_start_global, dtype=np.float64)
+        drift = [float(np.linalg.norm(np.asarray(local_params[u], dtype=np.float64) - start))
+                 for u in result.participants]
         self.log.append({
             "round": r, "mu_global": result.mu_global, "participants": result.participants,
             "bytes_down": result.bytes_down, "bytes_up": result.bytes_up,
             "train_ee": train["ee"], "train_aoi": train["aoi"],
-            "train_reward": train["reward"], **eval_row(evaluation)})
+            "train_reward": train["reward"],
+            "local_drift": float(np.mean(drift)) if drift else float("nan"),
+            "global_step": float(np.linalg.norm(
+                np.asarray(result.global_params, dtype=np.float64) - start)),
+            **eval_row(evaluation)})
+        self._round_start_global = np.array(result.global_params)   # theta^(r+1)
         self.next_round = r + 1
         if (self.checkpoint_interval_s == 0.0 or time.perf_counter() - self._files_written_at
                 >= self.checkpoint_interval_s):

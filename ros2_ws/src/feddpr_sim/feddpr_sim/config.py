@@ -120,9 +120,16 @@ class PPOConfig:
     # Evaluation action: "sample" from the Gaussian policy with seeded noise (ours, default)
     # or its "mean" (deterministic; a mean policy gets stuck pushing into no-fly zones).
     eval_action: str = "sample"
+    # The local optimizer: "sgd" (the paper's) or "adam" (ours, the `tuned` preset), whose
+    # moments start at zero every round, as the local model does from the global one.
+    optimizer: str = "sgd"
+    adam_beta1: float = 0.9
+    adam_beta2: float = 0.999
+    adam_eps: float = 1e-8
 
     GRAD_CLIP_MODES = ("separate", "joint")
     EVAL_ACTIONS = ("sample", "mean")
+    OPTIMIZERS = ("sgd", "adam")
 
     def __post_init__(self) -> None:
         _require(len(self.policy_hidden) >= 1 and all(h >= 1 for h in self.policy_hidden),
@@ -147,6 +154,11 @@ class PPOConfig:
         _require(self.reward_scale > 0, "ppo.reward_scale", "must be > 0")
         _require(self.eval_action in self.EVAL_ACTIONS, "ppo.eval_action",
                  f"{self.eval_action!r} is not one of {list(self.EVAL_ACTIONS)}")
+        _require(self.optimizer in self.OPTIMIZERS, "ppo.optimizer",
+                 f"{self.optimizer!r} is not one of {list(self.OPTIMIZERS)}")
+        _require(0 <= self.adam_beta1 < 1 and 0 <= self.adam_beta2 < 1, "ppo.adam_beta1",
+                 "adam_beta1 and adam_beta2 must be in [0, 1)")
+        _require(self.adam_eps > 0, "ppo.adam_eps", "must be > 0")
 
 
 @dataclass(frozen=True)
