@@ -154,3 +154,13 @@ def test_adam_runs_batched_equals_alone_too():
     assert alone.local_params()[0].tobytes() == batched.local_params()[1].tobytes()
     sgd, _ = train_rounds(toy_config("feddpr"), [1], rounds=2)
     assert not np.allclose(sgd.local_params(), alone.local_params())
+
+
+def test_log_std_max_bounds_the_policy_noise():
+    layout = build_layout(TOY_OBS_DIM, toy_config().ppo)
+    free, _ = train_rounds(toy_config("fedavg", **{"ppo.learning_rate": 0.5}), [0], rounds=2)
+    capped, _ = train_rounds(toy_config("fedavg", **{"ppo.learning_rate": 0.5,
+                                                     "ppo.log_std_max": -0.49}), [0], rounds=2)
+    sl = layout.slice_of("policy.log_std")
+    assert free.local_params()[0, sl].max() > -0.49        # it does climb from -0.5 here
+    assert capped.local_params()[0, sl].max() <= -0.49

@@ -106,3 +106,16 @@ def test_tolerance_still_tells_another_seed_apart(tmp_path):
     ours = rerun(committed_run("fedavg"), tmp_path, **{"fl.seed": 1})
     worst, _ = largest_drift(ours, rows(committed_run("fedavg") / "metrics.csv"))
     assert worst > 100 * RTOL
+
+
+def test_every_committed_run_keeps_its_configuration_hash():
+    # an option added to the configuration must not change the hash of runs recorded before
+    # it (their job ids, resume checks and verification match by it): HASH_NEUTRAL_DEFAULTS
+    from feddpr_sim.hashing import config_hash
+
+    runs = [p for p in RUNS.iterdir() if (p / "config.yaml").exists()]
+    assert len(runs) >= 195
+    changed = [p.name for p in runs
+               if config_hash(load_config(p / "config.yaml"))
+               != json.loads((p / "summary.json").read_text())["config_hash"]]
+    assert not changed, f"configuration hashes changed for {len(changed)} runs: {changed[:3]}"

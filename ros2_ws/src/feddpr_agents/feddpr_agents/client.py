@@ -297,6 +297,8 @@ class LocalTrainer:
                                            policy_coef.unsqueeze(1), value=step)
             self.theta[:, split:].addcmul_(self.theta_grad[:, split:],
                                            value_coef.unsqueeze(1), value=step)
+        if ppo.log_std_max < math.inf:
+            self.theta[:, self._log_std_slice].clamp_(max=ppo.log_std_max)
         self.last_step_scales.append(scale)
         self.sgd_steps += 1
         return policy_norm, value_norm

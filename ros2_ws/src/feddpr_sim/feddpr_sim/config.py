@@ -15,6 +15,7 @@ node, the in-process trainer and the scripts load the same sections from the sam
 from __future__ import annotations
 
 import dataclasses
+import math
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -123,6 +124,9 @@ class PPOConfig:
     # The local optimizer: "sgd" (the paper's) or "adam" (ours, the `tuned` preset), whose
     # moments start at zero every round, as the local model does from the global one.
     optimizer: str = "sgd"
+    # Upper bound on the policy's log-std after every step (ours; inf = unbounded, the paper).
+    # Unbounded, it climbs to ~0 (std one maximum acceleration): docs/learning.md.
+    log_std_max: float = math.inf
     adam_beta1: float = 0.9
     adam_beta2: float = 0.999
     adam_eps: float = 1e-8
@@ -159,6 +163,17 @@ class PPOConfig:
         _require(0 <= self.adam_beta1 < 1 and 0 <= self.adam_beta2 < 1, "ppo.adam_beta1",
                  "adam_beta1 and adam_beta2 must be in [0, 1)")
         _require(self.adam_eps > 0, "ppo.adam_eps", "must be > 0")
+        _require(self.initial_log_std <= self.log_std_max, "ppo.log_std_max",
+                 "must be >= ppo.initial_log_std")
+
+
+# Options added after results were recorded, with the value that reproduces those results.
+# config_hash leaves a key out while it holds this value, so every recorded configuration keeps
+# its hash (the job ids of results/ and their resume checks); any other value is hashed.
+HASH_NEUTRAL_DEFAULTS: dict[str, Any] = {
+    "ppo.optimizer": "sgd", "ppo.adam_beta1": 0.9, "ppo.adam_beta2": 0.999,
+    "ppo.adam_eps": 1e-8, "ppo.log_std_max": math.inf,
+}
 
 
 @dataclass(frozen=True)

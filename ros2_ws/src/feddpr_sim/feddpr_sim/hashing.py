@@ -43,11 +43,18 @@ def param_checksum(params: Any) -> str:
 def config_hash(cfg: Any) -> str:
     """SHA-256 hex digest of a configuration's canonical JSON (sorted keys).
 
-    Accepts an ``ExperimentConfig`` or a nested/flat mapping of plain values.
+    Accepts an ``ExperimentConfig`` or a nested/flat mapping of plain values. Options in
+    ``config.HASH_NEUTRAL_DEFAULTS`` are left out while they hold their neutral value.
     """
-    if not isinstance(cfg, Mapping):
-        from feddpr_sim.config import to_nested_dict  # local import: config is optional here
+    from feddpr_sim.config import HASH_NEUTRAL_DEFAULTS, to_nested_dict  # config is optional
 
+    if not isinstance(cfg, Mapping):
         cfg = to_nested_dict(cfg)
+    cfg = {section: dict(values) if isinstance(values, Mapping) else values
+           for section, values in cfg.items()}
+    for dotted, neutral in HASH_NEUTRAL_DEFAULTS.items():   # options newer than the results
+        section, key = dotted.split(".")
+        if isinstance(cfg.get(section), Mapping) and cfg[section].get(key, neutral) == neutral:
+            cfg[section].pop(key, None)
     text = json.dumps(cfg, sort_keys=True, separators=(",", ":"), default=list)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()

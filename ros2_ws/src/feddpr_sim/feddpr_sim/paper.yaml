@@ -45,7 +45,8 @@ ppo:
   episodes_per_iteration: 1
   reward_scale: 0.001          # ours: rewards x this before GAE (value targets only); 1.0 = literal
   eval_action: sample          # ours: sample (seeded noise) | mean
-  optimizer: sgd               # sgd (the paper's) | adam (ours: presets/tuned.yaml)
+  optimizer: sgd               # sgd (the paper's) | adam (ours)
+  log_std_max: .inf            # ours: bound on the policy's log-std (.inf = none, the paper)
   adam_beta1: 0.9
   adam_beta2: 0.999
   adam_eps: 1.0e-8
