@@ -57,6 +57,28 @@ def test_ue_layout_is_stationary_and_depends_on_layout_seed_and_uav():
     assert layout.min() >= 0.0 and layout.max() <= 300.0
 
 
+def test_per_episode_layouts_are_drawn_from_the_episode_seed():
+    fixed, fresh = FleetWorld(EnvConfig()), FleetWorld(env_config(ue_layout="per_episode"))
+    fixed.reset(1)
+    starts, layouts = {}, {}
+    for seed in (1, 2, 1):
+        fresh.reset(seed)
+        starts.setdefault(seed, []).append(np.array(fresh.position_m))
+        layouts.setdefault(seed, []).append(np.array(fresh.ue_positions_m))
+    np.testing.assert_array_equal(layouts[1][0], layouts[1][1])      # replayable
+    assert not np.array_equal(layouts[1][0], layouts[2][0])          # unseen at a new seed
+    assert not np.array_equal(layouts[1][0], fixed.ue_positions_m)
+    np.testing.assert_array_equal(starts[1][0], fixed.position_m)    # starts, zones unchanged
+    fresh.reset(2)
+    fresh.step(np.zeros((fresh.num_uavs, 2)))               # the step (C or numpy) sees it
+    field = next(f for f in fresh.layout.fields if f.name == "ue_relative_position")
+    expected = ((fresh.ue_positions_m - fresh.position_m[:, None]) / 300.0).reshape(
+        fresh.num_uavs, -1).astype(np.float32)
+    np.testing.assert_allclose(fresh.observe()[:, field.slice], expected, atol=1e-6)
+    with pytest.raises(Exception, match="env.ue_layout"):
+        env_config(ue_layout="shuffled")
+
+
 def test_an_area_does_not_depend_on_the_rest_of_the_fleet():
     fleet = FleetWorld(EnvConfig())
     single = FleetWorld(EnvConfig(), uav_ids=[4])

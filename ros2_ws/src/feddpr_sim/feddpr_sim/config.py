@@ -60,8 +60,13 @@ class EnvConfig:
     reward_collision_weight: float = 100.0
     observed_obstacles: int = 5          # nearest no-fly zones in the observation
     ue_layout_seed: int = 12345          # UEs are stationary: one layout per task area
+    # "fixed": that one layout in every episode (ours, the default: the paper is silent);
+    # "per_episode": a fresh layout from each episode's seed, so the held-out evaluation
+    # seeds also hold unseen UE layouts (tests generalisation).
+    ue_layout: str = "fixed"
 
     SERVICE_RULES = ("paper", "backlog")
+    UE_LAYOUTS = ("fixed", "per_episode")
 
     def __post_init__(self) -> None:
         _require(self.map_size_m > 0, "env.map_size_m", "must be > 0 m")
@@ -87,6 +92,8 @@ class EnvConfig:
         _require(self.k_max >= 1, "env.k_max", "must be >= 1")
         _require(self.service_rule in self.SERVICE_RULES, "env.service_rule",
                  f"{self.service_rule!r} is not one of {list(self.SERVICE_RULES)}")
+        _require(self.ue_layout in self.UE_LAYOUTS, "env.ue_layout",
+                 f"{self.ue_layout!r} is not one of {list(self.UE_LAYOUTS)}")
         _require(self.observed_obstacles >= 0, "env.observed_obstacles", "must be >= 0")
 
 
@@ -172,7 +179,7 @@ class PPOConfig:
 # its hash (the job ids of results/ and their resume checks); any other value is hashed.
 HASH_NEUTRAL_DEFAULTS: dict[str, Any] = {
     "ppo.optimizer": "sgd", "ppo.adam_beta1": 0.9, "ppo.adam_beta2": 0.999,
-    "ppo.adam_eps": 1e-8, "ppo.log_std_max": math.inf,
+    "ppo.adam_eps": 1e-8, "ppo.log_std_max": math.inf, "env.ue_layout": "fixed",
 }
 
 

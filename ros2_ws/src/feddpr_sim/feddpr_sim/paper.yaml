@@ -23,6 +23,7 @@ env:
   reward_collision_weight: 100.0
   observed_obstacles: 5        # ours
   ue_layout_seed: 12345        # ours
+  ue_layout: fixed             # ours: fixed (one layout per area) | per_episode (unseen at eval)
 ppo:
   policy_hidden: [100, 50, 25]
   value_hidden: [64, 64]

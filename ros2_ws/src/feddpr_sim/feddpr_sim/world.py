@@ -35,6 +35,7 @@ from .physics import HardwareProfile, hardware_for_ids
 # stream even when ue_layout_seed equals an episode seed.
 _UE_LAYOUT_STREAM = 0
 _EPISODE_STREAM = 1
+_EPISODE_UE_STREAM = 2     # env.ue_layout "per_episode": the layout drawn from the episode seed
 # A no-fly zone's edge keeps at least this distance from a UAV's start position.
 START_CLEARANCE_M = 1.0
 # Rejection sampling of no-fly zones: candidates drawn per round and rounds allowed per UAV.
@@ -295,7 +296,8 @@ class FleetWorld:
 
     # ----------------------------------------------------------------- episode
     def reset(self, seed: int) -> np.ndarray:
-        """Start an episode: UAV starts and no-fly zones drawn from ``seed``; returns obs."""
+        """Start an episode: UAV starts and no-fly zones (and, with env.ue_layout
+        "per_episode", the UE layout) drawn from ``seed``; returns obs."""
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
         cfg, j, n = self.cfg, self.num_uavs, self.cfg.num_ues
@@ -308,6 +310,10 @@ class FleetWorld:
             centers_per_uav.append(centers)
             radii_per_uav.append(radii)
         self._install_obstacles(centers_per_uav, radii_per_uav)
+        if cfg.ue_layout == "per_episode":
+            layout = np.stack([_stream(int(seed), _EPISODE_UE_STREAM, uav_id).uniform(
+                0.0, cfg.map_size_m, size=(n, 2)) for uav_id in self.uav_ids])
+            self._ue_c = layout.view(np.complex128)[..., 0].copy()
         self._pos_c = starts.view(np.complex128)[:, 0].copy()
         self._vel_c = np.zeros(j, dtype=np.complex128)
         self._aoi_s = np.zeros((j, n))
