@@ -1,6 +1,7 @@
 # The paper's Table 2 (FedDPR), the defaults of every feddpr run.
 # Units: metres, seconds, m/s, KB (kilobytes of data), J. Where the paper is silent the value
-# is ours and marked "ours"; docs/configuration.md says why each was chosen.
+# is ours and marked "ours"; docs/simulator.md (env) and docs/learning.md (ppo, fl, method)
+# say why each was chosen.
 env:
   map_size_m: 300.0            # L x L task area per UAV
   num_uavs: 10                 # J

@@ -140,7 +140,8 @@ def densest_points(world: FleetWorld) -> np.ndarray:
 
 
 class ScriptedPolicy:
-    """reset(world) at each episode start, then act(world) -> (J, 2) every step."""
+    """reset(world) at each episode start, then act(world) -> (J, 2) every step; a policy
+    that steers each UAV on its own implements row_action."""
 
     def __init__(self, cfg: EnvConfig, seed: int):
         self.cfg = cfg
@@ -150,6 +151,15 @@ class ScriptedPolicy:
         pass
 
     def act(self, world: FleetWorld) -> np.ndarray:
+        action = np.zeros((world.num_uavs, 2))
+        pos, vel, amax = world.position_m, world.velocity_mps, world.max_accel_mps2
+        for row in range(world.num_uavs):
+            action[row] = self.row_action(world, row, complex(*pos[row]), complex(*vel[row]),
+                                          float(amax[row]))
+        return np.clip(action, -1.0, 1.0)
+
+    def row_action(self, world: FleetWorld, row: int, here: complex, vel: complex,
+                   amax: float) -> tuple[float, float]:
         raise NotImplementedError
 
 
@@ -176,49 +186,33 @@ class Lawnmower(ScriptedPolicy):
             here = complex(*world.position_m[row])
             self.target.append(int(np.argmin([abs(p - here) for p in path])))
 
-    def act(self, world):
-        action = np.zeros((world.num_uavs, 2))
-        pos, vel, amax = world.position_m, world.velocity_mps, world.max_accel_mps2
-        step_s = self.cfg.step_s
-        for row, path in enumerate(self.paths):
-            here = complex(*pos[row])
-            if abs(path[self.target[row]] - here) < max(5.0, self.cruise * step_s):
-                self.target[row] = (self.target[row] + 1) % len(path)
-            want = _towards(path[self.target[row]] - here, self.cruise, step_s)
-            action[row] = _velocity_action(want, complex(*vel[row]), step_s, amax[row])
-        return np.clip(action, -1.0, 1.0)
+    def row_action(self, world, row, here, vel, amax):
+        path, step_s = self.paths[row], self.cfg.step_s
+        if abs(path[self.target[row]] - here) < max(5.0, self.cruise * step_s):
+            self.target[row] = (self.target[row] + 1) % len(path)
+        want = _towards(path[self.target[row]] - here, self.cruise, step_s)
+        return _velocity_action(want, vel, step_s, amax)
 
 
 class DensestHover(ScriptedPolicy):
-    orbit = False
-
     def reset(self, world):
         self.targets = [complex(*t) for t in densest_points(world)]
 
-    def act(self, world):
-        action = np.zeros((world.num_uavs, 2))
-        pos, vel, amax = world.position_m, world.velocity_mps, world.max_accel_mps2
-        step_s = self.cfg.step_s
-        for row, target in enumerate(self.targets):
-            here = complex(*pos[row])
-            if self.orbit:
-                target = self._orbit_point(world, row, here, target)
-            want = _towards(target - here, self.cruise, step_s)
-            centers, radii = world.obstacles(row)
-            want = _slide_around(here, want, centers, radii)
-            action[row] = _safe_action(want, here, complex(*vel[row]), float(amax[row]),
-                                       self.cfg, centers, radii)
-        return action
+    def target(self, world, row: int, here: complex) -> complex:
+        return self.targets[row]
 
-    def _orbit_point(self, world, row, here, centre):
-        return centre
+    def row_action(self, world, row, here, vel, amax):
+        want = _towards(self.target(world, row, here) - here, self.cruise, self.cfg.step_s)
+        centers, radii = world.obstacles(row)
+        want = _slide_around(here, want, centers, radii)
+        return _safe_action(want, here, vel, amax, self.cfg, centers, radii)
 
 
 class DensestOrbit(DensestHover):
     """Circle the densest point at ~v* (least power) on a radius the UAV can turn: v^2/a."""
-    orbit = True
 
-    def _orbit_point(self, world, row, here, centre):
+    def target(self, world, row, here):
+        centre = self.targets[row]
         offset = here - centre
         speed = min(self.cruise, 10.0)
         radius = speed * speed / (0.8 * float(world.max_accel_mps2[row]))
