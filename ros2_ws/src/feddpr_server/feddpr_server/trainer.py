@@ -42,7 +42,8 @@ from feddpr_sim.hashing import config_hash, model_hash, param_checksum
 from feddpr_sim.world import FleetWorld
 
 from feddpr_agents.client import LocalTrainer, episode_seeds_for
-from feddpr_agents.networks import build_layout, init_parameters
+from feddpr_agents.imitation import initial_parameters
+from feddpr_agents.networks import build_layout
 
 from .checkpoint import load_checkpoint, save_checkpoint, save_model
 from .metrics import MetricsLog, eval_row, read_summary, write_summary
@@ -172,7 +173,7 @@ class FederatedRun:
         self.num_uavs = cfg.env.num_uavs
         self.world = FleetWorld(cfg.env)
         self.layout = build_layout(self.world.obs_dim, cfg.ppo)
-        theta0 = init_parameters(self.layout, cfg.fl.seed, cfg.ppo.initial_log_std)
+        theta0 = initial_parameters(cfg, self.layout)
         self.rounds = RoundState.from_config(cfg, theta0, make_schedule(cfg.method))
         self._round_start_global = np.array(self.rounds.global_params)   # theta^(next round)
         self.clients = LocalTrainer(cfg, self.layout, range(self.num_uavs), cfg.fl.seed)

@@ -134,6 +134,11 @@ class PPOConfig:
     # Upper bound on the policy's log-std after every step (ours; inf = unbounded, the paper).
     # Unbounded, it climbs to ~0 (std one maximum acceleration): docs/learning.md.
     log_std_max: float = math.inf
+    # theta0: "none" (random, the paper) or a scripted policy's name, whose actions the
+    # policy is first fitted to (behaviour cloning, feddpr_agents/imitation.py; ours).
+    init_from: str = "none"
+    bc_episodes: int = 20
+    bc_epochs: int = 20
     adam_beta1: float = 0.9
     adam_beta2: float = 0.999
     adam_eps: float = 1e-8
@@ -172,6 +177,8 @@ class PPOConfig:
         _require(self.adam_eps > 0, "ppo.adam_eps", "must be > 0")
         _require(self.initial_log_std <= self.log_std_max, "ppo.log_std_max",
                  "must be >= ppo.initial_log_std")
+        _require(self.bc_episodes >= 1 and self.bc_epochs >= 1, "ppo.bc_episodes",
+                 "ppo.bc_episodes and ppo.bc_epochs must be >= 1")
 
 
 # Options added after results were recorded, with the value that reproduces those results.
@@ -180,6 +187,7 @@ class PPOConfig:
 HASH_NEUTRAL_DEFAULTS: dict[str, Any] = {
     "ppo.optimizer": "sgd", "ppo.adam_beta1": 0.9, "ppo.adam_beta2": 0.999,
     "ppo.adam_eps": 1e-8, "ppo.log_std_max": math.inf, "env.ue_layout": "fixed",
+    "ppo.init_from": "none", "ppo.bc_episodes": 20, "ppo.bc_epochs": 20,
 }
 
 

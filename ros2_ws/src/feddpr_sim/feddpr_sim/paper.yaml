@@ -49,6 +49,9 @@ ppo:
   eval_action: sample          # ours: sample (seeded noise) | mean
   optimizer: sgd               # sgd (the paper's) | adam (ours)
   log_std_max: .inf            # ours: bound on the policy's log-std (.inf = none, the paper)
+  init_from: none              # ours: none (random theta0, the paper) | a scripted policy to clone
+  bc_episodes: 20              # ours: demonstration episodes for init_from
+  bc_epochs: 20
   adam_beta1: 0.9
   adam_beta2: 0.999
   adam_eps: 1.0e-8
