@@ -139,3 +139,22 @@ def test_row_blocks_reuse_views_of_tensors_changed_in_place():
         assert torch.equal(grad, expected)
         theta.mul_(0.5)
         old.add_(1.0)
+
+
+def test_one_objective_for_every_method_when_asked():
+    from helpers import toy_config, train_rounds
+
+    # the paper's section 4: FMARL on PPO-Clip, the others on PPO-Penalty
+    assert get_method("fmarl")(toy_config("fmarl"), 2).policy_objective == "clip"
+    assert get_method("feddpr")(toy_config("feddpr"), 2).policy_objective == "penalty"
+    for name in available_methods():
+        for objective in ("penalty", "clip"):
+            cfg = toy_config(name, **{"method.policy_objective": objective})
+            assert get_method(name)(cfg, 2).policy_objective == objective
+    own, _ = train_rounds(toy_config("fmarl"), [0], rounds=1)
+    penalty, stats = train_rounds(toy_config("fmarl", **{"method.policy_objective": "penalty"}),
+                                  [0], rounds=1)
+    assert not np.array_equal(own.local_params(), penalty.local_params())
+    assert stats[-1]["beta"][0] != toy_config().ppo.kl_beta_init     # beta adapts under it
+    with pytest.raises(ConfigError, match="policy_objective"):
+        toy_config("fedavg", **{"method.policy_objective": "trpo"})

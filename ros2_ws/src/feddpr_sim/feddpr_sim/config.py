@@ -188,6 +188,7 @@ HASH_NEUTRAL_DEFAULTS: dict[str, Any] = {
     "ppo.optimizer": "sgd", "ppo.adam_beta1": 0.9, "ppo.adam_beta2": 0.999,
     "ppo.adam_eps": 1e-8, "ppo.log_std_max": math.inf, "env.ue_layout": "fixed",
     "ppo.init_from": "none", "ppo.bc_episodes": 20, "ppo.bc_epochs": 20,
+    "method.policy_objective": "method",
 }
 
 
@@ -233,8 +234,13 @@ class MethodConfig:
     fedkl_sigma_min: float = 1e-3
     fedkl_sigma_max: float = 10.0
     fmarl_decay: float = 0.98
+    # The PPO objective: "method" (the method's own: PPO-Clip for FMARL, PPO-Penalty for the
+    # others, as the paper's section 4 sets them), or "penalty" / "clip" for every method, so
+    # that methods can be compared under one objective (ours).
+    policy_objective: str = "method"
 
     MU_GLOBAL_SCHEDULES = ("linear", "constant", "variance_adaptive")
+    POLICY_OBJECTIVES = ("method", "penalty", "clip")
 
     def __post_init__(self) -> None:
         _require(self.fedprox_mu >= 0, "method.fedprox_mu", "must be >= 0")
@@ -242,6 +248,8 @@ class MethodConfig:
         _require(self.mu_global_init >= 0, "method.mu_global_init", "must be >= 0")
         _require(self.mu_global_final >= 0, "method.mu_global_final", "must be >= 0")
         _require(self.anneal_rounds >= 1, "method.anneal_rounds", "must be >= 1")
+        _require(self.policy_objective in self.POLICY_OBJECTIVES, "method.policy_objective",
+                 f"{self.policy_objective!r} is not one of {list(self.POLICY_OBJECTIVES)}")
         _require(self.mu_global_schedule in self.MU_GLOBAL_SCHEDULES,
                  "method.mu_global_schedule",
                  f"{self.mu_global_schedule!r} is not one of {list(self.MU_GLOBAL_SCHEDULES)}")

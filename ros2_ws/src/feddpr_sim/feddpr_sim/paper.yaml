@@ -79,3 +79,4 @@ method:
   fedkl_sigma_min: 0.001
   fedkl_sigma_max: 10.0
   fmarl_decay: 0.98
+  policy_objective: method     # ours: method (the paper's per-method choice) | penalty | clip

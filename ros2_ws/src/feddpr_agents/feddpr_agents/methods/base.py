@@ -116,6 +116,8 @@ class FLMethod:
         self.cfg = cfg
         self.num_clients = num_clients
         self.mu_global = 0.0
+        if cfg.method.policy_objective != "method":     # one objective for every method
+            self.policy_objective = cfg.method.policy_objective
 
     def start_round(self, round_index: int, mu_global: float) -> None:
         self.mu_global = float(mu_global)
