@@ -1,4 +1,5 @@
 """reproduce.py: input refused before anything starts, resume, and the --quick run end to end."""
+import csv
 import json
 import os
 import subprocess
@@ -113,6 +114,19 @@ def test_quick_reproduction_end_to_end(tmp_path):
     text = (out / "report.md").read_text()
     assert manifest["git_commit"] in text and "## Verdicts on the paper's claims" in text
     assert not list(out.rglob("*.tmp"))
+
+    # the committed models and floors on their training layout and on unseen ones
+    import generalisation
+    assert generalisation.main(["--results", str(out), "--episodes", "2", "--jobs", "2",
+                                "--out", str(tmp_path / "generalisation")]) == 0
+    with open(tmp_path / "generalisation" / "table.csv", newline="") as f:
+        table = list(csv.DictReader(f))
+    assert {r["row"] for r in table} >= {"feddpr", "fmarl", "floor: densest_hover"}
+    assert {r["layout"] for r in table} == {"fixed", "per_episode"}
+    densest = {r["layout"]: float(r["energy_efficiency_kbits_per_j"]) for r in table
+               if r["row"] == "floor: densest_hover" and r["seed"] == "0"}
+    assert densest["fixed"] != densest["per_episode"]      # another layout, another score
+    assert "unseen layouts" in (tmp_path / "generalisation" / "table.md").read_text()
 
     summaries = {p: p.stat().st_mtime_ns for p in out.glob("runs/*/summary.json")}
     second = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
