@@ -1,0 +1,22 @@
+"""The presets under feddpr_sim/presets load over paper.yaml and change what they say."""
+from pathlib import Path
+
+import pytest
+
+from feddpr_sim.config import load_config
+from feddpr_sim.hashing import config_hash
+
+PRESETS = Path(__file__).resolve().parents[2] / "ros2_ws/src/feddpr_sim/feddpr_sim/presets"
+
+
+@pytest.mark.parametrize("preset", sorted(p.name for p in PRESETS.glob("*.yaml")))
+def test_every_preset_loads_and_changes_the_configuration(preset):
+    cfg = load_config(PRESETS / preset)
+    assert config_hash(cfg) != config_hash(load_config())
+
+
+def test_the_learner_preset_is_the_measured_best_learner():
+    cfg = load_config(PRESETS / "learner.yaml")
+    assert (cfg.method.policy_objective, cfg.ppo.optimizer, cfg.ppo.learning_rate,
+            cfg.ppo.episodes_per_iteration) == ("clip", "adam", 3e-4, 2)
+    assert cfg.method.name == "feddpr" and cfg.env == load_config().env   # the paper's world
