@@ -173,6 +173,24 @@ def sign_flip_p(diffs: np.ndarray, max_exact: int = 16, draws: int = 20000,
     return float(np.mean(stats >= observed - 1e-12 * max(1.0, observed)))
 
 
+def smallest_sign_flip_p(n: int) -> float:
+    """The smallest two-sided p an exact sign-flip test of n pairs can give: 2 / 2^n (all
+    differences of one sign). With 5 seeds it is 0.0625, so no claim reaches 0.05 by it."""
+    return 2.0 / 2.0 ** n if n > 0 else math.nan
+
+
+def holm(p_values: Sequence[float]) -> list[float]:
+    """Holm's step-down adjustment of a family of p-values (NaN entries are left out of the
+    family and stay NaN): the k-th smallest of m becomes max over j <= k of (m - j + 1) p_(j),
+    capped at 1. It controls the family-wise error rate at any dependence between the tests."""
+    finite = sorted((p, i) for i, p in enumerate(p_values) if p is not None and math.isfinite(p))
+    m, adjusted, running = len(finite), [math.nan] * len(p_values), 0.0
+    for rank, (p, i) in enumerate(finite):
+        running = max(running, min(1.0, (m - rank) * p))
+        adjusted[i] = running
+    return adjusted
+
+
 def paired_test(a: Mapping[int, float], b: Mapping[int, float], level: float = 0.95
                 ) -> PairedResult:
     """a, b: seed -> value. Pairs the seeds present (and finite) in both."""

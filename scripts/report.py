@@ -538,25 +538,32 @@ def table_methods(res: Results, experiment: str, axis: str | None, tables: Path,
 
 
 def table_paired(res: Results, tables: Path) -> str:
-    csv_rows, md_rows = [], []
+    tests = []
     for other in methods_present(res.select("fig3")):
         if other == "feddpr":
             continue
         for key in KEYS:
             a = res.by_seed("fig3", key, method="feddpr")
             b = res.by_seed("fig3", key, method=other)
-            test = st.paired_test(a, b)
-            csv_rows.append([other, key, test.n, test.mean_a, test.mean_b, test.mean_diff,
-                             test.ci.lo, test.ci.hi, test.rel_diff, test.t, test.p_t,
-                             test.p_perm])
-            md_rows.append([method_label(other), key.replace("_", " "), test.n,
-                            fmt(test.mean_diff), f"[{fmt(test.ci.lo)}, {fmt(test.ci.hi)}]",
-                            fmt_pct(test.rel_diff), fmt(test.p_t, 3), fmt(test.p_perm, 3)])
+            tests.append((other, key, st.paired_test(a, b)))
+    # the table is one family of tests: Holm's adjustment over all of its rows
+    adjusted = st.holm([test.p_t for _, _, test in tests])
+    csv_rows, md_rows = [], []
+    for (other, key, test), p_holm in zip(tests, adjusted):
+        csv_rows.append([other, key, test.n, test.mean_a, test.mean_b, test.mean_diff,
+                         test.ci.lo, test.ci.hi, test.rel_diff, test.t, test.p_t, p_holm,
+                         test.p_perm, st.smallest_sign_flip_p(test.n)])
+        md_rows.append([method_label(other), key.replace("_", " "), test.n,
+                        fmt(test.mean_diff), f"[{fmt(test.ci.lo)}, {fmt(test.ci.hi)}]",
+                        fmt_pct(test.rel_diff), fmt(test.p_t, 3), fmt(p_holm, 3),
+                        fmt(test.p_perm, 3), fmt(st.smallest_sign_flip_p(test.n), 4)])
     write_csv(tables / "paired_tests.csv",
               ["other_method", "metric", "n_pairs", "mean_feddpr", "mean_other", "mean_diff",
-               "ci_lo", "ci_hi", "rel_diff", "t", "p_t", "p_sign_flip"], csv_rows)
+               "ci_lo", "ci_hi", "rel_diff", "t", "p_t", "p_t_holm", "p_sign_flip",
+               "smallest_sign_flip_p"], csv_rows)
     return md_table(["FedDPR − …", "metric", "n", "mean diff", "95% CI", "relative",
-                     "p (t)", "p (sign-flip)"], md_rows)
+                     "p (t)", "p (t, Holm over this table)", "p (sign-flip)",
+                     "smallest sign-flip p at this n"], md_rows)
 
 
 def table_ablation(res: Results, tables: Path) -> str:

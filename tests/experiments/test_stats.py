@@ -95,3 +95,18 @@ def test_verdicts():
     assert st.combine_verdicts([st.HOLDS, st.HOLDS]) == st.HOLDS
     assert st.combine_verdicts([st.HOLDS, st.INCONCLUSIVE]) == st.INCONCLUSIVE
     assert st.combine_verdicts([st.HOLDS, st.FAILS, st.INCONCLUSIVE]) == st.FAILS
+
+
+def test_holm_adjusts_by_rank_keeps_order_and_skips_nan():
+    # hand-computed: sorted 0.01, 0.02, 0.04, 0.30 of m = 4 -> 0.04, 0.06, 0.08, 0.30
+    adjusted = st.holm([0.04, 0.30, 0.01, math.nan, 0.02])
+    assert adjusted[2] == pytest.approx(0.04) and adjusted[4] == pytest.approx(0.06)
+    assert adjusted[0] == pytest.approx(0.08) and adjusted[1] == pytest.approx(0.30)
+    assert math.isnan(adjusted[3])
+    assert st.holm([0.5, 0.6]) == [pytest.approx(1.0), pytest.approx(1.0)]   # capped at 1
+    assert st.holm([0.03, 0.02]) == [pytest.approx(0.04), pytest.approx(0.04)]  # monotone
+
+
+def test_smallest_sign_flip_p_is_what_the_exact_test_reaches():
+    assert st.smallest_sign_flip_p(5) == 0.0625
+    assert st.sign_flip_p(np.array([1.0, 2.0, 3.0, 4.0, 5.0])) == st.smallest_sign_flip_p(5)
