@@ -180,30 +180,43 @@ def describe(fp: Mapping[str, Any]) -> str:
             f" step {fp.get('native_step')}, class {numeric_class(fp)}")
 
 
+def recorded_fingerprints(results: Path) -> list[dict | None]:
+    """The fingerprint each run and floor under ``results/runs`` recorded (None: made before
+    fingerprints existed)."""
+    found = []
+    for run in sorted(p for p in (results / "runs").glob("*") if p.is_dir()):
+        for name in ("summary.json", "floor.json"):
+            if (run / name).exists():
+                try:
+                    found.append(json.loads((run / name).read_text()).get("numerics"))
+                except (OSError, ValueError):
+                    found.append(None)
+                break
+    return found
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m feddpr_sim.numerics [RESULTS_DIR]``: this machine's numeric class, and
-    which promise applies between it and the results recorded in RESULTS_DIR."""
+    which promise applies between it and each run recorded in RESULTS_DIR/runs."""
     import argparse
     parser = argparse.ArgumentParser(prog="python -m feddpr_sim.numerics",
                                      description=main.__doc__.split("\n")[0])
     parser.add_argument("results", nargs="?", type=Path,
-                        help="a results directory (its manifest.json) to compare with")
+                        help="a results directory (its runs/) to compare with")
     args = parser.parse_args(argv)
     pin_blas_mode()
     here = fingerprint()
     print(f"this machine: {describe(here)}")
     if args.results is not None:
-        try:
-            manifest = json.loads((args.results / "manifest.json").read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:
-            parser.error(f"cannot read {args.results / 'manifest.json'}: {exc}")
-        recorded = (manifest.get("machine") or {}).get("numerics")
-        apart = differences(recorded, here)
-        if recorded:
-            print(f"{args.results}: {describe(recorded)}")
-        print("same numeric class: expect the same bits" if not apart else
-              "another numeric class (" + "; ".join(apart) + "): expect agreement within the "
-              "numeric contract's tolerances, not bits")
+        recorded = recorded_fingerprints(args.results)
+        if not recorded:
+            parser.error(f"no runs under {args.results / 'runs'}")
+        same = sum(1 for fp in recorded if not differences(fp, here))
+        unrecorded = sum(1 for fp in recorded if not fp)
+        print(f"{args.results}: {len(recorded)} runs and floors; {same} of this numeric class "
+              f"(expect the same bits), {len(recorded) - same - unrecorded} of another class "
+              f"and {unrecorded} recorded before fingerprints existed (expect agreement "
+              f"within the numeric contract's tolerances, not bits)")
     return 0
 
 
