@@ -28,38 +28,37 @@ if str(SCRIPTS) not in sys.path:
     sys.path.insert(0, str(SCRIPTS))
 
 LAYOUTS = ("fixed", "per_episode")
-METRICS = (("energy_efficiency_kbits_per_j", "EE (Kbits/J)"), ("avg_aoi_s", "AoI (s)"),
-           ("cumulative_reward", "reward"))
+METRICS = (("ee", "EE (Kbits/J)"), ("aoi", "AoI (s)"), ("reward", "reward"))
+
+
+def evaluation_config(run_dir: str, layout_mode: str, episodes: int):
+    """The configuration of ``run_dir`` evaluated on ``episodes`` held-out episodes."""
+    from feddpr_sim.config import load_config
+
+    return load_config(Path(run_dir) / "config.yaml", {"fl.eval_episodes": episodes,
+                                                       "env.ue_layout": layout_mode})
 
 
 def evaluate_model(run_dir: str, layout_mode: str, episodes: int) -> dict:
-    import numpy as np
-
-    import feddpr_agents  # noqa: F401 -- pins MKL's reproducible mode
-    from feddpr_agents.evaluation import evaluate
+    """The final global model of ``run_dir`` on the held-out episodes."""
     from feddpr_agents.networks import build_layout
-    from feddpr_sim.config import load_config
-    from feddpr_sim.world import FleetWorld
+    from feddpr_server.checkpoint import load_model
+    from feddpr_server.trainer import RunPaths, evaluate_global
+    from feddpr_sim.observation import ObservationLayout
 
-    cfg = load_config(Path(run_dir) / "config.yaml", {"env.ue_layout": layout_mode})
-    world = FleetWorld(cfg.env)
-    layout = build_layout(world.obs_dim, cfg.ppo)
-    params = np.load(Path(run_dir) / "models" / "global.npz")["params"]
-    seeds = [cfg.fl.eval_seed + k for k in range(episodes)]
-    fleet = evaluate(cfg, layout, params, seeds, world=world)["fleet"]
-    return {key: float(fleet[key]) for key, _ in METRICS}
+    cfg = evaluation_config(run_dir, layout_mode, episodes)
+    params, _ = load_model(RunPaths(Path(run_dir)).global_model())
+    held_out = evaluate_global(cfg, build_layout(ObservationLayout(cfg.env).obs_dim, cfg.ppo),
+                               params)
+    return {key: held_out[key] for key, _ in METRICS}
 
 
 def evaluate_script(run_dir: str, policy: str, layout_mode: str, episodes: int) -> dict:
     """A floor in the configuration of ``run_dir`` (a fig3 run of the seed it stands for)."""
-    from feddpr_sim.config import load_config
     from feddpr_sim.scripted import evaluate_floor
 
-    cfg = load_config(Path(run_dir) / "config.yaml", {"fl.eval_episodes": episodes,
-                                                       "env.ue_layout": layout_mode})
-    floor = evaluate_floor(cfg, policy)
-    return {"energy_efficiency_kbits_per_j": floor["eval_ee"], "avg_aoi_s": floor["eval_aoi"],
-            "cumulative_reward": floor["eval_reward"]}
+    floor = evaluate_floor(evaluation_config(run_dir, layout_mode, episodes), policy)
+    return {key: floor[f"eval_{key}"] for key, _ in METRICS}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -61,12 +61,11 @@ def one_run(label: str, overrides: dict, seed: int, rounds: int, eval_episodes: 
             out: Path) -> dict:
     import numpy as np
 
-    import feddpr_agents  # noqa: F401 -- pins MKL's reproducible mode
-    from feddpr_agents.evaluation import evaluate
     from feddpr_agents.networks import build_layout
-    from feddpr_server.trainer import run_training
+    from feddpr_server.checkpoint import load_model
+    from feddpr_server.trainer import RunPaths, evaluate_global, run_training
     from feddpr_sim.config import load_config
-    from feddpr_sim.world import FleetWorld
+    from feddpr_sim.observation import ObservationLayout
 
     cfg = load_config(overrides={**overrides, "fl.seed": seed, "fl.rounds": rounds,
                                  "fl.eval_interval": rounds})
@@ -76,11 +75,10 @@ def one_run(label: str, overrides: dict, seed: int, rounds: int, eval_episodes: 
     with open(run_dir / "metrics.csv", newline="") as f:
         drift = [float(row["local_drift"]) for row in csv.DictReader(f) if row["local_drift"]]
     drift = drift[len(drift) // 2:]
-    world = FleetWorld(cfg.env)
-    layout = build_layout(world.obs_dim, cfg.ppo)
-    params = np.load(run_dir / "models" / "global.npz")["params"]
-    seeds = [cfg.fl.eval_seed + k for k in range(eval_episodes)]
-    held_out = evaluate(cfg, layout, params, seeds, world=world)["fleet"]
+    params, _ = load_model(RunPaths(run_dir).global_model())
+    held_out = evaluate_global(load_config(run_dir / "config.yaml",
+                                           {"fl.eval_episodes": eval_episodes}),
+                               build_layout(ObservationLayout(cfg.env).obs_dim, cfg.ppo), params)
     m = cfg.method
     mu = {"fedavg": 0.0, "fedprox": m.fedprox_mu}.get(m.name, m.mu_global_init + m.mu_local)
     return {"label": label, "seed": seed, "rounds": rounds,
@@ -88,8 +86,7 @@ def one_run(label: str, overrides: dict, seed: int, rounds: int, eval_episodes: 
             "local_drift": float(np.mean(drift)),
             "train_ee": summary["train_last_rounds"]["ee"],
             "train_reward": summary["train_last_rounds"]["reward"],
-            "eval_ee": float(held_out["energy_efficiency_kbits_per_j"]),
-            "eval_reward": float(held_out["cumulative_reward"])}
+            "eval_ee": held_out["ee"], "eval_reward": held_out["reward"]}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -138,7 +138,7 @@ def verify(rerun: Path, committed: Path) -> dict[str, Any]:
     counts = {kind: {"compared": 0, "identical": 0, "agree": 0, "differ": []}
               for kind in ("train", "floor")}
     manifest = _read_json(rerun / "manifest.json") or {}
-    spreads = seed_spreads(committed_runs)
+    spreads = None                     # read only once a run of another class needs them
     classes_apart: set[str] = set()
     not_committed = 0
     for run in sorted(p for p in rerun_runs.iterdir() if p.is_dir()):
@@ -154,11 +154,18 @@ def verify(rerun: Path, committed: Path) -> dict[str, Any]:
         classes_apart.update(apart)
         if why is None:
             counts[kind]["identical"] += 1
-        elif apart and (beyond := run_agrees(run, committed_runs / run.name, spreads)) is None:
+            continue
+        if not apart:
+            counts[kind]["differ"].append(
+                {"id": run.name, "why": why + " (same numeric class: bits promised)"})
+            continue
+        if spreads is None:
+            spreads = seed_spreads(committed_runs)
+        beyond = run_agrees(run, committed_runs / run.name, spreads)
+        if beyond is None:
             counts[kind]["agree"] += 1
         else:
-            counts[kind]["differ"].append({"id": run.name, "why": beyond if apart
-                                           else why + " (same numeric class: bits promised)"})
+            counts[kind]["differ"].append({"id": run.name, "why": beyond})
     return {
         "format": "feddpr-verification", "version": 1,
         "date_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),

@@ -123,7 +123,7 @@ def test_quick_reproduction_end_to_end(tmp_path):
         table = list(csv.DictReader(f))
     assert {r["row"] for r in table} >= {"feddpr", "fmarl", "floor: densest_hover"}
     assert {r["layout"] for r in table} == {"fixed", "per_episode"}
-    densest = {r["layout"]: float(r["energy_efficiency_kbits_per_j"]) for r in table
+    densest = {r["layout"]: float(r["ee"]) for r in table
                if r["row"] == "floor: densest_hover" and r["seed"] == "0"}
     assert densest["fixed"] != densest["per_episode"]      # another layout, another score
     assert "unseen layouts" in (tmp_path / "generalisation" / "table.md").read_text()

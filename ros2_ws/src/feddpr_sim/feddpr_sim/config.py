@@ -128,11 +128,11 @@ class PPOConfig:
     # Evaluation action: "sample" from the Gaussian policy with seeded noise (ours, default)
     # or its "mean" (deterministic; a mean policy gets stuck pushing into no-fly zones).
     eval_action: str = "sample"
-    # The local optimizer: "sgd" (the paper's) or "adam" (ours, the `tuned` preset), whose
+    # The local optimizer: "sgd" (the paper's) or "adam" (ours, presets/learner.yaml), whose
     # moments start at zero every round, as the local model does from the global one.
     optimizer: str = "sgd"
     # Upper bound on the policy's log-std after every step (ours; inf = unbounded, the paper).
-    # Unbounded, it climbs to ~0 (std one maximum acceleration): docs/learning.md.
+    # Unbounded under PPO-Penalty it climbs above 0 (std ~1.15 a_max): docs/learning.md.
     log_std_max: float = math.inf
     # theta0: "none" (random, the paper) or a scripted policy's name, whose actions the
     # policy is first fitted to (behaviour cloning, feddpr_agents/imitation.py; ours).

@@ -110,12 +110,10 @@ def cpu() -> dict[str, Any]:
 
 
 def _numpy_simd() -> list[str]:
-    import numpy as np
     try:
         from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
     except ImportError:                              # numpy < 2
         from numpy.core._multiarray_umath import __cpu_dispatch__, __cpu_features__
-    del np
     return [name for name in __cpu_dispatch__ if __cpu_features__.get(name)]
 
 
@@ -152,8 +150,7 @@ def _class_fields(fp: Mapping[str, Any]) -> dict[str, Any]:
     return {"vendor": cpu_part.get("vendor"), "family": cpu_part.get("family"),
             "model": cpu_part.get("model"), "isa": cpu_part.get("isa"),
             **{k: fp.get(k) for k in ("torch", "mkl", "mkl_mode", "aten_cpu_capability",
-                                      "torch_threads",
-                                      "numpy", "numpy_simd", "env")}}
+                                      "torch_threads", "numpy", "numpy_simd", "env")}}
 
 
 def numeric_class(fp: Mapping[str, Any]) -> str:
@@ -174,10 +171,11 @@ def differences(a: Mapping[str, Any] | None, b: Mapping[str, Any] | None) -> lis
 def describe(fp: Mapping[str, Any]) -> str:
     """One line for logs and reports."""
     cpu_part = fp.get("cpu", {})
-    return (f"{cpu_part.get('model_name')} ({cpu_part.get('vendor')}, "
-            f"{'/'.join(cpu_part.get('isa', [])[-3:]) or 'no SIMD flags'}), torch {fp.get('torch')}"
-            f" ATen {fp.get('aten_cpu_capability')}, MKL {fp.get('mkl')} {fp.get('mkl_mode')}, numpy {fp.get('numpy')},"
-            f" step {fp.get('native_step')}, class {numeric_class(fp)}")
+    isa = "/".join(cpu_part.get("isa", [])[-3:]) or "no SIMD flags"
+    return (f"{cpu_part.get('model_name')} ({cpu_part.get('vendor')}, {isa}), "
+            f"torch {fp.get('torch')} ATen {fp.get('aten_cpu_capability')}, "
+            f"MKL {fp.get('mkl')} {fp.get('mkl_mode')}, numpy {fp.get('numpy')}, "
+            f"step {fp.get('native_step')}, class {numeric_class(fp)}")
 
 
 def recorded_fingerprints(results: Path) -> list[dict | None]:

@@ -27,7 +27,6 @@ from .config import EnvConfig, ExperimentConfig
 from .hashing import config_hash
 from .world import FleetWorld
 
-POLICIES = ("hover", "random", "lawnmower", "densest_hover", "densest_orbit")
 GRID_STEP_M = 5.0          # candidate hover points: a 5 m grid over the area
 OBSTACLE_MARGIN_M = 4.0    # keep this far outside a no-fly disc (targets and detours)
 LOOKAHEAD_S = 3.0          # start sliding around a disc this long before reaching it
@@ -227,6 +226,7 @@ class DensestOrbit(DensestHover):
 _CLASSES: dict[str, Callable[[EnvConfig, int], ScriptedPolicy]] = {
     "hover": Hover, "random": UniformRandom, "lawnmower": Lawnmower,
     "densest_hover": DensestHover, "densest_orbit": DensestOrbit}
+POLICIES = tuple(_CLASSES)      # every floor, in the order the report lists them
 
 
 def make_policy(name: str, cfg: EnvConfig, seed: int) -> ScriptedPolicy:
