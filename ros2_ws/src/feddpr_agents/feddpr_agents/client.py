@@ -25,6 +25,7 @@ import torch
 
 from feddpr_sim.config import ExperimentConfig
 
+from feddpr_agents.action_space import ActionAdapter
 from feddpr_agents.loss_head import head_gradients
 from feddpr_agents.methods.base import (PROXIMAL_BLOCK_ROWS, FLMethod, MinibatchContext,
                                          RowBlocks, add_proximal_gradients, proximal_term)
@@ -49,6 +50,7 @@ class LocalTrainer:
         self.seed = int(seed)
         self.model = BatchedModel(layout)
         self.method = get_method(cfg.method.name)(cfg, c)
+        self.adapter = ActionAdapter.for_config(cfg)
         self.rngs = [np.random.default_rng(np.random.SeedSequence([self.seed, j]))
                      for j in self.client_ids]
         self.beta = np.full(c, self.ppo.kl_beta_init, dtype=np.float64)
@@ -187,7 +189,10 @@ class LocalTrainer:
         buf.pending = True
         # np.clip's bits at a third of its cost (its Python wrapper is ~1.4 us of a step)
         clipped = np.maximum(action, _MINUS_ONE)
-        return np.minimum(clipped, _ONE, out=clipped)
+        clipped = np.minimum(clipped, _ONE, out=clipped)
+        if self.adapter.identity:
+            return clipped
+        return self.adapter(clipped, self._obs_np[:, t])
 
     def observe(self, reward: np.ndarray, done: bool) -> None:
         """Reward (C,) of the last action; ``done`` marks the last step of an episode."""

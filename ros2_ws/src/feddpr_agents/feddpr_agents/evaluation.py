@@ -16,6 +16,7 @@ import torch
 
 from feddpr_sim.config import ExperimentConfig
 
+from feddpr_agents.action_space import ActionAdapter
 from feddpr_agents.networks import BatchedModel, ModelLayout
 
 
@@ -60,6 +61,7 @@ def evaluate(cfg: ExperimentConfig, layout: ModelLayout, params: np.ndarray,
     if params.shape != (j, layout.total_size):
         raise ValueError(f"params must be ({layout.total_size},) or ({j}, {layout.total_size}), "
                          f"got {params.shape}")
+    adapter = ActionAdapter.for_config(cfg)
     model = BatchedModel(layout)
     theta = torch.from_numpy(np.ascontiguousarray(params))
     tensors = model.split(theta)
@@ -77,7 +79,7 @@ def evaluate(cfg: ExperimentConfig, layout: ModelLayout, params: np.ndarray,
                 action = model.mlp(obs_t, policy)[:, 0].numpy()
                 if action_mode == "sample":
                     action = action + std * rng.standard_normal(action.shape, dtype=np.float32)
-                action = np.clip(action, -1.0, 1.0)
+                action = adapter(np.clip(action, -1.0, 1.0), obs)
                 result = world.step(action)
                 obs, done = result.obs, bool(result.done)
             results.append(_as_tree(world.episode_metrics()))

@@ -22,6 +22,7 @@ from feddpr_sim.config import ExperimentConfig
 from feddpr_sim.scripted import POLICIES, make_policy
 from feddpr_sim.world import FleetWorld, episode_seed
 
+from feddpr_agents.action_space import ActionAdapter
 from feddpr_agents.networks import BatchedModel, ModelLayout, init_parameters
 
 DEMO_EPISODE_BASE = 2 ** 40      # episode indices of the demonstrations (training uses < 2^20)
@@ -31,13 +32,15 @@ BC_LEARNING_RATE = 1e-3
 
 def demonstrations(cfg: ExperimentConfig, policy_name: str, seed: int,
                    episodes: int) -> tuple[np.ndarray, np.ndarray]:
-    """(observations (N, obs_dim) float32, actions (N, 2) float32) of the scripted policy
-    flying every UAV of the fleet for ``episodes`` episodes."""
+    """(observations (N, obs_dim) float32, policy outputs (N, 2) float32) of the scripted
+    policy flying every UAV of the fleet for ``episodes`` episodes: its actions, expressed in
+    ``ppo.action_space`` (the velocity commands they reach, under ``velocity``)."""
     if policy_name not in POLICIES:
         raise ValueError(f"ppo.init_from: unknown scripted policy {policy_name!r}; known: "
                          f"none, {', '.join(POLICIES)}")
     world = FleetWorld(cfg.env)
     policy = make_policy(policy_name, cfg.env, seed)
+    adapter = ActionAdapter.for_config(cfg)     # the output that asks for the script's action
     observations, actions = [], []
     for k in range(episodes):
         obs = world.reset(episode_seed(seed, DEMO_EPISODE_BASE + k))
@@ -46,7 +49,7 @@ def demonstrations(cfg: ExperimentConfig, policy_name: str, seed: int,
         while not done:
             action = policy.act(world)
             observations.append(np.array(obs, dtype=np.float32))
-            actions.append(np.asarray(action, dtype=np.float32))
+            actions.append(adapter.output_for(np.asarray(action, dtype=np.float32), obs))
             step = world.step(action)
             obs, done = step.obs, bool(step.done)
     return np.concatenate(observations), np.concatenate(actions)

@@ -142,10 +142,18 @@ class PPOConfig:
     adam_beta1: float = 0.9
     adam_beta2: float = 0.999
     adam_eps: float = 1e-8
+    # What the policy's output means (feddpr_agents/action_space.py; ours): "acceleration"
+    # (the paper's: a fraction of a_j) or "velocity" (a velocity command, u * V_max).
+    action_space: str = "acceleration"
+    # "obstacles": replace an action that would end in, or could not brake before, an
+    # observed no-fly disc by the nearest clear one (ours); "none": the paper's.
+    shield: str = "none"
 
     GRAD_CLIP_MODES = ("separate", "joint")
     EVAL_ACTIONS = ("sample", "mean")
     OPTIMIZERS = ("sgd", "adam")
+    ACTION_SPACES = ("acceleration", "velocity")
+    SHIELDS = ("none", "obstacles")
 
     def __post_init__(self) -> None:
         _require(len(self.policy_hidden) >= 1 and all(h >= 1 for h in self.policy_hidden),
@@ -179,6 +187,10 @@ class PPOConfig:
                  "must be >= ppo.initial_log_std")
         _require(self.bc_episodes >= 1 and self.bc_epochs >= 1, "ppo.bc_episodes",
                  "ppo.bc_episodes and ppo.bc_epochs must be >= 1")
+        _require(self.action_space in self.ACTION_SPACES, "ppo.action_space",
+                 f"{self.action_space!r} is not one of {list(self.ACTION_SPACES)}")
+        _require(self.shield in self.SHIELDS, "ppo.shield",
+                 f"{self.shield!r} is not one of {list(self.SHIELDS)}")
 
 
 # Options added after results were recorded, with the value that reproduces those results.
@@ -188,7 +200,8 @@ HASH_NEUTRAL_DEFAULTS: dict[str, Any] = {
     "ppo.optimizer": "sgd", "ppo.adam_beta1": 0.9, "ppo.adam_beta2": 0.999,
     "ppo.adam_eps": 1e-8, "ppo.log_std_max": math.inf, "env.ue_layout": "fixed",
     "ppo.init_from": "none", "ppo.bc_episodes": 20, "ppo.bc_epochs": 20,
-    "method.policy_objective": "method",
+    "method.policy_objective": "method", "ppo.action_space": "acceleration",
+    "ppo.shield": "none",
 }
 
 

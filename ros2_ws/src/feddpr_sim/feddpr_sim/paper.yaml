@@ -55,6 +55,8 @@ ppo:
   adam_beta1: 0.9
   adam_beta2: 0.999
   adam_eps: 1.0e-8
+  action_space: acceleration   # ours: acceleration (the paper's) | velocity (a velocity command)
+  shield: none                 # ours: none (the paper's) | obstacles (refuse moves into seen discs)
 fl:
   rounds: 300                  # R
   local_iterations: 3          # I

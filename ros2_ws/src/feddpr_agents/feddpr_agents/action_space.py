@@ -1,0 +1,136 @@
+"""What a policy's output means to the world: ``ppo.action_space`` and ``ppo.shield`` (ROS-free).
+
+The world takes a normalised acceleration per UAV, a ∈ [-1, 1]² (a fraction of the UAV's
+maximum acceleration a_j, eq. (4)). The paper's policy outputs that directly
+(``action_space: acceleration``). Ours, ``velocity``, reads the policy's output u ∈ [-1, 1]²
+as a velocity command v* = u·V_max and turns it into the acceleration that reaches v* in one
+step, a = clip((v* − v) / (a_j Δt), −1, 1), the way an autopilot's offboard velocity mode
+does. A zero output then holds a hover, and the policy chooses where to be rather than how
+hard to push.
+
+``shield: obstacles`` (ours) replaces an action whose move would end in, or could no longer
+brake before, one of the no-fly discs the UAV observes by the nearest action that is clear
+(the same candidate set and clearance rule as the scripted floors, ``feddpr_sim.scripted``).
+It reads nothing but the UAV's own observation (position, velocity, hardware, the K nearest
+discs), so it is what a vehicle could run on board. PPO's log-probabilities stay those of
+the policy's own output: the adapter is part of the environment as the learner sees it.
+
+Everything here is a pure function of (output, observation), vectorised over UAVs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from feddpr_sim.config import EnvConfig, ExperimentConfig, PPOConfig
+from feddpr_sim.observation import ObservationLayout
+from feddpr_sim.physics import BASE_MAX_ACCEL_MPS2
+
+# Clearance kept from a disc's edge after a move, besides the braking distance (as the scripts).
+CLEARANCE_M = 1.0
+# Accelerations tried when the wanted one is not clear: 16 headings at full and half
+# acceleration, and none (as feddpr_sim.scripted).
+_HEADINGS = np.exp(2j * np.pi * np.arange(16) / 16)
+_CANDIDATES = np.concatenate([_HEADINGS, 0.5 * _HEADINGS, [0j]])
+
+
+class ActionAdapter:
+    """Maps policy outputs (J, 2) to world actions (J, 2) given the observations (J, obs_dim)."""
+
+    def __init__(self, env_cfg: EnvConfig, action_space: str = "acceleration",
+                 shield: str = "none"):
+        if action_space not in PPOConfig.ACTION_SPACES:
+            raise ValueError(f"ppo.action_space: {action_space!r} is not one of "
+                             f"{list(PPOConfig.ACTION_SPACES)}")
+        if shield not in PPOConfig.SHIELDS:
+            raise ValueError(f"ppo.shield: {shield!r} is not one of {list(PPOConfig.SHIELDS)}")
+        self.cfg = env_cfg
+        self.action_space, self.shield = action_space, shield
+        layout = ObservationLayout(env_cfg)
+        self._position = layout["position"].slice
+        self._velocity = layout["velocity"].slice
+        self._hardware = layout["hardware"].slice
+        self._obstacles = layout["obstacles"].slice
+
+    @classmethod
+    def for_config(cls, cfg: ExperimentConfig) -> "ActionAdapter":
+        return cls(cfg.env, cfg.ppo.action_space, cfg.ppo.shield)
+
+    @property
+    def identity(self) -> bool:
+        """True when world actions are the policy's outputs, clipped (the paper's setting)."""
+        return self.action_space == "acceleration" and self.shield == "none"
+
+    def state(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(position (J,) complex [m], velocity (J,) complex [m/s], a_max (J,) [m/s²])
+        decoded from the observation's normalised fields."""
+        obs = np.asarray(obs, dtype=np.float64)
+        half = 0.5 * self.cfg.map_size_m
+        pos = (obs[:, self._position] + 1.0) * half
+        vel = obs[:, self._velocity] * self.cfg.max_speed_mps
+        amax = (obs[:, self._hardware][:, 2] + 1.0) * BASE_MAX_ACCEL_MPS2
+        return pos[:, 0] + 1j * pos[:, 1], vel[:, 0] + 1j * vel[:, 1], amax
+
+    def obstacles(self, obs: np.ndarray, here: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(centres (J, K) complex [m], radii (J, K) [m]) of the observed discs; padding has
+        radius 0 and is never an obstacle."""
+        zones = np.asarray(obs, dtype=np.float64)[:, self._obstacles].reshape(len(obs), -1, 3)
+        centres = here[:, None] + (zones[..., 0] + 1j * zones[..., 1]) * self.cfg.map_size_m
+        return centres, zones[..., 2] * self.cfg.obstacle_radius_max_m
+
+    def __call__(self, output: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """World actions (J, 2) float32 in [-1, 1] for the policy outputs ``output`` (J, 2)."""
+        if self.identity:
+            return np.clip(np.asarray(output, dtype=np.float32), -1.0, 1.0)
+        output = np.clip(np.asarray(output, dtype=np.float64), -1.0, 1.0)
+        here, vel, amax = self.state(obs)
+        dt = self.cfg.step_s
+        if self.action_space == "velocity":
+            want = (output[:, 0] + 1j * output[:, 1]) * self.cfg.max_speed_mps
+            ideal = (want - vel) / (dt * amax)
+        else:
+            ideal = output[:, 0] + 1j * output[:, 1]
+            want = vel + amax * dt * ideal
+        ideal = np.clip(ideal.real, -1, 1) + 1j * np.clip(ideal.imag, -1, 1)
+        if self.shield == "obstacles":
+            ideal = self._shielded(ideal, want, here, vel, amax, obs)
+        return np.stack([ideal.real, ideal.imag], axis=-1).astype(np.float32)
+
+    def _shielded(self, ideal, want, here, vel, amax, obs) -> np.ndarray:
+        """The wanted action where its move stays clear of every observed disc by
+        CLEARANCE_M plus the braking distance at the new speed; else the clear candidate
+        whose new velocity is nearest the wanted one; else the one with most clearance."""
+        cfg, dt = self.cfg, self.cfg.step_s
+        actions = np.concatenate([ideal[:, None], np.broadcast_to(
+            _CANDIDATES, (len(ideal), len(_CANDIDATES)))], axis=1)          # (J, M)
+        new_vel = vel[:, None] + (amax * dt)[:, None] * actions
+        speed = np.abs(new_vel)
+        new_vel = np.where(speed > cfg.max_speed_mps,
+                           new_vel / np.maximum(speed, 1e-12) * cfg.max_speed_mps, new_vel)
+        end = here[:, None] + new_vel * dt
+        end = np.clip(end.real, 0, cfg.map_size_m) + 1j * np.clip(end.imag, 0, cfg.map_size_m)
+        move = end - here[:, None]                                          # (J, M)
+        centres, radii = self.obstacles(obs, here)                          # (J, K)
+        to_c = (centres - here[:, None])[:, None, :]                        # (J, 1, K)
+        m = move[:, :, None]
+        t = np.clip((to_c * np.conj(m)).real / np.maximum(np.abs(m) ** 2, 1e-12), 0, 1)
+        gap = np.abs(to_c - t * m) - radii[:, None, :]                      # (J, M, K)
+        gap = np.where(radii[:, None, :] > 0, gap, np.inf)
+        clearance = gap.min(axis=2)
+        safe = clearance > CLEARANCE_M + 0.5 * np.abs(new_vel) ** 2 / amax[:, None]
+        miss = np.abs(new_vel - want[:, None])
+        best = np.where(safe[:, 0], 0,
+                        np.where(safe.any(axis=1), np.argmin(np.where(safe, miss, np.inf), 1),
+                                 np.argmax(clearance, axis=1)))
+        return actions[np.arange(len(ideal)), best]
+
+    def output_for(self, action: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """The policy output that asks for the world action ``action`` (J, 2) in this state:
+        the inverse map, for cloning a script's actions (feddpr_agents.imitation)."""
+        action = np.asarray(action, dtype=np.float64)
+        if self.action_space == "acceleration":
+            return action.astype(np.float32)
+        _, vel, amax = self.state(obs)
+        reached = vel + amax * self.cfg.step_s * (action[:, 0] + 1j * action[:, 1])
+        u = reached / self.cfg.max_speed_mps
+        return np.clip(np.stack([u.real, u.imag], axis=-1), -1, 1).astype(np.float32)

@@ -1,0 +1,107 @@
+"""ppo.action_space and ppo.shield: what a policy's output asks of the world (action_space.py)."""
+import numpy as np
+import pytest
+
+from feddpr_sim.config import ConfigError, load_config
+from feddpr_sim.world import FleetWorld
+from feddpr_agents.action_space import ActionAdapter
+
+SMALL = {"env.num_uavs": 4, "fl.min_clients": 4, "env.num_ues": 20, "env.episode_steps": 60}
+
+
+def world_and_cfg(**extra):
+    cfg = load_config(overrides={**SMALL, **extra})
+    return FleetWorld(cfg.env), cfg
+
+
+def test_the_paper_setting_passes_the_clipped_output_through_bit_for_bit():
+    world, cfg = world_and_cfg()
+    adapter = ActionAdapter.for_config(cfg)
+    assert adapter.identity
+    obs = world.reset(3)
+    output = np.array([[0.3, -2.0], [np.float32(0.1), 1.5], [-1.0, 0.0], [0.7, 0.7]],
+                      dtype=np.float32)
+    assert adapter(output, obs).tobytes() == np.clip(output, -1, 1).tobytes()
+
+
+def test_the_state_decoded_from_the_observation_is_the_worlds():
+    world, cfg = world_and_cfg()
+    obs = world.reset(5)
+    for _ in range(4):
+        obs = world.step(np.full((4, 2), 0.6, dtype=np.float32)).obs
+    here, vel, amax = ActionAdapter(cfg.env, "velocity").state(obs)
+    np.testing.assert_allclose(np.stack([here.real, here.imag], -1), world.position_m, atol=1e-3)
+    np.testing.assert_allclose(np.stack([vel.real, vel.imag], -1), world.velocity_mps, atol=1e-5)
+    np.testing.assert_allclose(amax, world.max_accel_mps2, rtol=1e-6)
+
+
+def test_a_velocity_command_is_reached_in_one_step_when_the_uav_can_and_zero_holds_a_hover():
+    world, cfg = world_and_cfg()
+    adapter = ActionAdapter(cfg.env, "velocity")
+    obs = world.reset(7)
+    command = np.array([[0.1, 0.0], [0.0, -0.1], [0.05, 0.05], [0.0, 0.0]])  # <= 2 m/s < a_j dt
+    obs = world.step(adapter(command, obs)).obs
+    np.testing.assert_allclose(world.velocity_mps, command * cfg.env.max_speed_mps, atol=1e-4)
+    for _ in range(5):                                     # zero: brake, then stay put
+        obs = world.step(adapter(np.zeros((4, 2)), obs)).obs
+    np.testing.assert_allclose(world.velocity_mps, 0.0, atol=1e-4)
+
+
+def test_a_command_beyond_the_uavs_acceleration_saturates_at_full_acceleration():
+    world, cfg = world_and_cfg()
+    obs = world.reset(7)
+    action = ActionAdapter(cfg.env, "velocity")(np.array([[1.0, -1.0]] * 4), obs)
+    np.testing.assert_allclose(action, [[1.0, -1.0]] * 4)
+
+
+@pytest.mark.parametrize("space", ["acceleration", "velocity"])
+def test_the_shield_keeps_a_fleet_of_random_commands_out_of_every_no_fly_zone(space):
+    """Without it the same commands collide hundreds of times (the check can fail)."""
+    world, cfg = world_and_cfg()
+    collisions = {}
+    for shield in ("none", "obstacles"):
+        adapter = ActionAdapter(cfg.env, space, shield)
+        rng = np.random.default_rng(0)
+        total = 0
+        for seed in range(4):
+            obs, done, step = world.reset(seed), False, 0
+            while not done:
+                if step % 8 == 0:                          # commands that persist
+                    command = rng.uniform(-1, 1, (4, 2))
+                result = world.step(adapter(command, obs))
+                obs, done, step = result.obs, result.done, step + 1
+                total += int(result.info.collision.sum())
+        collisions[shield] = total
+    assert collisions["none"] > 20
+    assert collisions["obstacles"] == 0
+
+
+def test_the_shield_only_intervenes_near_a_disc():
+    world, cfg = world_and_cfg()
+    adapter = ActionAdapter(cfg.env, "velocity", "obstacles")
+    obs = world.reset(11)
+    here, _, _ = adapter.state(obs)
+    centres, radii = adapter.obstacles(obs, here)
+    nearest_gap = (np.abs(centres - here[:, None]) - radii)[radii > 0].min()
+    assert nearest_gap > 0
+    # a gentle command the UAV can stop from within a metre changes nothing
+    gentle = np.full((4, 2), 0.02)
+    np.testing.assert_array_equal(adapter(gentle, obs),
+                                  ActionAdapter(cfg.env, "velocity")(gentle, obs))
+
+
+def test_output_for_inverts_the_velocity_map():
+    world, cfg = world_and_cfg()
+    adapter = ActionAdapter(cfg.env, "velocity")
+    obs = world.reset(2)
+    for _ in range(3):
+        obs = world.step(np.full((4, 2), 0.5, dtype=np.float32)).obs
+    action = np.array([[0.2, -0.4], [-0.9, 0.1], [0.0, 0.0], [0.5, 0.5]], dtype=np.float32)
+    np.testing.assert_allclose(adapter(adapter.output_for(action, obs), obs), action, atol=1e-5)
+
+
+def test_unknown_settings_are_refused_naming_the_key():
+    with pytest.raises(ConfigError, match="ppo.action_space"):
+        load_config(overrides={"ppo.action_space": "jerk"})
+    with pytest.raises(ConfigError, match="ppo.shield"):
+        load_config(overrides={"ppo.shield": "yes"})
