@@ -213,6 +213,22 @@ def paired_test(a: Mapping[int, float], b: Mapping[int, float], level: float = 0
                         float(va.mean()) if n else math.nan, float(vb.mean()) if n else math.nan)
 
 
+def tost_p(test: PairedResult, margin: float) -> float:
+    """Two one-sided t-tests of equivalence for a paired result: the p-value of "the mean
+    difference lies outside [-margin, +margin]" (Schuirmann 1987), the larger of the two
+    one-sided p's. Below 0.05 the 90% CI of the difference lies inside the margin, and "no
+    difference" may be said at that margin; NaN with fewer than 2 pairs."""
+    if test.n < 2 or not margin > 0:
+        return math.nan
+    se = test.ci.std / math.sqrt(test.n)
+    if se == 0.0:
+        return 0.0 if abs(test.mean_diff) < margin else 1.0
+    df = test.n - 1
+    p_lower = 1.0 - t_cdf((test.mean_diff + margin) / se, df)   # H0: diff <= -margin
+    p_upper = t_cdf((test.mean_diff - margin) / se, df)         # H0: diff >= +margin
+    return max(p_lower, p_upper)
+
+
 def band_verdict(lo: float, hi: float, band_lo: float, band_hi: float) -> str:
     """A claim 'the value lies in [band_lo, band_hi]' read against our CI [lo, hi]:
     CI inside the band -> holds; CI disjoint from it -> does not hold; else inconclusive."""

@@ -501,9 +501,12 @@ def env_of(points: list[Point]) -> dict[str, Any]:
     return {k: points[0].attrs[k] for k in ("k_max", "map_size_m", "alpha")}
 
 
-def floor_points(res: Results, env: dict[str, Any]) -> dict[str, list[Point]]:
+def floor_points(res: Results, env: dict[str, Any], preset: str | None = None
+                 ) -> dict[str, list[Point]]:
+    """The floors at an environment point, evaluated as the paper's runs are (``preset``
+    None) or as a preset's runs are (on the preset's held-out layouts)."""
     out: dict[str, list[Point]] = {}
-    for p in res.select("floors", kind="floor", **env):
+    for p in res.select("floors", kind="floor", preset=preset, **env):
         out.setdefault(p.attrs["policy"], []).append(p)
     return out
 
@@ -671,6 +674,116 @@ def table_communication(res: Results, tables: Path) -> tuple[str, list[str]]:
                   [[r[0], f"{r[1]:,}", r[2], r[3], f"{r[4]:,}", f"{r[5] / 1e9:.4f} GB"]
                    for r in rows])
     return md, notes
+
+
+LEARNER_METRICS = (("ee", "EE (Kbits/J)", 1), ("reward", "reward", 1), ("aoi", "AoI (s)", -1),
+                   ("aoi_all", "all-UE AoI (s)", -1))
+EQUIVALENCE_MARGIN = 0.02      # "no difference" is said within +-2% of the other's mean
+
+
+def _final_values(points: list[Point], metric: str) -> dict[int, float]:
+    """seed -> the final global model's held-out value (summary.json ``final_eval``) of a
+    run, or a floor's (floor.json ``eval_*``): the same episodes for both."""
+    out = {}
+    for p in points:
+        if p.kind == "floor":
+            out[int(p.attrs["seed"])] = float(p.summary.get(f"eval_{metric}", math.nan))
+        else:
+            out[int(p.attrs["seed"])] = float((p.summary.get("final_eval") or {}).get(
+                metric, math.nan))
+    return out
+
+
+def section_learner(res: Results, tables: Path, figures: Path) -> list[str]:
+    """The learner preset's methods against every floor on the same held-out layouts."""
+    points = res.select("learner")
+    if not points:
+        return []
+    env = env_of(points)
+    floors = floor_points(res, env, preset="learner")
+    groups = {method_label(m): [p for p in points if p.attrs["method"] == m]
+              for m in methods_present(points)}
+    groups.update({f"floor: {policy}": group for policy, group in sorted(floors.items())})
+    eval_seeds = (points[0].summary.get("final_eval") or {}).get("seeds") or \
+        next(iter(floors.values()))[0].summary.get("eval_seeds", []) if floors else []
+    csv_rows, md_rows = [], []
+    for label, group in groups.items():
+        cells, row = [label], [label]
+        for metric, _, _ in LEARNER_METRICS:
+            ci = _ci_of(_final_values(group, metric))
+            cells.append(fmt_ci(ci, 1 if metric == "reward" else 2))
+            row += [ci.n, ci.mean, ci.lo, ci.hi]
+        md_rows.append(cells)
+        csv_rows.append(row)
+    write_csv(tables / "learner.csv", ["group"] + [f"{m}_{x}" for m, _, _ in LEARNER_METRICS
+                                                   for x in ("n", "mean", "ci_lo", "ci_hi")],
+              csv_rows)
+    # FedDPR against the best floor of each metric, and FedDPR against FedAvg: one family
+    tests = []
+    feddpr = [p for p in points if p.attrs["method"] == "feddpr"]
+    for metric, name, direction in LEARNER_METRICS:
+        if not floors or not feddpr:
+            continue
+        best = max(floors, key=lambda pol: direction * _ci_of(
+            _final_values(floors[pol], metric)).mean)
+        ours, floor = _final_values(feddpr, metric), _final_values(floors[best], metric)
+        tests.append((f"FedDPR − floor: {best}", name, st.paired_test(ours, floor)))
+    for other in methods_present(points):
+        if other == "feddpr":
+            continue
+        for metric, name, _ in LEARNER_METRICS:
+            b = [p for p in points if p.attrs["method"] == other]
+            tests.append((f"FedDPR − {method_label(other)}", name,
+                          st.paired_test(_final_values(feddpr, metric), _final_values(b, metric))))
+    adjusted = st.holm([t.p_t for _, _, t in tests])
+    test_rows, test_csv = [], []
+    for (pair, name, t), p_holm in zip(tests, adjusted):
+        margin = EQUIVALENCE_MARGIN * abs(t.mean_b)
+        p_tost = st.tost_p(t, margin)
+        test_rows.append([pair, name, t.n, fmt(t.mean_diff), f"[{fmt(t.ci.lo)}, {fmt(t.ci.hi)}]",
+                          fmt_pct(t.rel_diff), fmt(t.p_t, 4), fmt(p_holm, 4), fmt(t.p_perm, 4),
+                          fmt(st.smallest_sign_flip_p(t.n), 4), fmt(p_tost, 4)])
+        test_csv.append([pair, name, t.n, t.mean_a, t.mean_b, t.mean_diff, t.ci.lo, t.ci.hi,
+                         t.p_t, p_holm, t.p_perm, st.smallest_sign_flip_p(t.n), margin, p_tost])
+    write_csv(tables / "learner_paired.csv",
+              ["pair", "metric", "n_pairs", "mean_a", "mean_b", "mean_diff", "ci_lo", "ci_hi",
+               "p_t", "p_t_holm", "p_sign_flip", "smallest_sign_flip_p", "tost_margin",
+               "p_tost"], test_csv)
+    runs = {label: [p.run for p in group] for label, group in groups.items()
+            if not label.startswith("floor")}
+    floor_means = {policy: {m: float(np.mean([p.values[f"eval_{m}"] for p in group]))
+                            for m in METRICS} for policy, group in floors.items()}
+    figure = plots.plot_learning_curves(runs, figures / "learner_eval_curves.png",
+                                        "Learner preset: held-out evaluations (floors: the same "
+                                        "layouts)", source="eval", floors=floor_means)
+    cfg = points[0].run.path / "config.yaml"
+    return [
+        "## The learner preset (ours) against the floors",
+        "",
+        "`feddpr_sim/presets/learner.yaml` is the best learner measured (docs/learning.md has "
+        "the ablation of each option): Adam, PPO-Clip, two episodes per local iteration, the "
+        "policy's output read as a velocity command, and the obstacle shield, which replaces a "
+        "move into an observed no-fly disc by the nearest clear one from the UAV's own "
+        "observation. It is not the paper's configuration; the sections above are. Every cell "
+        f"is the **final** global model (or the floor) on the same {len(eval_seeds) or 'held-out'}"
+        " held-out layouts `fl.eval_seed + k`, mean [95% CI] over seeds.",
+        "",
+        f"![Learner preset, held-out evaluations](figures/{figure.name})",
+        "",
+        md_table(["", *[name for _, name, _ in LEARNER_METRICS]], md_rows),
+        "",
+        "Paired by seed (a floor's seed only seeds `random`). Holm's adjustment runs over this "
+        "table's tests. `p (TOST)` tests equivalence within ± "
+        f"{100 * EQUIVALENCE_MARGIN:.0f}% of the second mean: below 0.05, \"no difference\" "
+        "may be said at that margin. With n seeds no sign-flip p can be below 2/2^n.",
+        "",
+        md_table(["pair", "metric", "n", "mean diff", "95% CI", "relative", "p (t)",
+                  "p (t, Holm)", "p (sign-flip)", "smallest sign-flip p", "p (TOST)"],
+                 test_rows),
+        "",
+        f"(Configuration: `{cfg.relative_to(res.out) if cfg.exists() else cfg}`.)",
+        "",
+    ]
 
 
 def claims_table(claims: list[Claim], tables: Path) -> str:
@@ -991,6 +1104,7 @@ def generate_report(out: str | Path) -> Path:
         figure("heterogeneity", "EE, AoI and reward vs α"),
         hetero_md,
         "",
+        *section_learner(res, tables, figures),
         "## Communication",
         "",
         comm_md,

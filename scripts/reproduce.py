@@ -10,6 +10,9 @@ What runs (docs/experiments.md has the sizes and the time it takes):
 - ablation: FedDPR without the local term (mu_local = 0), without annealing (constant
   mu_global), with the variance-adaptive schedule; heterogeneity: alpha in {0, 0.03, 0.06} for
   FedDPR and FedProx; seeds --seeds;
+- learner: FedDPR and FedAvg under the learner preset (ours, feddpr_sim/presets/learner.yaml:
+  Adam, PPO-Clip, velocity commands, the obstacle shield; evaluated on ten held-out layouts),
+  seeds --seeds;
 - floors: the scripted policies of feddpr_sim.scripted (hover, uniform random acceleration,
   lawnmower sweep, densest disc then hover, densest disc then orbit) on the same held-out
   layouts (fl.eval_seed + k) for every environment setting above.
@@ -61,7 +64,8 @@ def _ensure_cores_importable() -> None:
 _ensure_cores_importable()
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-from feddpr_sim.config import ConfigError, ExperimentConfig, load_config  # noqa: E402
+from feddpr_sim.config import (ConfigError, ExperimentConfig, load_config,  # noqa: E402
+                               preset_overrides)
 from feddpr_sim.hashing import config_hash  # noqa: E402
 from feddpr_sim.scripted import POLICIES as SCRIPTED_POLICIES  # noqa: E402
 
@@ -69,7 +73,7 @@ import feddpr_results as results  # noqa: E402
 
 METHODS = ("feddpr", "fedavg", "fedprox", "fedkl", "fmarl")
 FLOOR_POLICIES = SCRIPTED_POLICIES   # every scripted policy is a floor
-EXPERIMENTS = ("fig3", "kmax", "mapsize", "ablation", "heterogeneity", "floors")
+EXPERIMENTS = ("fig3", "kmax", "mapsize", "ablation", "heterogeneity", "learner", "floors")
 FLOOR_FILE = "floor.json"
 
 # FedDPR ablations: name -> overrides on top of the base configuration.
@@ -80,6 +84,9 @@ FEDDPR_VARIANTS = {
     "variance_adaptive": {"method.mu_global_schedule": "variance_adaptive"},
 }
 HETEROGENEITY_METHODS = ("feddpr", "fedprox")
+# The learner experiment: these methods under the packaged preset of that name.
+LEARNER_PRESET = "learner"
+LEARNER_METHODS = ("feddpr", "fedavg")
 
 
 @dataclass(frozen=True)
@@ -140,9 +147,11 @@ def build_plan(sizes: Sizes, methods: Sequence[str], config_path: Path | None,
     by_key: dict[tuple, Job] = {}
 
     def add_train(experiment: str, method: str, seed: int, variant: str = "paper",
-                  extra: dict | None = None) -> None:
-        overrides = {**sizes.base_overrides, **user_overrides, **(extra or {}),
-                     **FEDDPR_VARIANTS[variant], "method.name": method, "fl.seed": seed}
+                  extra: dict | None = None, preset: dict | None = None) -> None:
+        # a preset first, so the smoke sizes, --set and the sweep's own values win over it
+        overrides = {**(preset or {}), **sizes.base_overrides, **user_overrides,
+                     **(extra or {}), **FEDDPR_VARIANTS.get(variant, {}),
+                     "method.name": method, "fl.seed": seed}
         cfg = _resolve(config_path, overrides)
         digest = config_hash(cfg)
         key = ("train", digest)
@@ -182,6 +191,13 @@ def build_plan(sizes: Sizes, methods: Sequence[str], config_path: Path | None,
                         add_train("heterogeneity", method, seed,
                                   extra={"env.heterogeneity_alpha": alpha})
 
+    if "learner" in experiments:
+        preset = preset_overrides(LEARNER_PRESET)
+        for method in LEARNER_METHODS:
+            if method in methods:
+                for seed in sizes.seeds:
+                    add_train("learner", method, seed, LEARNER_PRESET, preset=preset)
+
     jobs = list(by_key.values())
     if "floors" in experiments:
         jobs += _floor_jobs(jobs, config_path, sizes, user_overrides)
@@ -190,23 +206,29 @@ def build_plan(sizes: Sizes, methods: Sequence[str], config_path: Path | None,
 
 def _floor_jobs(train_jobs: list[Job], config_path: Path | None, sizes: Sizes,
                 user_overrides: dict) -> list[Job]:
-    """Scripted policies at every environment setting the training jobs use."""
+    """Scripted policies at every environment setting the training jobs use; a preset's runs
+    (which may evaluate on other held-out layouts) get floors of their own, attrs "preset"."""
     env_points: dict[tuple, set] = {}
     for job in train_jobs:
-        point = (job.attrs["k_max"], job.attrs["map_size_m"], job.attrs["alpha"])
+        preset = LEARNER_PRESET if job.attrs["variant"] == LEARNER_PRESET else ""
+        point = (preset, job.attrs["k_max"], job.attrs["map_size_m"], job.attrs["alpha"])
         env_points.setdefault(point, set()).add(job.attrs["seed"])
     floors = []
-    for (k, size, alpha), seeds in sorted(env_points.items()):
+    for (preset, k, size, alpha), seeds in sorted(env_points.items()):
         for policy in FLOOR_POLICIES:
             for seed in sorted(seeds):
-                overrides = {**sizes.base_overrides, **user_overrides, "env.k_max": k,
+                overrides = {**(preset_overrides(preset) if preset else {}),
+                             **sizes.base_overrides, **user_overrides, "env.k_max": k,
                              "env.map_size_m": size, "env.heterogeneity_alpha": alpha,
                              "fl.seed": seed}
                 cfg = _resolve(config_path, overrides)
                 digest = config_hash(cfg)
                 attrs = {"policy": policy, "method": f"floor:{policy}", "variant": "floor",
                          "k_max": k, "map_size_m": size, "alpha": alpha, "seed": seed}
-                floors.append(Job(f"floor-{policy}-k{k}-L{_fmt(size)}-a{_fmt(alpha)}-s{seed}"
+                if preset:
+                    attrs["preset"] = preset
+                name = f"{policy}-{preset}" if preset else policy
+                floors.append(Job(f"floor-{name}-k{k}-L{_fmt(size)}-a{_fmt(alpha)}-s{seed}"
                                   f"-{digest[:8]}", "floor", overrides, attrs, ["floors"], digest))
     return floors
 

@@ -110,3 +110,20 @@ def test_holm_adjusts_by_rank_keeps_order_and_skips_nan():
 def test_smallest_sign_flip_p_is_what_the_exact_test_reaches():
     assert st.smallest_sign_flip_p(5) == 0.0625
     assert st.sign_flip_p(np.array([1.0, 2.0, 3.0, 4.0, 5.0])) == st.smallest_sign_flip_p(5)
+
+
+def test_tost_says_equivalent_only_when_the_90_percent_ci_lies_inside_the_margin():
+    a = {s: 10.0 + d for s, d in enumerate([0.05, -0.04, 0.02, -0.01, 0.03])}
+    b = {s: 10.0 for s in range(5)}
+    test = st.paired_test(a, b)
+    # hand: mean 0.01, sd 0.0354, se 0.0158, df 4; t_0.95,4 = 2.1318 -> 90% CI [-0.024, 0.044]
+    assert st.tost_p(test, 0.05) < 0.05
+    assert st.tost_p(test, 0.04) > 0.05
+    half = 2.1318 * test.ci.std / math.sqrt(5)
+    for margin in (0.03, 0.045, 0.06):
+        inside = -margin < test.mean_diff - half and test.mean_diff + half < margin
+        assert (st.tost_p(test, margin) < 0.05) == inside
+    # the larger one-sided p is the upper side's (the mean is nearer +margin), by hand
+    se = test.ci.std / math.sqrt(5)
+    assert st.tost_p(test, 0.05) == pytest.approx(st.t_cdf((0.01 - 0.05) / se, 4), rel=1e-9)
+    assert math.isnan(st.tost_p(st.paired_test({0: 1.0}, {0: 2.0}), 0.1))

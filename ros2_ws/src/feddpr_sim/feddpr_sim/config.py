@@ -425,5 +425,26 @@ def load_config(path: str | Path | None = None,
     return from_flat_dict(flat)
 
 
+PRESETS_DIR = Path(__file__).resolve().parent / "presets"
+
+
+def preset_path(name: str) -> Path:
+    """The packaged preset ``name`` (presets/<name>.yaml, merged over paper.yaml when used)."""
+    path = PRESETS_DIR / f"{name}.yaml"
+    if not path.is_file():
+        known = sorted(p.stem for p in PRESETS_DIR.glob("*.yaml"))
+        raise ConfigError(f"unknown preset {name!r}; known: {known}")
+    return path
+
+
+def preset_overrides(name: str) -> dict[str, Any]:
+    """The preset's keys as dotted overrides ({"ppo.optimizer": "adam", ...}), validated."""
+    with open(preset_path(name), encoding="utf-8") as fh:
+        nested = yaml.safe_load(fh) or {}
+    load_config(preset_path(name))                   # refuses an invalid preset here
+    return {f"{section}.{key}": value for section, values in nested.items()
+            for key, value in values.items()}
+
+
 def save_config(cfg: ExperimentConfig, path: str | Path) -> None:
     Path(path).write_text(yaml.safe_dump(to_nested_dict(cfg), sort_keys=False), encoding="utf-8")

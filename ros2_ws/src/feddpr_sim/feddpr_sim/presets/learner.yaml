@@ -1,13 +1,16 @@
 # The best learner measured so far (ours), merged over paper.yaml:
 #   scripts/feddpr train --config ros2_ws/src/feddpr_sim/feddpr_sim/presets/learner.yaml
-# Each key is an option of ours; docs/learning.md gives what each buys (100 rounds, seed 0,
-# ten held-out layouts): PPO-Clip instead of PPO-Penalty, EE 15.0 -> 17.2 (FedDPR); Adam at
-# 3e-4, 15.0 -> 17.3; both with two episodes per local iteration, 19.35 (reward 5,054).
-# 300 rounds, seeds 0 / 1: held-out EE 20.09 / 19.87, reward 5,136 / 5,359, still below the
-# densest_hover floor (EE 21.6, reward 9,876): the policy collides 260-320 times an episode.
+# and the "learner" experiment of scripts/feddpr reproduce. Each key is an option of ours;
+# docs/learning.md ("The learner preset") gives what each buys, measured.
 method:
-  policy_objective: clip
+  policy_objective: clip       # PPO-Clip instead of PPO-Penalty
 ppo:
   optimizer: adam
   learning_rate: 0.0003
   episodes_per_iteration: 2
+  action_space: velocity       # the output is a velocity command: zero holds a hover
+  shield: obstacles            # moves into an observed no-fly disc are replaced
+  initial_log_std: -1.5        # std 0.22 of V_max: velocity noise of 4.5 m/s
+fl:
+  eval_episodes: 10            # every evaluation on the ten held-out layouts
+  eval_interval: 10
