@@ -15,6 +15,7 @@ R, J, EVAL_INTERVAL, P = 6, 3, 2, 1000
 SEEDS = (0, 1, 2)
 # Last-window (rounds 4-5) training EE / AoI per method, before the per-seed offsets.
 EE = {"feddpr": 11.7, "fedprox": 11.2, "fedavg": 11.7, "fedkl": 7.0, "fmarl": 8.0}
+LEARNER_EE = {"feddpr": 22.0, "fedavg": 21.9}
 AOI = {"feddpr": 30.0, "fedprox": 31.0, "fedavg": 30.0, "fedkl": 60.0, "fmarl": 40.0}
 EE_OFFSET = {"feddpr": (-0.1, 0.0, 0.1), "fedprox": (-0.12, 0.02, 0.1),
              "fedavg": (0.3, -0.4, 0.2), "fedkl": (-0.1, 0.05, 0.1),
@@ -31,7 +32,7 @@ def train_ee(method, seed, r):
     return value                               # ... and is ahead afterwards
 
 
-def write_run(root, job_id, method, seed, complete=True):
+def write_run(root, job_id, method, seed, complete=True, final_eval=None):
     run = root / "runs" / job_id
     log = MetricsLog(run / "metrics.csv", J)
     rounds = R if complete else 3
@@ -54,7 +55,7 @@ def write_run(root, job_id, method, seed, complete=True):
                    param_count=P, num_uavs=J, rounds_total=R, rounds_completed=rounds,
                    bytes_down=rounds * J * 4 * P, bytes_up=rounds * J * 4 * P,
                    bytes_total=2 * rounds * J * 4 * P, bytes_per_model_copy=4 * P,
-                   wall_time_s=1.0, train_last_rounds={})
+                   wall_time_s=1.0, train_last_rounds={}, final_eval=final_eval)
     write_summary(run / "summary.json", summary)
     (run / "config.yaml").write_text(f"fl:\n  eval_interval: {EVAL_INTERVAL}\n")
 
@@ -88,6 +89,26 @@ def results_dir(tmp_path_factory):
                      "attrs": {"policy": "hover", "method": "floor:hover", "variant": "floor",
                                "k_max": 10, "map_size_m": 300.0, "alpha": 0.03,
                                "seed": seed}})
+    # the learner preset: final models against floors evaluated on the same layouts
+    for method, ee in LEARNER_EE.items():
+        for seed in SEEDS:
+            job_id = f"{method}-learner-s{seed}"
+            write_run(root, job_id, method, seed, final_eval={
+                "ee": ee + 0.1 * seed, "reward": 10_000.0 + 100 * seed, "aoi": 15.0,
+                "aoi_all": 58.0})
+            jobs.append(job(job_id, method, seed, ["learner"], variant="learner"))
+    for policy, ee, reward in (("densest_hover", 21.6, 9876.0), ("hover", 9.7, 5883.0)):
+        for seed in SEEDS:
+            floor_id = f"floor-{policy}-learner-s{seed}"
+            (root / "runs" / floor_id).mkdir(parents=True)
+            (root / "runs" / floor_id / "floor.json").write_text(json.dumps(
+                {"complete": True, "policy": policy, "eval_ee": ee, "eval_aoi": 15.3,
+                 "eval_aoi_all": 58.9, "eval_reward": reward, "eval_seeds": list(range(10))}))
+            jobs.append({"id": floor_id, "kind": "floor", "overrides": {}, "config_hash": "",
+                         "experiments": ["floors"],
+                         "attrs": {"policy": policy, "method": f"floor:{policy}",
+                                   "variant": "floor", "k_max": 10, "map_size_m": 300.0,
+                                   "alpha": 0.03, "seed": seed, "preset": "learner"}})
     (root / "manifest.json").write_text(json.dumps({
         "status": "complete", "command": "scripts/feddpr reproduce --test-fixture",
         "git_commit": "0123456789abcdef", "git_dirty": False, "started_utc": "t0",
@@ -95,6 +116,25 @@ def results_dir(tmp_path_factory):
         "sizes": {"name": "fixture", "seeds": list(SEEDS)}, "jobs": jobs}))
     report.generate_report(root)
     return root
+
+
+def test_learner_section_pairs_final_models_with_the_best_floor_on_the_same_layouts(results_dir):
+    rows = {r["group"]: r for r in read_csv(results_dir / "tables" / "learner.csv")}
+    assert float(rows["FedDPR"]["ee_mean"]) == pytest.approx(22.1)        # 22.0, 22.1, 22.2
+    assert float(rows["floor: densest_hover"]["reward_mean"]) == pytest.approx(9876.0)
+    paired = {(r["pair"], r["metric"]): r
+              for r in read_csv(results_dir / "tables" / "learner_paired.csv")}
+    ee = paired[("FedDPR − floor: densest_hover", "EE (Kbits/J)")]     # the best floor on EE
+    assert float(ee["mean_diff"]) == pytest.approx(0.5)
+    assert float(ee["ci_lo"]) > 0
+    reward = paired[("FedDPR − floor: densest_hover", "reward")]
+    assert float(reward["mean_diff"]) == pytest.approx(10_100.0 - 9876.0)
+    vs_avg = paired[("FedDPR − FedAvg", "EE (Kbits/J)")]
+    assert float(vs_avg["mean_diff"]) == pytest.approx(LEARNER_EE["feddpr"] - LEARNER_EE["fedavg"])
+    # equal rewards (d = 0 every seed): equivalent at any margin
+    assert float(paired[("FedDPR − FedAvg", "reward")]["p_tost"]) == 0.0
+    assert "## The learner preset (ours) against the floors" in (
+        results_dir / "report.md").read_text()
 
 
 def read_csv(path):

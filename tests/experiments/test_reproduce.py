@@ -57,8 +57,28 @@ def test_plan_deduplicates_shared_points():
                 and j.attrs["alpha"] == 0.03 and j.attrs["variant"] == "paper")
     assert set(base.experiments) == {"fig3", "kmax", "mapsize", "ablation", "heterogeneity"}
     # 5 methods x 2 seeds (fig3) + 1 new K point + 1 new L point (x 5 x 2) + 3 variants x 2
-    # + 2 new alphas x 2 methods x 2 seeds
-    assert len(train) == 10 + 10 + 10 + 6 + 8
+    # + 2 new alphas x 2 methods x 2 seeds + the learner preset's 2 methods x 2 seeds
+    assert len(train) == 10 + 10 + 10 + 6 + 8 + 4
+
+
+def test_the_learner_experiment_runs_the_preset_with_floors_on_its_own_layouts():
+    args = reproduce.parse_args(["--quick", "--only", "learner", "floors"])
+    _, _, jobs = reproduce.validate(args)
+    train = [j for j in jobs if j.kind == "train"]
+    floors = [j for j in jobs if j.kind == "floor"]
+    assert {(j.attrs["method"], j.attrs["seed"]) for j in train} == {
+        (m, s) for m in reproduce.LEARNER_METHODS for s in (0, 1)}
+    for job in train:
+        cfg = load_config(None, job.overrides)
+        assert job.id.startswith(f"{job.attrs['method']}-learner-")
+        assert (cfg.ppo.action_space, cfg.ppo.shield, cfg.ppo.optimizer) == (
+            "velocity", "obstacles", "adam")
+        assert cfg.env.num_uavs == 3             # the smoke size still wins over the preset
+    assert {j.attrs["policy"] for j in floors} == set(reproduce.FLOOR_POLICIES)
+    for floor in floors:
+        assert floor.attrs["preset"] == "learner"
+        # the floor is evaluated on exactly the learner runs' held-out layouts
+        assert load_config(None, floor.overrides).fl.eval_episodes == cfg.fl.eval_episodes == 10
 
 
 def test_interrupted_run_resumes(tmp_path, capsys):

@@ -3,7 +3,7 @@ from pathlib import Path
 
 import pytest
 
-from feddpr_sim.config import load_config
+from feddpr_sim.config import ConfigError, load_config, preset_overrides
 from feddpr_sim.hashing import config_hash
 
 PRESETS = Path(__file__).resolve().parents[2] / "ros2_ws/src/feddpr_sim/feddpr_sim/presets"
@@ -18,5 +18,14 @@ def test_every_preset_loads_and_changes_the_configuration(preset):
 def test_the_learner_preset_is_the_measured_best_learner():
     cfg = load_config(PRESETS / "learner.yaml")
     assert (cfg.method.policy_objective, cfg.ppo.optimizer, cfg.ppo.learning_rate,
-            cfg.ppo.episodes_per_iteration) == ("clip", "adam", 3e-4, 2)
+            cfg.ppo.episodes_per_iteration, cfg.ppo.action_space, cfg.ppo.shield,
+            cfg.ppo.initial_log_std) == ("clip", "adam", 3e-4, 2, "velocity", "obstacles", -1.5)
+    assert cfg.fl.eval_episodes == 10                 # judged on the ten held-out layouts
     assert cfg.method.name == "feddpr" and cfg.env == load_config().env   # the paper's world
+
+
+def test_preset_overrides_are_the_preset_file_as_dotted_keys():
+    over = preset_overrides("learner")
+    assert load_config(None, over) == load_config(PRESETS / "learner.yaml")
+    with pytest.raises(ConfigError, match="unknown preset 'lerner'.*learner"):
+        preset_overrides("lerner")

@@ -25,13 +25,8 @@ import numpy as np
 from feddpr_sim.config import EnvConfig, ExperimentConfig, PPOConfig
 from feddpr_sim.observation import ObservationLayout
 from feddpr_sim.physics import BASE_MAX_ACCEL_MPS2
+from feddpr_sim.scripted import BRAKE_CLEARANCE_M, CANDIDATE_ACTIONS
 
-# Clearance kept from a disc's edge after a move, besides the braking distance (as the scripts).
-CLEARANCE_M = 1.0
-# Accelerations tried when the wanted one is not clear: 16 headings at full and half
-# acceleration, and none (as feddpr_sim.scripted).
-_HEADINGS = np.exp(2j * np.pi * np.arange(16) / 16)
-_CANDIDATES = np.concatenate([_HEADINGS, 0.5 * _HEADINGS, [0j]])
 
 
 class ActionAdapter:
@@ -98,11 +93,11 @@ class ActionAdapter:
 
     def _shielded(self, ideal, want, here, vel, amax, obs) -> np.ndarray:
         """The wanted action where its move stays clear of every observed disc by
-        CLEARANCE_M plus the braking distance at the new speed; else the clear candidate
+        BRAKE_CLEARANCE_M plus the braking distance at the new speed; else the clear candidate
         whose new velocity is nearest the wanted one; else the one with most clearance."""
         cfg, dt = self.cfg, self.cfg.step_s
         actions = np.concatenate([ideal[:, None], np.broadcast_to(
-            _CANDIDATES, (len(ideal), len(_CANDIDATES)))], axis=1)          # (J, M)
+            CANDIDATE_ACTIONS, (len(ideal), len(CANDIDATE_ACTIONS)))], axis=1)          # (J, M)
         new_vel = vel[:, None] + (amax * dt)[:, None] * actions
         speed = np.abs(new_vel)
         new_vel = np.where(speed > cfg.max_speed_mps,
@@ -117,7 +112,7 @@ class ActionAdapter:
         gap = np.abs(to_c - t * m) - radii[:, None, :]                      # (J, M, K)
         gap = np.where(radii[:, None, :] > 0, gap, np.inf)
         clearance = gap.min(axis=2)
-        safe = clearance > CLEARANCE_M + 0.5 * np.abs(new_vel) ** 2 / amax[:, None]
+        safe = clearance > BRAKE_CLEARANCE_M + 0.5 * np.abs(new_vel) ** 2 / amax[:, None]
         miss = np.abs(new_vel - want[:, None])
         best = np.where(safe[:, 0], 0,
                         np.where(safe.any(axis=1), np.argmin(np.where(safe, miss, np.inf), 1),

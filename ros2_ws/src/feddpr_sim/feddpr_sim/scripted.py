@@ -78,9 +78,10 @@ def _slide_around(here: complex, want: complex, centers: np.ndarray,
 
 
 # Actions tried when the one wanted would end a move in a no-fly disc: 16 headings at full
-# and half acceleration, and none.
+# and half acceleration, and none (also the learners' shield, feddpr_agents.action_space).
 _HEADINGS = np.exp(2j * np.pi * np.arange(16) / 16)
-_CANDIDATES = np.concatenate([_HEADINGS, 0.5 * _HEADINGS, [0j]])
+CANDIDATE_ACTIONS = np.concatenate([_HEADINGS, 0.5 * _HEADINGS, [0j]])
+BRAKE_CLEARANCE_M = 1.0    # kept from a disc's edge after a move, besides the braking distance
 
 
 def _safe_action(want: complex, here: complex, vel: complex, amax: float, cfg: EnvConfig,
@@ -91,7 +92,7 @@ def _safe_action(want: complex, here: complex, vel: complex, amax: float, cfg: E
     step_s = cfg.step_s
     ideal = (want - vel) / (step_s * amax)
     ideal = complex(np.clip(ideal.real, -1, 1), np.clip(ideal.imag, -1, 1))
-    actions = np.concatenate([[ideal], _CANDIDATES])
+    actions = np.concatenate([[ideal], CANDIDATE_ACTIONS])
     actions = np.clip(actions.real, -1, 1) + 1j * np.clip(actions.imag, -1, 1)
     new_vel = vel + amax * actions * step_s
     speed = np.abs(new_vel)
@@ -106,7 +107,7 @@ def _safe_action(want: complex, here: complex, vel: complex, amax: float, cfg: E
         t = np.clip((to_c * np.conj(move)).real / np.maximum(np.abs(move) ** 2, 1e-12), 0, 1)
         clearance = np.minimum(clearance, np.abs(to_c - t * move) - r)
     # after the move the UAV must still be able to brake: keep its braking distance too
-    safe = clearance > 1.0 + 0.5 * np.abs(new_vel) ** 2 / amax
+    safe = clearance > BRAKE_CLEARANCE_M + 0.5 * np.abs(new_vel) ** 2 / amax
     if safe[0]:
         best = 0
     elif safe.any():
