@@ -786,6 +786,20 @@ def section_learner(res: Results, tables: Path, figures: Path) -> list[str]:
     ]
 
 
+DEVIATIONS_DOC = SCRIPTS.parent / "docs" / "deviations.md"
+
+
+def section_deviations() -> list[str]:
+    """docs/deviations.md's table (its one home), copied in so the report stands alone."""
+    if not DEVIATIONS_DOC.exists():
+        return []
+    text = DEVIATIONS_DOC.read_text(encoding="utf-8")
+    table = [line for line in text.splitlines() if line.startswith("|")]
+    return ["## Deviations from the paper", "",
+            "Every deviation of these runs from the paper, with its measured reason "
+            "(from `docs/deviations.md`):", "", *table, ""]
+
+
 def claims_table(claims: list[Claim], tables: Path) -> str:
     write_csv(tables / "claims.csv",
               ["id", "claim", "paper", "ours_train", "verdict_train", "detail_train",
@@ -1049,6 +1063,7 @@ def generate_report(out: str | Path) -> Path:
         "",
         seed_spread_note(res),
         "",
+        *section_deviations(),
         "## Verdicts on the paper's claims",
         "",
         f"Training-rollout verdicts: {counts.get('holds', 0)} hold, "

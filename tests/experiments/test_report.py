@@ -239,3 +239,13 @@ def test_column_mapping_is_defensive(tmp_path):
     assert run.eval("ee")[0].size == 0 and run.rounds_total == 2 and not run.complete
     means = feddpr_results.window_means(run)          # R = 2: window of 1 round (round 1)
     assert means["train_ee"] == 2.5 and math.isnan(means["train_aoi"])
+
+
+def test_the_report_carries_every_deviation_of_docs_deviations(results_dir):
+    text = (results_dir / "report.md").read_text()
+    rows = [line for line in report.DEVIATIONS_DOC.read_text().splitlines()
+            if line.startswith("| ") and not line.startswith("| what")]
+    assert len(rows) >= 10
+    assert "## Deviations from the paper" in text
+    for row in rows:
+        assert row in text
