@@ -45,6 +45,7 @@ from feddpr_results import (METRICS, RunData, atomic_write_text, last_window, lo
 REL_TOL = 0.10             # "approximately v" = within +-10% of v
 PCT_TOL = 0.10             # "+61%" = within +-10 percentage points
 COMPARABLE_TOL = 0.05      # "comparable": no more than 5% below
+EQUIVALENCE_MARGIN = 0.02  # TOST: "no difference" is said within +-2% of the other's mean
 FLOOR_FILE = "floor.json"
 SOURCES = ("train", "eval")
 METHOD_ORDER = ("feddpr", "fedavg", "fedprox", "fedkl", "fmarl")
@@ -553,20 +554,23 @@ def table_paired(res: Results, tables: Path) -> str:
     adjusted = st.holm([test.p_t for _, _, test in tests])
     csv_rows, md_rows = [], []
     for (other, key, test), p_holm in zip(tests, adjusted):
+        p_tost = st.tost_p(test, EQUIVALENCE_MARGIN * abs(test.mean_b))
         csv_rows.append([other, key, test.n, test.mean_a, test.mean_b, test.mean_diff,
                          test.ci.lo, test.ci.hi, test.rel_diff, test.t, test.p_t, p_holm,
-                         test.p_perm, st.smallest_sign_flip_p(test.n)])
+                         test.p_perm, st.smallest_sign_flip_p(test.n), p_tost])
         md_rows.append([method_label(other), key.replace("_", " "), test.n,
                         fmt(test.mean_diff), f"[{fmt(test.ci.lo)}, {fmt(test.ci.hi)}]",
                         fmt_pct(test.rel_diff), fmt(test.p_t, 3), fmt(p_holm, 3),
-                        fmt(test.p_perm, 3), fmt(st.smallest_sign_flip_p(test.n), 4)])
+                        fmt(test.p_perm, 3), fmt(st.smallest_sign_flip_p(test.n), 4),
+                        fmt(p_tost, 4)])
     write_csv(tables / "paired_tests.csv",
               ["other_method", "metric", "n_pairs", "mean_feddpr", "mean_other", "mean_diff",
                "ci_lo", "ci_hi", "rel_diff", "t", "p_t", "p_t_holm", "p_sign_flip",
-               "smallest_sign_flip_p"], csv_rows)
+               "smallest_sign_flip_p", "p_tost"], csv_rows)
     return md_table(["FedDPR − …", "metric", "n", "mean diff", "95% CI", "relative",
                      "p (t)", "p (t, Holm over this table)", "p (sign-flip)",
-                     "smallest sign-flip p at this n"], md_rows)
+                     "smallest sign-flip p at this n",
+                     f"p (TOST, ±{100 * EQUIVALENCE_MARGIN:.0f}%)"], md_rows)
 
 
 def table_ablation(res: Results, tables: Path) -> str:
@@ -678,7 +682,6 @@ def table_communication(res: Results, tables: Path) -> tuple[str, list[str]]:
 
 LEARNER_METRICS = (("ee", "EE (Kbits/J)", 1), ("reward", "reward", 1), ("aoi", "AoI (s)", -1),
                    ("aoi_all", "all-UE AoI (s)", -1))
-EQUIVALENCE_MARGIN = 0.02      # "no difference" is said within +-2% of the other's mean
 
 
 def _final_values(points: list[Point], metric: str) -> dict[int, float]:
@@ -692,6 +695,102 @@ def _final_values(points: list[Point], metric: str) -> dict[int, float]:
             out[int(p.attrs["seed"])] = float((p.summary.get("final_eval") or {}).get(
                 metric, math.nan))
     return out
+
+
+def learner_tests(res: Results) -> list[tuple[str, str, st.PairedResult]]:
+    """One family: FedDPR (learner preset) against the best floor of each metric, and against
+    every other method under the preset; (pair, metric name, paired result)."""
+    points = res.select("learner")
+    floors = floor_points(res, env_of(points), preset="learner") if points else {}
+    feddpr = [p for p in points if p.attrs["method"] == "feddpr"]
+    tests = []
+    for metric, name, direction in LEARNER_METRICS:
+        if not floors or not feddpr:
+            continue
+        best = max(floors, key=lambda pol: direction * _ci_of(
+            _final_values(floors[pol], metric)).mean)
+        ours, floor = _final_values(feddpr, metric), _final_values(floors[best], metric)
+        tests.append((f"FedDPR − floor: {best}", name, st.paired_test(ours, floor)))
+    for other in methods_present(points):
+        if other == "feddpr" or not feddpr:
+            continue
+        b = [p for p in points if p.attrs["method"] == other]
+        for metric, name, _ in LEARNER_METRICS:
+            tests.append((f"FedDPR − {method_label(other)}", name,
+                          st.paired_test(_final_values(feddpr, metric), _final_values(b, metric))))
+    return tests
+
+
+def _direction_word(test: st.PairedResult, higher_is_better: bool, p_adjusted: float) -> str:
+    """'better than' / 'worse than' where the (family-adjusted) p is below 0.05, else 'not
+    distinguishable from', for a paired difference (a − b) of a metric where higher (or
+    lower) is better."""
+    if not (math.isfinite(p_adjusted) and p_adjusted < 0.05) or test.mean_diff == 0:
+        return "not distinguishable from"
+    return "better than" if (test.mean_diff > 0) == higher_is_better else "worse than"
+
+
+def section_conclusions(res: Results, claims: list[Claim]) -> list[str]:
+    """What the numbers of this report add up to, each sentence computed from them."""
+    lines = ["## Conclusions", ""]
+    counts: dict[str, int] = {}
+    for c in claims:
+        counts[c.verdict["train"]] = counts.get(c.verdict["train"], 0) + 1
+    lines.append(f"- **The paper's claims** (training rollouts): {counts.get(st.HOLDS, 0)} hold, "
+                 f"{counts.get(st.FAILS, 0)} do not hold, {counts.get(st.INCONCLUSIVE, 0)} are "
+                 f"inconclusive, of {len(claims)}.")
+    fig3 = res.select("fig3")
+    if fig3:
+        floors = floor_points(res, env_of(fig3))
+        for metric, name in (("ee", "EE"), ("reward", "reward")):
+            best_method = max(methods_present(fig3), key=lambda m: _ci_of(
+                res.by_seed("fig3", f"eval_{metric}", method=m)).mean)
+            method_ci = _ci_of(res.by_seed("fig3", f"eval_{metric}", method=best_method))
+            if floors:
+                best_floor = max(floors, key=lambda pol: np.mean(
+                    [p.values[f"eval_{metric}"] for p in floors[pol]]))
+                floor_value = float(np.mean([p.values[f"eval_{metric}"]
+                                             for p in floors[best_floor]]))
+                verdict = ("beats" if method_ci.lo > floor_value else
+                           "stays below" if method_ci.hi < floor_value else "ties")
+                lines.append(
+                    f"- **At the paper's configuration** the best method on held-out {name} "
+                    f"({method_label(best_method)}, {fmt_ci(method_ci)}) {verdict} the best "
+                    f"scripted floor ({best_floor}, {fmt(floor_value)}).")
+        equivalent, different, open_ = [], [], []
+        for other in methods_present(fig3):
+            if other == "feddpr":
+                continue
+            for metric in ("ee", "reward"):
+                test = st.paired_test(res.by_seed("fig3", f"train_{metric}", method="feddpr"),
+                                      res.by_seed("fig3", f"train_{metric}", method=other))
+                label = f"{method_label(other)} ({metric.upper() if metric == 'ee' else metric})"
+                if st.tost_p(test, EQUIVALENCE_MARGIN * abs(test.mean_b)) < 0.05:
+                    equivalent.append(label)
+                elif test.ci.lo > 0 or test.ci.hi < 0:
+                    different.append(f"{label} {fmt_pct(test.rel_diff)}")
+                else:
+                    open_.append(label)
+        lines.append(
+            f"- **FedDPR against the other methods** (paper configuration, training rollouts, "
+            f"paired by seed): equivalent within ±{100 * EQUIVALENCE_MARGIN:.0f}% (TOST p < "
+            f"0.05) to {', '.join(equivalent) or 'none'}; different (95% CI excludes 0) from "
+            f"{', '.join(different) or 'none'}; neither shown for {', '.join(open_) or 'none'}.")
+    tests = learner_tests(res)
+    if tests:
+        adjusted = st.holm([t.p_t for _, _, t in tests])
+        for (pair, name, test), p_holm in zip(tests, adjusted):
+            if "floor" not in pair:
+                continue
+            higher = name not in ("AoI (s)", "all-UE AoI (s)")
+            lines.append(
+                f"- **Under the learner preset**, FedDPR's final model is "
+                f"{_direction_word(test, higher, p_holm)} the best floor on {name} "
+                f"({pair.split(': ')[1]}): {fmt(test.mean_diff)} [{fmt(test.ci.lo)}, "
+                f"{fmt(test.ci.hi)}] ({fmt_pct(test.rel_diff)}), Holm-adjusted p "
+                f"{fmt(p_holm, 4)}, n = {test.n}.")
+    lines.append("")
+    return lines
 
 
 def section_learner(res: Results, tables: Path, figures: Path) -> list[str]:
@@ -718,23 +817,7 @@ def section_learner(res: Results, tables: Path, figures: Path) -> list[str]:
     write_csv(tables / "learner.csv", ["group"] + [f"{m}_{x}" for m, _, _ in LEARNER_METRICS
                                                    for x in ("n", "mean", "ci_lo", "ci_hi")],
               csv_rows)
-    # FedDPR against the best floor of each metric, and FedDPR against FedAvg: one family
-    tests = []
-    feddpr = [p for p in points if p.attrs["method"] == "feddpr"]
-    for metric, name, direction in LEARNER_METRICS:
-        if not floors or not feddpr:
-            continue
-        best = max(floors, key=lambda pol: direction * _ci_of(
-            _final_values(floors[pol], metric)).mean)
-        ours, floor = _final_values(feddpr, metric), _final_values(floors[best], metric)
-        tests.append((f"FedDPR − floor: {best}", name, st.paired_test(ours, floor)))
-    for other in methods_present(points):
-        if other == "feddpr":
-            continue
-        for metric, name, _ in LEARNER_METRICS:
-            b = [p for p in points if p.attrs["method"] == other]
-            tests.append((f"FedDPR − {method_label(other)}", name,
-                          st.paired_test(_final_values(feddpr, metric), _final_values(b, metric))))
+    tests = learner_tests(res)
     adjusted = st.holm([t.p_t for _, _, t in tests])
     test_rows, test_csv = [], []
     for (pair, name, t), p_holm in zip(tests, adjusted):
@@ -1063,6 +1146,7 @@ def generate_report(out: str | Path) -> Path:
         "",
         seed_spread_note(res),
         "",
+        *section_conclusions(res, claims),
         *section_deviations(),
         "## Verdicts on the paper's claims",
         "",

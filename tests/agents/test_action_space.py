@@ -105,3 +105,35 @@ def test_unknown_settings_are_refused_naming_the_key():
         load_config(overrides={"ppo.action_space": "jerk"})
     with pytest.raises(ConfigError, match="ppo.shield"):
         load_config(overrides={"ppo.shield": "yes"})
+
+
+def test_a_waypoint_output_flies_to_that_point_and_holds_it():
+    world, cfg = world_and_cfg()
+    adapter = ActionAdapter(cfg.env, "position", "obstacles")
+    obs = world.reset(4)
+    here, _, _ = adapter.state(obs)
+    target = np.stack([here.real, here.imag], -1) + np.array([[40.0, 0.0], [0.0, -40.0],
+                                                               [25.0, 25.0], [0.0, 0.0]])
+    target = np.clip(target, 10, cfg.env.map_size_m - 10)
+    output = adapter.output_for_waypoint(target)
+    np.testing.assert_allclose(np.stack([adapter.waypoint(output).real,
+                                         adapter.waypoint(output).imag], -1), target, atol=1e-4)
+    blocked = np.zeros(4, dtype=bool)
+    for _ in range(40):
+        result = world.step(adapter(output, obs))
+        obs = result.obs
+        blocked |= result.info.collision
+    assert not blocked.any()
+    reached = np.linalg.norm(world.position_m - target, axis=1) < 2.0
+    # a UAV whose straight path crosses a disc may be held off by the shield; most arrive
+    assert reached.sum() >= 3
+    np.testing.assert_allclose(world.velocity_mps[reached], 0.0, atol=0.5)
+
+
+def test_a_script_without_waypoints_cannot_be_cloned_under_position():
+    from feddpr_agents.imitation import demonstrations
+    cfg = load_config(overrides={**SMALL, "env.episode_steps": 5, "ppo.action_space": "position"})
+    with pytest.raises(ValueError, match="lawnmower flies no waypoints"):
+        demonstrations(cfg, "lawnmower", seed=0, episodes=1)
+    obs, outputs = demonstrations(cfg, "densest_dash", seed=0, episodes=1)
+    assert outputs.shape == (5 * 4, 2) and np.all(np.abs(outputs) <= 1)

@@ -164,3 +164,16 @@ def test_log_std_max_bounds_the_policy_noise():
     sl = layout.slice_of("policy.log_std")
     assert free.local_params()[0, sl].max() > -0.49        # it does climb from -0.5 here
     assert capped.local_params()[0, sl].max() <= -0.49
+
+
+@pytest.mark.parametrize("optimizer", ["sgd", "adam"])
+def test_value_warmup_rounds_train_only_the_critic(optimizer):
+    cfg = toy_config("feddpr", **{"ppo.value_warmup_rounds": 2, "ppo.optimizer": optimizer})
+    layout = build_layout(TOY_OBS_DIM, cfg.ppo)
+    start = init_parameters(layout, 7)
+    split = layout.policy_size
+    for r, policy_moves in ((0, False), (1, False), (2, True)):
+        trainer, _ = train_rounds(cfg, [0, 1], rounds=1, start_round=r, global_params=start)
+        theta = trainer.local_params()
+        assert not np.array_equal(theta[:, split:], np.tile(start[split:], (2, 1)))  # critic
+        assert np.array_equal(theta[:, :split], np.tile(start[:split], (2, 1))) != policy_moves

@@ -249,3 +249,26 @@ def test_the_report_carries_every_deviation_of_docs_deviations(results_dir):
     assert "## Deviations from the paper" in text
     for row in rows:
         assert row in text
+
+
+def test_conclusions_are_computed_from_the_numbers(results_dir):
+    text = (results_dir / "report.md").read_text()
+    conclusions = text[text.index("## Conclusions"):text.index("## Deviations")]
+    # fixture: served-UE AoI 15.0 against 15.3 on every seed (sd 0): better, Holm p 0
+    assert "is better than the best floor on AoI (s) (densest_hover)" in conclusions
+    # rewards 10,000-10,200 against 9,876: CI [-24, 472] at n = 3, not shown
+    assert "is not distinguishable from the best floor on reward (densest_hover)" in conclusions
+    # the paper configuration: every method's held-out EE (~7-11) is above hover's 0.5
+    assert "At the paper's configuration" in conclusions and "beats the best" in conclusions
+    assert "10 hold, 3 do not hold, 6 are inconclusive, of 19" in conclusions
+
+
+@pytest.mark.parametrize("diffs, higher, p, word", [
+    ((0.4, 0.5, 0.6), True, 0.01, "better than"),
+    ((0.4, 0.5, 0.6), False, 0.01, "worse than"),     # e.g. AoI: higher is worse
+    ((-0.4, -0.5, -0.6), False, 0.01, "better than"),
+    ((0.4, 0.5, 0.6), True, 0.07, "not distinguishable from"),   # Holm decides
+])
+def test_direction_words_follow_the_adjusted_p_and_the_metric(diffs, higher, p, word):
+    test = report.st.paired_test({s: d for s, d in enumerate(diffs)}, {s: 0.0 for s in range(3)})
+    assert report._direction_word(test, higher, p) == word

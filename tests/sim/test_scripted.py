@@ -66,3 +66,25 @@ def test_every_policy_acts_within_the_action_box_and_unknown_names_are_refused()
                 break
     with pytest.raises(ValueError, match="densest_hover"):
         make_policy("teleport", cfg.env, seed=0)
+
+
+def test_densest_dash_reaches_the_densest_point_sooner_than_densest_hover():
+    from feddpr_sim.config import load_config
+    from feddpr_sim.scripted import densest_points, make_policy
+    from feddpr_sim.world import FleetWorld
+    cfg = load_config()
+    arrival = {}
+    for name in ("densest_hover", "densest_dash"):
+        world = FleetWorld(cfg.env)
+        world.reset(1_000_000)
+        policy = make_policy(name, cfg.env, 0)
+        policy.reset(world)
+        target = densest_points(world)
+        steps = np.full(world.num_uavs, cfg.env.episode_steps)
+        for t in range(cfg.env.episode_steps):
+            world.step(policy.act(world))
+            near = np.linalg.norm(world.position_m - target, axis=1) < 5.0
+            steps = np.where(near & (steps == cfg.env.episode_steps), t, steps)
+        arrival[name] = steps
+    # without densest_hover's sliding a UAV can be held off behind a disc, so: most of them
+    assert np.median(arrival["densest_dash"]) < 0.8 * np.median(arrival["densest_hover"])

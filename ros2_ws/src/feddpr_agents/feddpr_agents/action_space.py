@@ -25,7 +25,8 @@ import numpy as np
 from feddpr_sim.config import EnvConfig, ExperimentConfig, PPOConfig
 from feddpr_sim.observation import ObservationLayout
 from feddpr_sim.physics import BASE_MAX_ACCEL_MPS2
-from feddpr_sim.scripted import BRAKE_CLEARANCE_M, CANDIDATE_ACTIONS
+from feddpr_sim.scripted import (BRAKE_CLEARANCE_M, CANDIDATE_ACTIONS, WAYPOINT_TIME_S,
+                                 approach_velocity)
 
 
 
@@ -83,6 +84,9 @@ class ActionAdapter:
         if self.action_space == "velocity":
             want = (output[:, 0] + 1j * output[:, 1]) * self.cfg.max_speed_mps
             ideal = (want - vel) / (dt * amax)
+        elif self.action_space == "position":
+            want = self._towards_waypoint(output, here, amax)
+            ideal = (want - vel) / (dt * amax)
         else:
             ideal = output[:, 0] + 1j * output[:, 1]
             want = vel + amax * dt * ideal
@@ -90,6 +94,21 @@ class ActionAdapter:
         if self.shield == "obstacles":
             ideal = self._shielded(ideal, want, here, vel, amax, obs)
         return np.stack([ideal.real, ideal.imag], axis=-1).astype(np.float32)
+
+    def _towards_waypoint(self, output, here, amax) -> np.ndarray:
+        """The velocity that flies to the waypoint (u + 1) / 2 · L and stops on it, as the
+        densest_dash floor flies (scripted.approach_velocity)."""
+        return approach_velocity(self.waypoint(output) - here, self.cfg.max_speed_mps, amax,
+                                 WAYPOINT_TIME_S)
+
+    def waypoint(self, output: np.ndarray) -> np.ndarray:
+        """(J,) complex [m]: the point the output (J, 2) names under ``position``."""
+        return (output[:, 0] + 1.0 + 1j * (output[:, 1] + 1.0)) * (0.5 * self.cfg.map_size_m)
+
+    def output_for_waypoint(self, point_m: np.ndarray) -> np.ndarray:
+        """The output (J, 2) float32 that names the points ``point_m`` (J, 2) [m]."""
+        return np.clip(2.0 * np.asarray(point_m, np.float64) / self.cfg.map_size_m - 1.0,
+                       -1, 1).astype(np.float32)
 
     def _shielded(self, ideal, want, here, vel, amax, obs) -> np.ndarray:
         """The wanted action where its move stays clear of every observed disc by
@@ -125,6 +144,9 @@ class ActionAdapter:
         action = np.asarray(action, dtype=np.float64)
         if self.action_space == "acceleration":
             return action.astype(np.float32)
+        if self.action_space == "position":
+            raise ValueError("under ppo.action_space position a script's action names no "
+                             "waypoint: use output_for_waypoint")
         _, vel, amax = self.state(obs)
         reached = vel + amax * self.cfg.step_s * (action[:, 0] + 1j * action[:, 1])
         u = reached / self.cfg.max_speed_mps

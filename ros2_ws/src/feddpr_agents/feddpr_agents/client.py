@@ -293,6 +293,8 @@ class LocalTrainer:
         ppo, split = self.ppo, self.layout.policy_size
         policy_coef, value_coef, policy_norm, value_norm = clip_coefficients(
             self.theta_grad, split, ppo.max_grad_norm, ppo.grad_clip_mode)
+        if self.round_index < ppo.value_warmup_rounds:
+            policy_coef = torch.zeros_like(policy_coef)     # the critic learns, the policy waits
         scale = self.method.step_scale(self.sgd_steps)
         step = -ppo.learning_rate * scale
         if ppo.optimizer == "adam":

@@ -49,7 +49,14 @@ def demonstrations(cfg: ExperimentConfig, policy_name: str, seed: int,
         while not done:
             action = policy.act(world)
             observations.append(np.array(obs, dtype=np.float32))
-            actions.append(adapter.output_for(np.asarray(action, dtype=np.float32), obs))
+            if adapter.action_space == "position":
+                points = policy.waypoints(world)
+                if points is None:
+                    raise ValueError(f"ppo.init_from: {policy_name} flies no waypoints, so it "
+                                     "cannot be cloned under ppo.action_space: position")
+                actions.append(adapter.output_for_waypoint(points))
+            else:
+                actions.append(adapter.output_for(np.asarray(action, dtype=np.float32), obs))
             step = world.step(action)
             obs, done = step.obs, bool(step.done)
     return np.concatenate(observations), np.concatenate(actions)

@@ -148,11 +148,14 @@ class PPOConfig:
     # "obstacles": replace an action that would end in, or could not brake before, an
     # observed no-fly disc by the nearest clear one (ours); "none": the paper's.
     shield: str = "none"
+    # Rounds in which only the value network learns (ours; 0 = the paper's): a policy cloned
+    # from a script (init_from) is not moved by the advantages of an untrained critic.
+    value_warmup_rounds: int = 0
 
     GRAD_CLIP_MODES = ("separate", "joint")
     EVAL_ACTIONS = ("sample", "mean")
     OPTIMIZERS = ("sgd", "adam")
-    ACTION_SPACES = ("acceleration", "velocity")
+    ACTION_SPACES = ("acceleration", "velocity", "position")
     SHIELDS = ("none", "obstacles")
 
     def __post_init__(self) -> None:
@@ -189,6 +192,7 @@ class PPOConfig:
                  "ppo.bc_episodes and ppo.bc_epochs must be >= 1")
         _require(self.action_space in self.ACTION_SPACES, "ppo.action_space",
                  f"{self.action_space!r} is not one of {list(self.ACTION_SPACES)}")
+        _require(self.value_warmup_rounds >= 0, "ppo.value_warmup_rounds", "must be >= 0")
         _require(self.shield in self.SHIELDS, "ppo.shield",
                  f"{self.shield!r} is not one of {list(self.SHIELDS)}")
 
@@ -201,7 +205,7 @@ HASH_NEUTRAL_DEFAULTS: dict[str, Any] = {
     "ppo.adam_eps": 1e-8, "ppo.log_std_max": math.inf, "env.ue_layout": "fixed",
     "ppo.init_from": "none", "ppo.bc_episodes": 20, "ppo.bc_epochs": 20,
     "method.policy_objective": "method", "ppo.action_space": "acceleration",
-    "ppo.shield": "none",
+    "ppo.shield": "none", "ppo.value_warmup_rounds": 0,
 }
 
 

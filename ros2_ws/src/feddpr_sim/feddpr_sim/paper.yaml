@@ -55,8 +55,9 @@ ppo:
   adam_beta1: 0.9
   adam_beta2: 0.999
   adam_eps: 1.0e-8
-  action_space: acceleration   # ours: acceleration (the paper's) | velocity (a velocity command)
+  action_space: acceleration   # ours: acceleration (the paper's) | velocity | position (waypoint)
   shield: none                 # ours: none (the paper's) | obstacles (refuse moves into seen discs)
+  value_warmup_rounds: 0       # ours: rounds in which only the critic learns
 fl:
   rounds: 300                  # R
   local_iterations: 3          # I

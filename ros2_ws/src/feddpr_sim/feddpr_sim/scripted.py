@@ -12,6 +12,8 @@ exactly the episodes the learned global models are evaluated on.
 - ``densest_hover``: fly to the point whose coverage disc holds the most UEs (outside every
   no-fly zone, the nearest such point on ties), sliding around no-fly discs on the way, then
   hover there.
+- ``densest_dash``: as ``densest_hover``, but at full speed, braking into the point (ours:
+  the best script we know; the learners' ``ppo.action_space: position`` flies the same way).
 - ``densest_orbit``: as ``densest_hover``, but circle that point at the speed of least power
   instead of hovering: a rotary-wing UAV draws less power at ~10 m/s than in a hover (eq. 6:
   ~126 W against ~168 W), so an orbit that keeps the UEs covered serves them for less energy.
@@ -30,6 +32,7 @@ from .world import FleetWorld
 GRID_STEP_M = 5.0          # candidate hover points: a 5 m grid over the area
 OBSTACLE_MARGIN_M = 4.0    # keep this far outside a no-fly disc (targets and detours)
 LOOKAHEAD_S = 3.0          # start sliding around a disc this long before reaching it
+WAYPOINT_TIME_S = 2.0      # a waypoint is approached at d / 2 s (densest_dash, action_space)
 
 
 def _lawnmower_waypoints(size_m: float, radius_m: float) -> list[complex]:
@@ -57,6 +60,15 @@ def _velocity_action(want: complex, vel: complex, step_s: float, amax: float) ->
 def _towards(delta: complex, cruise: float, step_s: float) -> complex:
     """Velocity that covers ``delta`` at ``cruise`` speed and stops on it."""
     return delta / abs(delta) * min(cruise, abs(delta) / step_s) if abs(delta) > 0 else 0j
+
+
+def approach_velocity(delta, max_speed: float, amax, time_constant_s: float):
+    """Velocity (complex, scalar or array) that flies the offset ``delta`` and stops on it:
+    towards it at the least of ``max_speed``, d / ``time_constant_s`` and sqrt(amax d), the
+    speed from which half the acceleration amax brakes within the distance d left."""
+    d = np.abs(delta)
+    speed = np.minimum(np.minimum(max_speed, d / time_constant_s), np.sqrt(amax * d))
+    return np.where(d > 0, delta / np.maximum(d, 1e-12) * speed, 0j)
 
 
 def _slide_around(here: complex, want: complex, centers: np.ndarray,
@@ -162,6 +174,10 @@ class ScriptedPolicy:
                    amax: float) -> tuple[float, float]:
         raise NotImplementedError
 
+    def waypoints(self, world: FleetWorld) -> np.ndarray | None:
+        """(J, 2) [m] points the script flies to, or None where it flies no waypoints."""
+        return None
+
 
 class Hover(ScriptedPolicy):
     def act(self, world):
@@ -198,6 +214,10 @@ class DensestHover(ScriptedPolicy):
     def reset(self, world):
         self.targets = [complex(*t) for t in densest_points(world)]
 
+    def waypoints(self, world) -> np.ndarray:
+        """(J, 2) [m]: where the script is flying each UAV now."""
+        return np.array([[t.real, t.imag] for t in self.targets])
+
     def target(self, world, row: int, here: complex) -> complex:
         return self.targets[row]
 
@@ -205,6 +225,17 @@ class DensestHover(ScriptedPolicy):
         want = _towards(self.target(world, row, here) - here, self.cruise, self.cfg.step_s)
         centers, radii = world.obstacles(row)
         want = _slide_around(here, want, centers, radii)
+        return _safe_action(want, here, vel, amax, self.cfg, centers, radii)
+
+
+class DensestDash(DensestHover):
+    """As densest_hover, but at full speed with a braking approach (WAYPOINT_TIME_S): the
+    transit is shorter, and the hover starts earlier. Our best script."""
+
+    def row_action(self, world, row, here, vel, amax):
+        want = complex(approach_velocity(self.targets[row] - here, self.cfg.max_speed_mps,
+                                         amax, WAYPOINT_TIME_S))
+        centers, radii = world.obstacles(row)     # no sliding: the braking check suffices
         return _safe_action(want, here, vel, amax, self.cfg, centers, radii)
 
 
@@ -226,7 +257,7 @@ class DensestOrbit(DensestHover):
 
 _CLASSES: dict[str, Callable[[EnvConfig, int], ScriptedPolicy]] = {
     "hover": Hover, "random": UniformRandom, "lawnmower": Lawnmower,
-    "densest_hover": DensestHover, "densest_orbit": DensestOrbit}
+    "densest_hover": DensestHover, "densest_orbit": DensestOrbit, "densest_dash": DensestDash}
 POLICIES = tuple(_CLASSES)      # every floor, in the order the report lists them
 
 
