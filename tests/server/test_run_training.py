@@ -207,3 +207,9 @@ def test_proximal_sweep_spans_three_decades_and_predicts_the_sgd_pull():
     cfg = load_config()                          # 45 local steps of SGD at lr 0.02
     assert proximal_sweep.predicted_pull(cfg, 1e-3) == pytest.approx(1 - (1 - 2e-5) ** 45)
     assert proximal_sweep.predicted_pull(cfg, 1e-3) == pytest.approx(9.0e-4, rel=0.01)
+
+
+def test_a_server_without_out_dir_writes_under_ros_home_not_the_working_directory(tmp_path):
+    from feddpr_server.trainer import default_run_dir
+    assert default_run_dir({"ROS_HOME": str(tmp_path / "rh")}) == tmp_path / "rh/feddpr/runs/graph"
+    assert default_run_dir({"HOME": str(tmp_path)}) == tmp_path / ".ros/feddpr/runs/graph"

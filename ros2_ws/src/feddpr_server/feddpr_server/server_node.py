@@ -35,7 +35,7 @@ from feddpr_sim.ros_params import declare_experiment_parameters, require, run_no
 from feddpr_agents.model_transfer import (DEFAULT_CHUNK_SIZE, ChunkAssembler, chunk_message,
                                           num_chunks)
 
-from .trainer import FederatedRun, TrainingError
+from .trainer import FederatedRun, TrainingError, default_run_dir
 
 DEFAULT_NAMESPACE = "feddpr"
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -51,10 +51,11 @@ class ServerNode(Node):
         kwargs.setdefault("namespace", DEFAULT_NAMESPACE)
         super().__init__("fl_server", **kwargs)
         self.cfg = declare_experiment_parameters(self, sections=("env", "ppo", "fl", "method"))
-        out_dir = self.declare_parameter("out_dir", "runs/graph").value
+        # "" (the default): $ROS_HOME/feddpr/runs/graph, not the caller's working directory
+        out_dir = self.declare_parameter("out_dir", "").value or str(default_run_dir())
         resume = bool(self.declare_parameter("resume", True).value)
         self.chunk_size = int(self.declare_parameter("chunk_size", DEFAULT_CHUNK_SIZE).value)
-        require(bool(out_dir), "out_dir", "must name the run directory")
+        self.get_logger().info(f"run directory: {Path(out_dir).resolve()}")
         require(self.chunk_size >= 1, "chunk_size", "must be >= 1 float")
 
         self.run = FederatedRun(self.cfg, Path(out_dir), progress=None)

@@ -26,12 +26,13 @@ final-model hash and byte-identical metrics CSV as an uninterrupted one.
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 import numpy as np
 import torch
@@ -77,6 +78,14 @@ class Progress:
     eval_reward: float | None
     elapsed_s: float            # wall time of the whole run so far (all sessions)
     eta_s: float                # estimated wall time left, from this session's pace
+
+
+def default_run_dir(environ: Mapping[str, str] | None = None) -> Path:
+    """Where a server started without ``out_dir`` writes: ``$ROS_HOME/feddpr/runs/graph``
+    (ROS_HOME defaults to ~/.ros, as ROS 2's own logs do), never the caller's cwd."""
+    environ = os.environ if environ is None else environ
+    ros_home = environ.get("ROS_HOME") or str(Path(environ.get("HOME") or Path.home()) / ".ros")
+    return Path(ros_home).expanduser() / "feddpr" / "runs" / "graph"
 
 
 @dataclass(frozen=True)
