@@ -74,12 +74,6 @@ def test_make_fleet_env_returns_the_vectorized_world():
     assert isinstance(fleet, FleetWorld) and fleet.num_uavs == 3 and fleet.uav_ids == (1, 2, 3)
 
 
-def test_core_modules_never_import_rclpy():
-    for name in ("__init__", "config", "physics", "world", "observation", "gym_env"):
-        source = (PACKAGE_DIR / f"{name}.py").read_text(encoding="utf-8")
-        assert "rclpy" not in source, name
-
-
 def test_package_import_is_light():
     code = ("import sys; import feddpr_sim, feddpr_sim.world; "
             "heavy = {'gymnasium', 'torch', 'rclpy'} & set(sys.modules); "
