@@ -698,14 +698,15 @@ def _final_values(points: list[Point], metric: str) -> dict[int, float]:
 
 
 def learner_tests(res: Results) -> list[tuple[str, str, st.PairedResult]]:
-    """One family: FedDPR (learner preset) against the best floor of each metric, and against
-    every other method under the preset; (pair, metric name, paired result)."""
+    """One family: FedDPR (learner preset) against the best floor on EE and on reward (issue
+    17's bar), and against every other method under the preset on every metric; (pair,
+    metric name, paired result)."""
     points = res.select("learner")
     floors = floor_points(res, env_of(points), preset="learner") if points else {}
     feddpr = [p for p in points if p.attrs["method"] == "feddpr"]
     tests = []
-    for metric, name, direction in LEARNER_METRICS:
-        if not floors or not feddpr:
+    for metric, name, direction in LEARNER_METRICS[:2]:     # EE and reward: a floor that
+        if not floors or not feddpr:                        # serves no one has AoI 0
             continue
         best = max(floors, key=lambda pol: direction * _ci_of(
             _final_values(floors[pol], metric)).mean)
@@ -779,6 +780,16 @@ def section_conclusions(res: Results, claims: list[Claim]) -> list[str]:
     tests = learner_tests(res)
     if tests:
         adjusted = st.holm([t.p_t for _, _, t in tests])
+        equivalent = [f"{pair.split(' − ')[1]} ({name})" for pair, name, test in tests
+                      if "floor" not in pair
+                      and st.tost_p(test, EQUIVALENCE_MARGIN * abs(test.mean_b)) < 0.05]
+        others = [f"{pair.split(' − ')[1]} ({name})" for (pair, name, _), p in zip(tests, adjusted)
+                  if "floor" not in pair and p < 0.05]
+        if any("floor" not in pair for pair, _, _ in tests):
+            lines.append(
+                f"- **Under the learner preset**, FedDPR is equivalent within "
+                f"±{100 * EQUIVALENCE_MARGIN:.0f}% (TOST) to {', '.join(equivalent) or 'none'}; "
+                f"it differs (Holm p < 0.05) from {', '.join(others) or 'none'}.")
         for (pair, name, test), p_holm in zip(tests, adjusted):
             if "floor" not in pair:
                 continue

@@ -12,6 +12,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[2]
 
 TOP_KEYS = {"size", "size_params", "date", "command", "machine", "torch_threads", "simulator",
@@ -51,7 +53,11 @@ def test_quick_bench_writes_json(tmp_path):
     assert cl["flops_per_round"] > 0 and cl["matmul_gflops"]["median"] > 0
     assert data["whole_runs"]["inprocess"]["wall_s"] > 0
     rp = data["reproduction"]          # the projection of `scripts/feddpr reproduce`
-    assert rp["train_runs"] == 195 and rp["rounds_total"] == 195 * 300
+    import reproduce      # the projection covers exactly the default plan's training runs
+    plan = reproduce.validate(reproduce.parse_args([]))[2]
+    train = [j for j in plan if j.kind == "train"]
+    assert rp["train_runs"] == len(train) and rp["rounds_total"] == sum(
+        j.attrs["rounds"] for j in train)
     assert rp["projected_s"] >= rp["rounds_total"] * rp["round_s"]["min"] / rp["workers"] > 0
     assert any(r["figure"].startswith("whole reproduction, projected") for r in data["rows"])
 
@@ -60,5 +66,12 @@ def test_quick_bench_writes_json(tmp_path):
 
     rows = data["rows"]
     assert rows and all(ROW_KEYS <= r.keys() for r in rows)
+    compared = 0
     for r in rows:
         assert r["pass"] in (None, True, False)
+        if isinstance(r["ours"], (int, float)) and isinstance(r["anchor"], (int, float)) \
+                and r["anchor"]:
+            # every ratio is the row's own two measurements side by side, not a constant
+            assert r["ratio"] == pytest.approx(r["ours"] / r["anchor"], rel=1e-12)
+            compared += 1
+    assert compared >= 5

@@ -1,10 +1,10 @@
 """The committed reproduction (results/runs) stays reproducible by the code as it is now.
 
-Each of the five methods' seed-0 runs at the paper's configuration is retrained for its first
-rounds from the config.yaml committed beside it and compared with the committed metrics.csv.
-Round r's rollouts depend on the global model after round r-1, so equal rows mean the same
+Each of the five methods' seed-0 runs at the paper's configuration, and the learner preset's
+two, is retrained for its first rounds from the config.yaml committed beside it and compared
+with the committed metrics.csv. Round r's rollouts depend on the global model after round r-1, so equal rows mean the same
 actions, updates and aggregation -- a change to the trainer, the methods or the world shows
-up here, long before anyone reruns the 195 runs.
+up here, long before anyone reruns the 205 runs.
 
 How equal is the numeric contract's (docs/experiments.md, "The numeric contract"): on a
 machine of the numeric class the results were recorded in (the ``numerics`` of
@@ -84,7 +84,8 @@ def rerun(run: Path, tmp_path: Path, **overrides) -> list[dict]:
     return rows(tmp_path / "rerun" / "metrics.csv")
 
 
-@pytest.mark.parametrize("method", ["feddpr", "fedavg", "fedprox", "fedkl", "fmarl"])
+@pytest.mark.parametrize("method", ["feddpr", "fedavg", "fedprox", "fedkl", "fmarl",
+                                    "feddpr-learner", "fedavg-learner"])
 def test_first_rounds_of_committed_runs_are_reproduced(method, tmp_path):
     run = committed_run(method)
     ours, committed = rerun(run, tmp_path), rows(run / "metrics.csv")

@@ -254,10 +254,15 @@ def test_the_report_carries_every_deviation_of_docs_deviations(results_dir):
 def test_conclusions_are_computed_from_the_numbers(results_dir):
     text = (results_dir / "report.md").read_text()
     conclusions = text[text.index("## Conclusions"):text.index("## Deviations")]
-    # fixture: served-UE AoI 15.0 against 15.3 on every seed (sd 0): better, Holm p 0
-    assert "is better than the best floor on AoI (s) (densest_hover)" in conclusions
+    # fixture: EE 22.0-22.2 against 21.6 (t p 0.013), but Holm over the family lifts it
+    assert "is not distinguishable from the best floor on EE (Kbits/J) (densest_hover)" \
+        in conclusions
     # rewards 10,000-10,200 against 9,876: CI [-24, 472] at n = 3, not shown
     assert "is not distinguishable from the best floor on reward (densest_hover)" in conclusions
+    # FedDPR - FedAvg: reward equal on every seed (equivalent), EE +0.1 on every seed (sd 0)
+    sentence = next(line for line in conclusions.splitlines() if "FedDPR is equivalent" in line)
+    assert "FedAvg (reward)" in sentence.split("; it differs")[0]
+    assert "differs (Holm p < 0.05) from FedAvg (EE (Kbits/J))" in sentence
     # the paper configuration: every method's held-out EE (~7-11) is above hover's 0.5
     assert "At the paper's configuration" in conclusions and "beats the best" in conclusions
     assert "10 hold, 3 do not hold, 6 are inconclusive, of 19" in conclusions

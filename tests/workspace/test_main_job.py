@@ -40,8 +40,13 @@ def test_main_job_leaves_a_complete_run_directory(tmp_path, mode):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["complete"] and summary["method"] == "feddpr"
     assert f"results: {out}" in proc.stdout
-    lines = proc.stdout.split(f"results: {out}")[1].strip().splitlines()
-    assert len(lines) == 4 and "EE" in lines[1] and "parameters" in lines[3]
+    # the closing summary says what summary.json holds: final evaluation, size, model hash
+    closing = proc.stdout.split(f"results: {out}")[1]
+    final = summary["final_eval"]
+    assert (f"EE {final['ee']:.3f} Kbit/J, AoI {final['aoi']:.2f} s, "
+            f"reward {final['reward']:.1f}") in closing
+    assert f"{summary['param_count']} parameters" in closing
+    assert f"final model {summary['final_model_sha256'][:16]}" in closing
     if mode == "graph":
         assert (out / "logs" / "fl_server.log").is_file()
         # default: the sim and all agents in one process (layout (c))
