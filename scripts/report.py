@@ -28,7 +28,7 @@ import math
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, NamedTuple, Sequence
 
 SCRIPTS = Path(__file__).resolve().parent
 if str(SCRIPTS) not in sys.path:
@@ -541,7 +541,9 @@ def table_methods(res: Results, experiment: str, axis: str | None, tables: Path,
     return md_table(([] if axis is None else [axis]) + ["method"] + MD_HEADER, md_rows)
 
 
-def table_paired(res: Results, tables: Path) -> str:
+def table_paired(res: Results, tables: Path
+                 ) -> tuple[str, list[tuple[str, str, st.PairedResult]]]:
+    """The Fig. 3 table FedDPR − each other method, and its tests (other, key, result)."""
     tests = []
     for other in methods_present(res.select("fig3")):
         if other == "feddpr":
@@ -570,7 +572,7 @@ def table_paired(res: Results, tables: Path) -> str:
     return md_table(["FedDPR − …", "metric", "n", "mean diff", "95% CI", "relative",
                      "p (t)", "p (t, Holm over this table)", "p (sign-flip)",
                      "smallest sign-flip p at this n",
-                     f"p (TOST, ±{100 * EQUIVALENCE_MARGIN:.0f}%)"], md_rows)
+                     f"p (TOST, ±{100 * EQUIVALENCE_MARGIN:.0f}%)"], md_rows), tests
 
 
 def table_ablation(res: Results, tables: Path) -> str:
@@ -697,29 +699,43 @@ def _final_values(points: list[Point], metric: str) -> dict[int, float]:
     return out
 
 
-def learner_tests(res: Results) -> list[tuple[str, str, st.PairedResult]]:
+class LearnerTest(NamedTuple):
+    """One paired test of the learner section: FedDPR − ``other`` on one metric."""
+
+    other: str                  # "FedAvg", or a floor's policy name
+    is_floor: bool
+    metric: str                 # the metric's display name
+    higher_is_better: bool
+    test: st.PairedResult
+    p_holm: float               # Holm-adjusted over the whole family
+
+
+def learner_tests(res: Results) -> list[LearnerTest]:
     """One family: FedDPR (learner preset) against the best floor on EE and on reward (issue
-    17's bar), and against every other method under the preset on every metric; (pair,
-    metric name, paired result)."""
+    17's bar), and against every other method under the preset on every metric; Holm's
+    adjustment over all of them."""
     points = res.select("learner")
     floors = floor_points(res, env_of(points), preset="learner") if points else {}
     feddpr = [p for p in points if p.attrs["method"] == "feddpr"]
-    tests = []
+    if not feddpr:
+        return []
+    found = []
     for metric, name, direction in LEARNER_METRICS[:2]:     # EE and reward: a floor that
-        if not floors or not feddpr:                        # serves no one has AoI 0
+        if not floors:                                      # serves no one has AoI 0
             continue
         best = max(floors, key=lambda pol: direction * _ci_of(
             _final_values(floors[pol], metric)).mean)
-        ours, floor = _final_values(feddpr, metric), _final_values(floors[best], metric)
-        tests.append((f"FedDPR − floor: {best}", name, st.paired_test(ours, floor)))
+        found.append((best, True, name, direction > 0, st.paired_test(
+            _final_values(feddpr, metric), _final_values(floors[best], metric))))
     for other in methods_present(points):
-        if other == "feddpr" or not feddpr:
+        if other == "feddpr":
             continue
         b = [p for p in points if p.attrs["method"] == other]
-        for metric, name, _ in LEARNER_METRICS:
-            tests.append((f"FedDPR − {method_label(other)}", name,
-                          st.paired_test(_final_values(feddpr, metric), _final_values(b, metric))))
-    return tests
+        for metric, name, direction in LEARNER_METRICS:
+            found.append((method_label(other), False, name, direction > 0, st.paired_test(
+                _final_values(feddpr, metric), _final_values(b, metric))))
+    adjusted = st.holm([t.p_t for *_, t in found])
+    return [LearnerTest(*row, p_holm) for row, p_holm in zip(found, adjusted)]
 
 
 def _direction_word(test: st.PairedResult, higher_is_better: bool, p_adjusted: float) -> str:
@@ -731,15 +747,15 @@ def _direction_word(test: st.PairedResult, higher_is_better: bool, p_adjusted: f
     return "better than" if (test.mean_diff > 0) == higher_is_better else "worse than"
 
 
-def section_conclusions(res: Results, claims: list[Claim]) -> list[str]:
-    """What the numbers of this report add up to, each sentence computed from them."""
+def section_conclusions(res: Results, counts: dict[str, int], num_claims: int,
+                        paired: list[tuple[str, str, st.PairedResult]],
+                        learner: list[LearnerTest]) -> list[str]:
+    """What the numbers of this report add up to, each sentence computed from them: the
+    claims' verdict ``counts``, the Fig. 3 ``paired`` tests and the ``learner`` family."""
     lines = ["## Conclusions", ""]
-    counts: dict[str, int] = {}
-    for c in claims:
-        counts[c.verdict["train"]] = counts.get(c.verdict["train"], 0) + 1
     lines.append(f"- **The paper's claims** (training rollouts): {counts.get(st.HOLDS, 0)} hold, "
                  f"{counts.get(st.FAILS, 0)} do not hold, {counts.get(st.INCONCLUSIVE, 0)} are "
-                 f"inconclusive, of {len(claims)}.")
+                 f"inconclusive, of {num_claims}.")
     fig3 = res.select("fig3")
     if fig3:
         floors = floor_points(res, env_of(fig3))
@@ -759,53 +775,46 @@ def section_conclusions(res: Results, claims: list[Claim]) -> list[str]:
                     f"({method_label(best_method)}, {fmt_ci(method_ci)}) {verdict} the best "
                     f"scripted floor ({best_floor}, {fmt(floor_value)}).")
         equivalent, different, open_ = [], [], []
-        for other in methods_present(fig3):
-            if other == "feddpr":
+        for other, key, test in paired:
+            if key not in ("train_ee", "train_reward"):
                 continue
-            for metric in ("ee", "reward"):
-                test = st.paired_test(res.by_seed("fig3", f"train_{metric}", method="feddpr"),
-                                      res.by_seed("fig3", f"train_{metric}", method=other))
-                label = f"{method_label(other)} ({metric.upper() if metric == 'ee' else metric})"
-                if st.tost_p(test, EQUIVALENCE_MARGIN * abs(test.mean_b)) < 0.05:
-                    equivalent.append(label)
-                elif test.ci.lo > 0 or test.ci.hi < 0:
-                    different.append(f"{label} {fmt_pct(test.rel_diff)}")
-                else:
-                    open_.append(label)
+            label = f"{method_label(other)} ({'EE' if key == 'train_ee' else 'reward'})"
+            if st.tost_p(test, EQUIVALENCE_MARGIN * abs(test.mean_b)) < 0.05:
+                equivalent.append(label)
+            elif test.ci.lo > 0 or test.ci.hi < 0:
+                different.append(f"{label} {fmt_pct(test.rel_diff)}")
+            else:
+                open_.append(label)
         lines.append(
             f"- **FedDPR against the other methods** (paper configuration, training rollouts, "
             f"paired by seed): equivalent within ±{100 * EQUIVALENCE_MARGIN:.0f}% (TOST p < "
             f"0.05) to {', '.join(equivalent) or 'none'}; different (95% CI excludes 0) from "
             f"{', '.join(different) or 'none'}; neither shown for {', '.join(open_) or 'none'}.")
-    tests = learner_tests(res)
-    if tests:
-        adjusted = st.holm([t.p_t for _, _, t in tests])
-        equivalent = [f"{pair.split(' − ')[1]} ({name})" for pair, name, test in tests
-                      if "floor" not in pair
-                      and st.tost_p(test, EQUIVALENCE_MARGIN * abs(test.mean_b)) < 0.05]
-        others = [f"{pair.split(' − ')[1]} ({name})" for (pair, name, _), p in zip(tests, adjusted)
-                  if "floor" not in pair and p < 0.05]
-        if any("floor" not in pair for pair, _, _ in tests):
-            lines.append(
-                f"- **Under the learner preset**, FedDPR is equivalent within "
-                f"±{100 * EQUIVALENCE_MARGIN:.0f}% (TOST) to {', '.join(equivalent) or 'none'}; "
-                f"it differs (Holm p < 0.05) from {', '.join(others) or 'none'}.")
-        for (pair, name, test), p_holm in zip(tests, adjusted):
-            if "floor" not in pair:
-                continue
-            higher = name not in ("AoI (s)", "all-UE AoI (s)")
+    methods = [t for t in learner if not t.is_floor]
+    if methods:
+        equivalent = [f"{t.other} ({t.metric})" for t in methods
+                      if st.tost_p(t.test, EQUIVALENCE_MARGIN * abs(t.test.mean_b)) < 0.05]
+        differ = [f"{t.other} ({t.metric})" for t in methods if t.p_holm < 0.05]
+        lines.append(
+            f"- **Under the learner preset**, FedDPR is equivalent within "
+            f"±{100 * EQUIVALENCE_MARGIN:.0f}% (TOST) to {', '.join(equivalent) or 'none'}; "
+            f"it differs (Holm p < 0.05) from {', '.join(differ) or 'none'}.")
+    for t in learner:
+        if t.is_floor:
             lines.append(
                 f"- **Under the learner preset**, FedDPR's final model is "
-                f"{_direction_word(test, higher, p_holm)} the best floor on {name} "
-                f"({pair.split(': ')[1]}): {fmt(test.mean_diff)} [{fmt(test.ci.lo)}, "
-                f"{fmt(test.ci.hi)}] ({fmt_pct(test.rel_diff)}), Holm-adjusted p "
-                f"{fmt(p_holm, 4)}, n = {test.n}.")
+                f"{_direction_word(t.test, t.higher_is_better, t.p_holm)} the best floor on "
+                f"{t.metric} ({t.other}): {fmt(t.test.mean_diff)} [{fmt(t.test.ci.lo)}, "
+                f"{fmt(t.test.ci.hi)}] ({fmt_pct(t.test.rel_diff)}), Holm-adjusted p "
+                f"{fmt(t.p_holm, 4)}, n = {t.test.n}.")
     lines.append("")
     return lines
 
 
-def section_learner(res: Results, tables: Path, figures: Path) -> list[str]:
-    """The learner preset's methods against every floor on the same held-out layouts."""
+def section_learner(res: Results, tables: Path, figures: Path,
+                    learner: list[LearnerTest]) -> list[str]:
+    """The learner preset's methods against every floor on the same held-out layouts, with
+    the ``learner`` family of paired tests."""
     points = res.select("learner")
     if not points:
         return []
@@ -814,8 +823,7 @@ def section_learner(res: Results, tables: Path, figures: Path) -> list[str]:
     groups = {method_label(m): [p for p in points if p.attrs["method"] == m]
               for m in methods_present(points)}
     groups.update({f"floor: {policy}": group for policy, group in sorted(floors.items())})
-    eval_seeds = (points[0].summary.get("final_eval") or {}).get("seeds") or \
-        next(iter(floors.values()))[0].summary.get("eval_seeds", []) if floors else []
+    eval_seeds = next(iter(floors.values()))[0].summary.get("eval_seeds", []) if floors else []
     csv_rows, md_rows = [], []
     for label, group in groups.items():
         cells, row = [label], [label]
@@ -828,17 +836,19 @@ def section_learner(res: Results, tables: Path, figures: Path) -> list[str]:
     write_csv(tables / "learner.csv", ["group"] + [f"{m}_{x}" for m, _, _ in LEARNER_METRICS
                                                    for x in ("n", "mean", "ci_lo", "ci_hi")],
               csv_rows)
-    tests = learner_tests(res)
-    adjusted = st.holm([t.p_t for _, _, t in tests])
     test_rows, test_csv = [], []
-    for (pair, name, t), p_holm in zip(tests, adjusted):
+    for row in learner:
+        t, p_holm = row.test, row.p_holm
+        pair = f"FedDPR − {'floor: ' if row.is_floor else ''}{row.other}"
         margin = EQUIVALENCE_MARGIN * abs(t.mean_b)
         p_tost = st.tost_p(t, margin)
-        test_rows.append([pair, name, t.n, fmt(t.mean_diff), f"[{fmt(t.ci.lo)}, {fmt(t.ci.hi)}]",
-                          fmt_pct(t.rel_diff), fmt(t.p_t, 4), fmt(p_holm, 4), fmt(t.p_perm, 4),
+        test_rows.append([pair, row.metric, t.n, fmt(t.mean_diff),
+                          f"[{fmt(t.ci.lo)}, {fmt(t.ci.hi)}]", fmt_pct(t.rel_diff),
+                          fmt(t.p_t, 4), fmt(p_holm, 4), fmt(t.p_perm, 4),
                           fmt(st.smallest_sign_flip_p(t.n), 4), fmt(p_tost, 4)])
-        test_csv.append([pair, name, t.n, t.mean_a, t.mean_b, t.mean_diff, t.ci.lo, t.ci.hi,
-                         t.p_t, p_holm, t.p_perm, st.smallest_sign_flip_p(t.n), margin, p_tost])
+        test_csv.append([pair, row.metric, t.n, t.mean_a, t.mean_b, t.mean_diff, t.ci.lo,
+                         t.ci.hi, t.p_t, p_holm, t.p_perm, st.smallest_sign_flip_p(t.n), margin,
+                         p_tost])
     write_csv(tables / "learner_paired.csv",
               ["pair", "metric", "n_pairs", "mean_a", "mean_b", "mean_diff", "ci_lo", "ci_hi",
                "p_t", "p_t_holm", "p_sign_flip", "smallest_sign_flip_p", "tost_margin",
@@ -1067,7 +1077,8 @@ def generate_report(out: str | Path) -> Path:
     fig3_md = table_methods(res, "fig3", None, tables, "fig3_methods")
     kmax_md = table_methods(res, "kmax", "k_max", tables, "kmax_sweep")
     map_md = table_methods(res, "mapsize", "map_size_m", tables, "mapsize_sweep")
-    paired_md = table_paired(res, tables)
+    paired_md, paired_tests = table_paired(res, tables)
+    learner = learner_tests(res)
     ablation_md = table_ablation(res, tables)
     hetero_md = table_heterogeneity(res, tables)
     comm_md, comm_notes = table_communication(res, tables)
@@ -1157,7 +1168,7 @@ def generate_report(out: str | Path) -> Path:
         "",
         seed_spread_note(res),
         "",
-        *section_conclusions(res, claims),
+        *section_conclusions(res, counts, len(claims), paired_tests, learner),
         *section_deviations(),
         "## Verdicts on the paper's claims",
         "",
@@ -1214,7 +1225,7 @@ def generate_report(out: str | Path) -> Path:
         figure("heterogeneity", "EE, AoI and reward vs α"),
         hetero_md,
         "",
-        *section_learner(res, tables, figures),
+        *section_learner(res, tables, figures, learner),
         "## Communication",
         "",
         comm_md,
