@@ -14,8 +14,8 @@ What runs (docs/experiments.md has the sizes and the time it takes):
   Adam, PPO-Clip, velocity commands, the obstacle shield; evaluated on ten held-out layouts),
   seeds --seeds;
 - floors: the scripted policies of feddpr_sim.scripted (hover, uniform random acceleration,
-  lawnmower sweep, densest disc then hover, densest disc then orbit) on the same held-out
-  layouts (fl.eval_seed + k) for every environment setting above.
+  lawnmower sweep, densest disc then hover, then orbit, or reached at full speed) on the same
+  held-out layouts (fl.eval_seed + k) for every environment setting above.
 
 Jobs are deduplicated by configuration hash (the K_max = 10 and L = 300 points are the fig3
 runs), run in parallel in separate processes (one torch thread each) and resume: a run whose
@@ -214,13 +214,13 @@ def _floor_jobs(train_jobs: list[Job], config_path: Path | None, sizes: Sizes,
         point = (preset, job.attrs["k_max"], job.attrs["map_size_m"], job.attrs["alpha"])
         env_points.setdefault(point, set()).add(job.attrs["seed"])
     floors = []
+    presets = {name: preset_overrides(name) if name else {} for name, *_ in env_points}
     for (preset, k, size, alpha), seeds in sorted(env_points.items()):
         for policy in FLOOR_POLICIES:
             for seed in sorted(seeds):
-                overrides = {**(preset_overrides(preset) if preset else {}),
-                             **sizes.base_overrides, **user_overrides, "env.k_max": k,
-                             "env.map_size_m": size, "env.heterogeneity_alpha": alpha,
-                             "fl.seed": seed}
+                overrides = {**presets[preset], **sizes.base_overrides, **user_overrides,
+                             "env.k_max": k, "env.map_size_m": size,
+                             "env.heterogeneity_alpha": alpha, "fl.seed": seed}
                 cfg = _resolve(config_path, overrides)
                 digest = config_hash(cfg)
                 attrs = {"policy": policy, "method": f"floor:{policy}", "variant": "floor",

@@ -6,7 +6,8 @@ maximum acceleration a_j, eq. (4)). The paper's policy outputs that directly
 as a velocity command v* = u·V_max and turns it into the acceleration that reaches v* in one
 step, a = clip((v* − v) / (a_j Δt), −1, 1), the way an autopilot's offboard velocity mode
 does. A zero output then holds a hover, and the policy chooses where to be rather than how
-hard to push.
+hard to push. ``position`` reads u as a waypoint (u + 1)/2 · L and flies there at up to V_max,
+braking into it, as the ``densest_dash`` floor flies (``scripted.approach_velocity``).
 
 ``shield: obstacles`` (ours) replaces an action whose move would end in, or could no longer
 brake before, one of the no-fly discs the UAV observes by the nearest action that is clear
@@ -27,7 +28,6 @@ from feddpr_sim.observation import ObservationLayout
 from feddpr_sim.physics import BASE_MAX_ACCEL_MPS2
 from feddpr_sim.scripted import (BRAKE_CLEARANCE_M, CANDIDATE_ACTIONS, WAYPOINT_TIME_S,
                                  approach_velocity)
-
 
 
 class ActionAdapter:
@@ -81,15 +81,15 @@ class ActionAdapter:
         output = np.clip(np.asarray(output, dtype=np.float64), -1.0, 1.0)
         here, vel, amax = self.state(obs)
         dt = self.cfg.step_s
-        if self.action_space == "velocity":
-            want = (output[:, 0] + 1j * output[:, 1]) * self.cfg.max_speed_mps
-            ideal = (want - vel) / (dt * amax)
-        elif self.action_space == "position":
-            want = self._towards_waypoint(output, here, amax)
-            ideal = (want - vel) / (dt * amax)
-        else:
+        if self.action_space == "acceleration":
             ideal = output[:, 0] + 1j * output[:, 1]
             want = vel + amax * dt * ideal
+        else:                      # a wanted velocity, reached in one step where a_j allows
+            if self.action_space == "position":
+                want = self._towards_waypoint(output, here, amax)
+            else:
+                want = (output[:, 0] + 1j * output[:, 1]) * self.cfg.max_speed_mps
+            ideal = (want - vel) / (dt * amax)
         ideal = np.clip(ideal.real, -1, 1) + 1j * np.clip(ideal.imag, -1, 1)
         if self.shield == "obstacles":
             ideal = self._shielded(ideal, want, here, vel, amax, obs)

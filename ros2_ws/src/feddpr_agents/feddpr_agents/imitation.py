@@ -4,7 +4,8 @@
 a policy whose mean action imitates that scripted policy (feddpr_sim.scripted). The
 script flies ``ppo.bc_episodes`` episodes of the run's world, on seeds of their own. They
 are neither training nor evaluation seeds. The policy MLP's mean is fitted to the
-script's actions by least squares (Adam, ``ppo.bc_epochs`` passes, minibatches of 256),
+script's actions (in ``ppo.action_space``: the velocity they reach, or the script's waypoints
+under ``position``) by least squares (Adam, ``ppo.bc_epochs`` passes, minibatches of 256),
 and the log-std starts at ``ppo.initial_log_std``. The value network keeps its random
 initialisation. PPO then starts from a policy that flies like the floor, and has to
 improve on it: the standard kick-start of RL from demonstrations.

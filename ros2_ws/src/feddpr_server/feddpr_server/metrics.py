@@ -3,9 +3,9 @@
 CSV row ``r`` describes global model theta^(r) and round r (columns in docs/server.md):
 the evaluation of theta^(r) (on eval rounds, blank otherwise) and the training of round r
 (mu_global, participants, bytes, local-rollout metrics, how far the models moved). The last
-row, r = R, holds only the evaluation of the final model. The whole file is rewritten through a temp file + rename
-after every round, so a crash never leaves a partial row; the rows also live in the
-checkpoint, so a resumed run rewrites exactly the rows it had.
+row, r = R, holds only the evaluation of the final model. The whole file is rewritten through
+a temp file + rename after every round, so a crash never leaves a partial row; the rows also
+live in the checkpoint, so a resumed run rewrites exactly the rows it had.
 
 Floats are written with ``repr`` (shortest round-trip form), so two runs with identical
 numbers produce byte-identical CSVs. Wall-clock times are kept out of the CSV for that reason;

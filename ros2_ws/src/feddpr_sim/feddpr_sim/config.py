@@ -143,7 +143,8 @@ class PPOConfig:
     adam_beta2: float = 0.999
     adam_eps: float = 1e-8
     # What the policy's output means (feddpr_agents/action_space.py; ours): "acceleration"
-    # (the paper's: a fraction of a_j) or "velocity" (a velocity command, u * V_max).
+    # (the paper's: a fraction of a_j), "velocity" (a velocity command, u * V_max) or
+    # "position" (a waypoint in the area, flown to at up to V_max).
     action_space: str = "acceleration"
     # "obstacles": replace an action that would end in, or could not brake before, an
     # observed no-fly disc by the nearest clear one (ours); "none": the paper's.
