@@ -1,7 +1,7 @@
 # The best learner measured so far (ours), merged over paper.yaml:
 #   scripts/feddpr train --config ros2_ws/src/feddpr_sim/feddpr_sim/presets/learner.yaml
 # and the "learner" experiment of scripts/feddpr reproduce. Each key is an option of ours;
-# docs/learning.md ("The learner preset") gives what each buys, measured.
+# docs/learning.md ("What the policy's output means") gives what each buys, measured.
 method:
   policy_objective: clip       # PPO-Clip instead of PPO-Penalty
 ppo:
