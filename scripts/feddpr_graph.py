@@ -218,10 +218,24 @@ def run_graph(cfg, out_dir: Path, options: GraphOptions | None = None,
         QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                    durability=DurabilityPolicy.TRANSIENT_LOCAL))
 
+    def training_finished(wait_s: float = 0.0) -> bool:
+        deadline = time.monotonic() + wait_s
+        while True:
+            status = latest["status"]
+            if status is not None and status.finished:
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            executor.spin_once(timeout_sec=0.1)
+
     def check_alive() -> None:
         for node in nodes:
             if not node.alive():
                 code = node.proc.returncode if node.proc else None
+                # The sim and the agents exit 0 once the server says training is complete;
+                # its round status may still be on its way here.
+                if code == 0 and training_finished(wait_s=10.0):
+                    continue
                 raise GraphError(f"node {node.name} exited (code {code}); its log is "
                                  f"{node.log_path}:\n{node.tail()}")
 
@@ -233,7 +247,7 @@ def run_graph(cfg, out_dir: Path, options: GraphOptions | None = None,
         while True:
             check_alive()
             present = set(watcher.get_node_names_and_namespaces())
-            if expected <= present:
+            if expected <= present or training_finished():   # (a complete run: at once)
                 break
             if time.monotonic() > deadline:
                 missing = sorted(f"{ns}/{n}" for n, ns in expected - present)

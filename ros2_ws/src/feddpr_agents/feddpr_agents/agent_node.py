@@ -18,9 +18,10 @@ an action and feeds each reward to the trainer; when the episode is done it runs
 update, and after the round's last episode it uploads (n_j, theta_j). All service calls are
 asynchronous (the members of a process upload together): while any is in flight, incoming
 states queue up. A lost server is retried until it is back, and the uploads a restarted
-server lost are sent again; an agent started mid-round rejoins at the next episode start.
+server lost are sent again; an agent started mid-round rejoins at the next episode start. Once the server answers that
+training is over, the process exits 0.
 
-``agents --uav-ids 1,2,3`` runs several agent nodes in one process on one executor, their
+``agents [--uav-ids 1,2,3]`` (default: every UAV) runs several agent nodes in one process on one executor, their
 clients trained as one batched computation; each computes exactly what it would alone.
 """
 
@@ -40,8 +41,9 @@ from feddpr_msgs.msg import FleetAction, FleetObservation, UavAction
 from feddpr_msgs.srv import GetGlobalModel, UploadUpdate
 from feddpr_sim.hashing import param_checksum
 from feddpr_sim.observation import ObservationLayout
-from feddpr_sim.ros_params import (SubscriptionWaiter, declare_experiment_parameters,
-                                   declare_lockstep_spin, float_array, require, run_node,
+from feddpr_sim.ros_params import (NodeParameters, SubscriptionWaiter, at_least,
+                                   declare_experiment_parameters, declare_lockstep_spin,
+                                   end_run, float_array, run_node,
                                    without_qos_events)
 
 from .client import LocalTrainer
@@ -64,17 +66,25 @@ class AgentNode(Node):
             overrides.append(Parameter("uav_id", value=int(uav_id)))
         uav_id = uav_id or _uav_id_from_args()
         kwargs.setdefault("namespace", f"feddpr/uav_{uav_id}" if uav_id else "feddpr")
-        super().__init__("agent", parameter_overrides=overrides, start_parameter_services=False, **kwargs)
-        self.uav_id = int(self.declare_parameter("uav_id", 0).value)
+        super().__init__("agent", parameter_overrides=overrides, **kwargs)
         self.cfg = declare_experiment_parameters(self, sections=("env", "ppo", "fl", "method"))
-        self.chunk_size = int(self.declare_parameter("chunk_size", DEFAULT_CHUNK_SIZE).value)
-        self.retry_s = float(self.declare_parameter("server_retry_s", 0.05).value)
-        self.call_timeout_s = float(self.declare_parameter("server_timeout_s", 10.0).value)
-        require(1 <= self.uav_id <= self.cfg.env.num_uavs, "uav_id",
-                f"must be in 1..env.num_uavs ({self.cfg.env.num_uavs}), got {self.uav_id}")
-        require(self.chunk_size >= 1, "chunk_size", "must be >= 1 float")
-        self.lockstep_spin_s = declare_lockstep_spin(self)
-        require(self.retry_s > 0 and self.call_timeout_s > 0, "server_timeout_s", "must be > 0")
+        params = NodeParameters(self)
+        j = self.cfg.env.num_uavs
+        self.uav_id = int(params.declare(
+            "uav_id", 0, "1-based UAV this agent flies (-p uav_id:=N)",
+            lambda v: None if isinstance(v, int) and 1 <= v <= j else
+            f"which UAV this agent flies: pass -p uav_id:=N with N in 1..{j} (got {v!r})",
+            constraint=f"1 <= uav_id <= env.num_uavs ({j})"))
+        self.chunk_size = int(params.declare(
+            "chunk_size", DEFAULT_CHUNK_SIZE, "floats per model chunk on the services",
+            at_least(1), constraint=">= 1"))
+        self.retry_s = float(params.declare(
+            "server_retry_s", 0.05, "s between retries while the server is unreachable",
+            at_least(0.0, " s", strict=True), constraint="> 0 s"))
+        self.call_timeout_s = float(params.declare(
+            "server_timeout_s", 10.0, "s a service call may take before it is sent again",
+            at_least(0.0, " s", strict=True), constraint="> 0 s"))
+        self.lockstep_spin_s = declare_lockstep_spin(params)
         quiet = without_qos_events()
         self.action_pub = self.create_publisher(UavAction, "action", ACTION_QOS,
                                                 **quiet["publisher"])
@@ -310,9 +320,9 @@ class ClientGroup:
             return False
         lost = self.last_uploads.get(uav_id)
         if response.reason.startswith("finished"):
-            self.logger.info("the server says training is over")
             self.finished = True
             self.drop_calls("download")
+            end_run(self.lead, f"UAVs {self.uav_ids}: the server says training is over")
         elif lost is not None and response.round == lost["round"] and not response.holds_upload:
             # A restarted server lost the accepted uploads of its open round (it checkpoints
             # after aggregating): resend every member's; the download starts over after them.
@@ -493,48 +503,62 @@ def main(args=None) -> int:
     return run_node(lambda: grouped([AgentNode()]), "agent", args)
 
 
-def _uav_ids_option(argv: list[str], program: str) -> list[int]:
-    """The ``--uav-ids 1,2,3`` option, removed from argv; [] (after printing the usage) when
-    missing or malformed."""
-    ids: list[int] = []
-    if "--uav-ids" in argv:
-        i = argv.index("--uav-ids")
-        try:
-            ids = [int(v) for v in argv[i + 1].split(",") if v]
-        except (IndexError, ValueError):
-            ids = []
-        del argv[i:i + 2]
+def _uav_ids_option(argv: list[str], program: str) -> list[int] | None:
+    """The ``--uav-ids 1,2,3`` option, removed from argv: [] when absent (every UAV of the
+    configuration), None (after printing the usage) when malformed."""
+    if "--uav-ids" not in argv:
+        return []
+    i = argv.index("--uav-ids")
+    try:
+        ids = [int(v) for v in argv[i + 1].split(",") if v]
+    except (IndexError, ValueError):
+        ids = []
+    del argv[i:i + 2]
     if not ids:
-        print(f"[{program}] usage: {program} --uav-ids 1,2,3 [--ros-args ...]", file=sys.stderr)
+        print(f"[{program}] usage: {program} [--uav-ids 1,2,3] [--ros-args ...] (default: "
+              "every UAV, 1..env.num_uavs)", file=sys.stderr)
+        return None
     return ids
 
 
+def fleet_agents(ids: list[int]) -> list[AgentNode]:
+    """Agent nodes for UAVs ``ids``, or for 1..env.num_uavs when ``ids`` is empty (the
+    first node's parameters say how many there are), grouped in one ClientGroup."""
+    if ids:
+        return grouped([AgentNode(uav_id=j) for j in ids])
+    first = AgentNode(uav_id=1)
+    rest = [AgentNode(uav_id=j) for j in range(2, first.cfg.env.num_uavs + 1)]
+    return grouped([first, *rest])
+
+
 def main_fleet(args=None) -> int:
-    """``agents --uav-ids 1,2,3 [--ros-args ...]`` -- several clients, one batched trainer."""
+    """``agents [--uav-ids 1,2,3] [--ros-args ...]`` -- several clients (default: every UAV),
+    one batched trainer."""
     argv = list(sys.argv if args is None else args)
     ids = _uav_ids_option(argv, "agents")
-    if not ids:
+    if ids is None:
         return 2
-    return run_node(lambda: grouped([AgentNode(uav_id=j) for j in ids]), "agents", argv)
+    return run_node(lambda: fleet_agents(ids), "agents", argv)
 
 
 def main_sim_with_agents(args=None) -> int:
-    """``sim_with_agents --uav-ids 1,...,J [--ros-args ...]`` -- the sim node and the agent
-    nodes of UAVs 1..J composed in one process (as in a ROS 2 component container), on one
-    executor and thread. Same nodes, topics and numbers as in separate processes; the sim
-    drives the step loop (SimNode.drive_colocated) and the lockstep messages between it and
-    the agents are handed over directly, as rclcpp's intra-process delivery does, published
-    on the topics while anyone else listens (docs/architecture.md, "Process layouts")."""
+    """``sim_with_agents [--uav-ids 1,...,J] [--ros-args ...]`` -- the sim node and the agent
+    nodes of UAVs 1..J (default: every UAV) composed in one process (as in a ROS 2 component
+    container), on one executor and thread. Same nodes, topics and numbers as in separate
+    processes; the sim drives the step loop (SimNode.drive_colocated) and the lockstep
+    messages between it and the agents are handed over directly, as rclcpp's intra-process
+    delivery does, published on the topics while anyone else listens (docs/architecture.md,
+    "Process layouts")."""
     from feddpr_sim.sim_node import SimNode
 
     argv = list(sys.argv if args is None else args)
     ids = _uav_ids_option(argv, "sim_with_agents")
-    if not ids:
+    if ids is None:
         return 2
 
     def make_nodes():
         sim = SimNode()
-        agents = grouped([AgentNode(uav_id=j) for j in ids])
+        agents = fleet_agents(ids)
         # One thread for all: the sim hands the group each step and takes its answer directly
         # (no thread hand-off, no GIL contention); the executor runs the rest (timers,
         # service replies) and restarts the sim's drive loop.

@@ -13,7 +13,10 @@ A round closes when every client uploaded and the sim reported the round's episo
 ``fl.round_deadline_s`` with at least ``fl.min_clients`` uploads (partial, logged). After every
 aggregation the run directory gets the same files as the in-process trainer (metrics CSV,
 summary, checkpoint written atomically), so a server killed at any moment and restarted
-resumes at the last completed round with the same global model.
+resumes at the last completed round with the same global model. When training is complete
+the server stays up, idle and quiet, holding the final round_status (finished: true) and
+answering every call with "finished"; the sim and the agents exit 0 on that, and ros2
+launch (feddpr_server's train.launch.py) then stops the server.
 """
 
 from __future__ import annotations
@@ -30,7 +33,8 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from feddpr_msgs.msg import EpisodeMetrics, EvaluationMetrics, ModelParameters, RoundStatus
 from feddpr_msgs.srv import GetGlobalModel, UploadUpdate
 from feddpr_sim.config import ConfigError
-from feddpr_sim.ros_params import declare_experiment_parameters, require, run_node
+from feddpr_sim.ros_params import (NodeParameters, at_least, declare_experiment_parameters,
+                                   run_node)
 
 from feddpr_agents.model_transfer import (DEFAULT_CHUNK_SIZE, ChunkAssembler, chunk_message,
                                           num_chunks)
@@ -51,12 +55,16 @@ class ServerNode(Node):
         kwargs.setdefault("namespace", DEFAULT_NAMESPACE)
         super().__init__("fl_server", **kwargs)
         self.cfg = declare_experiment_parameters(self, sections=("env", "ppo", "fl", "method"))
+        params = NodeParameters(self)
         # "" (the default): $ROS_HOME/feddpr/runs/graph, not the caller's working directory
-        out_dir = self.declare_parameter("out_dir", "").value or str(default_run_dir())
-        resume = bool(self.declare_parameter("resume", True).value)
-        self.chunk_size = int(self.declare_parameter("chunk_size", DEFAULT_CHUNK_SIZE).value)
+        out_dir = params.declare("out_dir", "", "run directory: metrics, summary, checkpoint "
+                                 "('' = $ROS_HOME/feddpr/runs/graph)") or str(default_run_dir())
+        resume = bool(params.declare("resume", True, "continue the run in out_dir from its "
+                                     "last checkpoint (false: start over)"))
+        self.chunk_size = int(params.declare(
+            "chunk_size", DEFAULT_CHUNK_SIZE, "floats per model chunk on the services",
+            at_least(1), constraint=">= 1"))
         self.get_logger().info(f"run directory: {Path(out_dir).resolve()}")
-        require(self.chunk_size >= 1, "chunk_size", "must be >= 1 float")
 
         self.run = FederatedRun(self.cfg, Path(out_dir), progress=None)
         self.rounds = self.run.rounds

@@ -430,6 +430,24 @@ def load_config(path: str | Path | None = None,
     return from_flat_dict(flat)
 
 
+def key_descriptions() -> dict[str, str]:
+    """{"env.k_max": "K_max", ...}: each key's comment in the packaged paper.yaml, the one
+    place that says what a key means (ROS parameter descriptors show it)."""
+    out: dict[str, str] = {}
+    section = None
+    with open(DEFAULT_CONFIG_PATH, encoding="utf-8") as fh:
+        for line in fh:
+            body, _, comment = line.partition("#")
+            if not body.strip():
+                continue
+            if not body.startswith(" "):
+                section = body.split(":", 1)[0].strip()
+                continue
+            key = body.split(":", 1)[0].strip()
+            out[f"{section}.{key}"] = comment.strip()
+    return out
+
+
 PRESETS_DIR = Path(__file__).resolve().parent / "presets"
 
 

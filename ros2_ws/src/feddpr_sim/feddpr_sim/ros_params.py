@@ -14,13 +14,14 @@ raise ``ConfigError`` naming the parameter before the node creates anything else
 
 from __future__ import annotations
 
+import math
 import time
-
-from typing import Iterable
+from typing import Any, Callable, Iterable
 
 from rcl_interfaces.msg import ParameterDescriptor
 
-from .config import ConfigError, ExperimentConfig, load_config, to_flat_dict
+from .config import (ConfigError, ExperimentConfig, key_descriptions, load_config,
+                     to_flat_dict)
 
 
 def _ros_value(value):
@@ -28,18 +29,25 @@ def _ros_value(value):
 
 
 def declare_experiment_parameters(node, sections: Iterable[str]) -> ExperimentConfig:
-    """Declare ``config_file`` and every key of ``sections``; return the validated config."""
+    """Declare ``config_file`` and every key of ``sections``, read-only (the world and the
+    trainers are built from them: a change mid-run could not take effect), each described
+    by its comment in paper.yaml; return the validated config."""
     config_file = node.declare_parameter(
         "config_file", "",
         ParameterDescriptor(description="feddpr YAML to load before the individual parameters "
-                                        "('' = the paper's Table 2)")).value
+                                        "('' = the paper's Table 2)", read_only=True)).value
     base = load_config(config_file or None)
     wanted = tuple(sections)
+    described = key_descriptions()
     overrides = {}
     for key, default in to_flat_dict(base).items():
         if key.split(".")[0] not in wanted:
             continue
-        value = node.declare_parameter(key, _ros_value(default)).value
+        descriptor = ParameterDescriptor(
+            description=described.get(key) or "feddpr configuration key (paper.yaml)",
+            additional_constraints="validated at start-up; read-only while running",
+            read_only=True)
+        value = node.declare_parameter(key, _ros_value(default), descriptor).value
         if isinstance(value, (list, tuple)) or hasattr(value, "tolist"):
             value = list(value)
         if value != _ros_value(default):
@@ -48,6 +56,81 @@ def declare_experiment_parameters(node, sections: Iterable[str]) -> ExperimentCo
         return load_config(config_file or None, overrides)
     except ConfigError as exc:
         raise ConfigError(f"{node.get_fully_qualified_name()}: {exc}") from exc
+
+
+class NodeParameters:
+    """A node's own parameters (beside the config keys): each declared with its description
+    and constraint, checked at start-up (a refused value raises ConfigError, so the node
+    exits 2 with the reason), and, for the ``live`` ones, checked again and applied on
+    ``ros2 param set``; a refused set answers with the reason. The others are read-only.
+
+        params = NodeParameters(node)
+        rate = params.declare("rate_hz", 1.0, "steps per second in realtime mode",
+                              positive, live=True, apply=node.set_rate)
+    """
+
+    def __init__(self, node):
+        self.node = node
+        self._checks: dict[str, Callable[[Any], str | None]] = {}
+        self._apply: dict[str, Callable[[Any], None]] = {}
+        node.add_on_set_parameters_callback(self._on_set)
+
+    def declare(self, name: str, default, description: str,
+                check: Callable[[Any], str | None] | None = None, *, live: bool = False,
+                apply: Callable[[Any], None] | None = None, constraint: str = ""):
+        """The parameter's value (after --params-file / -p); ``check(value)`` returns why a
+        value is refused (None: fine) and ``constraint`` says it in words for ``ros2 param
+        describe``; ``apply(value)`` takes a live change."""
+        descriptor = ParameterDescriptor(description=description, read_only=not live,
+                                         additional_constraints=constraint)
+        value = self.node.declare_parameter(name, default, descriptor).value
+        if check is not None:
+            reason = check(value)
+            if reason:
+                raise ConfigError(f"invalid parameter '{name}': {reason}")
+            self._checks[name] = check
+        if live and apply is not None:
+            self._apply[name] = apply
+        return value
+
+    def _on_set(self, parameters):
+        from rcl_interfaces.msg import SetParametersResult
+
+        for parameter in parameters:
+            check = self._checks.get(parameter.name)
+            reason = check(parameter.value) if check is not None else None
+            if reason:
+                return SetParametersResult(successful=False,
+                                           reason=f"{parameter.name}: {reason}")
+        for parameter in parameters:
+            apply = self._apply.get(parameter.name)
+            if apply is not None:
+                apply(parameter.value)
+                self.node.get_logger().info(f"{parameter.name} set to {parameter.value!r}")
+        return SetParametersResult(successful=True)
+
+
+def at_least(low: float, unit: str = "", strict: bool = False) -> Callable[[Any], str | None]:
+    """A check: the value is a number >= low (> low when strict)."""
+    def check(value):
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and \
+            math.isfinite(value) and (value > low if strict else value >= low)
+        return None if ok else f"must be {'>' if strict else '>='} {low}{unit}, got {value!r}"
+    return check
+
+
+def within(low: float, high: float, unit: str = "") -> Callable[[Any], str | None]:
+    """A check: low <= value <= high."""
+    def check(value):
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and \
+            low <= value <= high
+        return None if ok else f"must be in [{low}, {high}]{unit}, got {value!r}"
+    return check
+
+
+def one_of(choices) -> Callable[[Any], str | None]:
+    return lambda value: None if value in choices else \
+        f"{value!r} is not one of {list(choices)}"
 
 
 def without_qos_events() -> dict:
@@ -152,53 +235,73 @@ def require(condition: bool, name: str, message: str) -> None:
         raise ConfigError(f"invalid parameter '{name}': {message}")
 
 
-def declare_lockstep_spin(node) -> float:
+def declare_lockstep_spin(params: NodeParameters) -> float:
     """The ``lockstep_spin_s`` parameter of a lockstep node (the sim, an agent): how long its
     SubscriptionWaiter polls before it blocks; 0 (the default) blocks at once."""
-    spin_s = float(node.declare_parameter("lockstep_spin_s", 0.0).value)
-    require(0.0 <= spin_s <= 0.01, "lockstep_spin_s",
-            "must be in [0, 0.01] s (0 = block at once)")
-    return spin_s
+    return float(params.declare(
+        "lockstep_spin_s", 0.0, "s a lockstep wait polls before it blocks (0 = block at once)",
+        within(0.0, 0.01, " s"), constraint="0 <= value <= 0.01 s"))
+
+
+def end_run(node, message: str) -> None:
+    """Say why and end the process's spin with exit code 0 (the node's work is done)."""
+    node.get_logger().info(message)
+    future = getattr(node, "run_complete", None)
+    if future is not None and not future.done():
+        future.set_result(0)
 
 
 def spin_nodes(nodes) -> int:
-    """Spin the nodes on one executor until Ctrl-C / shutdown, then destroy them; the exit
-    code of main(): 0, or 1 after printing the traceback of a callback that raised."""
+    """Spin the nodes on one executor until one of them ends the run (``end_run``), Ctrl-C,
+    SIGTERM or a shutdown, then destroy them; the exit code of main(): 0, or 1 after
+    printing the traceback of a callback that raised while the process was still running
+    (one raised because a signal shut the context down under it is part of stopping)."""
     import gc
+    import signal
     import sys
     import traceback
 
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.task import Future
 
     # rclpy's EventsExecutor halves lockstep latency in isolation, but with it our server and
     # agent nodes never showed up in the graph here, so the default executor it is.
     executor = SingleThreadedExecutor()
+    run_complete = Future()
     for node in nodes:
+        node.run_complete = run_complete
         executor.add_node(node)
     # Everything built so far (modules, torch, the nodes) lives for the whole run: keep it out
     # of the garbage collector's full passes, which otherwise stall a lockstep step now and then.
     gc.freeze()
     code = 0
     try:
-        executor.spin()
+        executor.spin_until_future_complete(run_complete)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except BaseException:  # a bug in a callback: report it and end the process cleanly
-        print(traceback.format_exc(), file=sys.stderr)
-        code = 1
+    except BaseException:
+        if rclpy.ok():   # a bug in a callback: report it and end the process cleanly
+            print(traceback.format_exc(), file=sys.stderr)
+            code = 1
     finally:
+        # A second Ctrl-C (a terminal and ros2 launch both send one) must not cut the
+        # clean-up short.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         executor.shutdown()
         for node in nodes:
-            node.destroy_node()
+            try:
+                node.destroy_node()
+            except Exception:   # its context is already gone
+                pass
         rclpy.try_shutdown()
     return code
 
 
 def run_node(make_nodes, label: str, args=None, errors=(ConfigError,)) -> int:
     """main() of a feddpr node: init, build (a refused configuration exits 2 with its
-    message), spin until Ctrl-C. ``make_nodes()`` returns a node or a list of nodes (one
-    executor, one thread: spin_nodes)."""
+    message), spin until the run ends, Ctrl-C or SIGTERM. ``make_nodes()`` returns a node or
+    a list of nodes (one executor, one thread: spin_nodes)."""
     import sys
 
     import rclpy
@@ -210,4 +313,7 @@ def run_node(make_nodes, label: str, args=None, errors=(ConfigError,)) -> int:
         print(f"[{label}] {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
+    except KeyboardInterrupt:
+        rclpy.try_shutdown()
+        return 0
     return spin_nodes(nodes if isinstance(nodes, list) else [nodes])

@@ -8,15 +8,17 @@ Topics (relative names; the node lives in the ``/feddpr`` namespace by default):
              (fleet_state, odom, aoi and markers are built and published only while they
              have a subscriber: building them costs more than a training step)
              episode_metrics        feddpr_msgs/EpisodeMetrics reliable, transient-local, 100
-             uav_<j>/state          feddpr_msgs/UavState     reliable, transient-local, depth 4:
+             uav_<j>/state          feddpr_msgs/UavState     reliable, transient-local, depth 1:
                                      every step while it has a subscriber (a new subscriber
-                                     gets the current step at once), else at the
+                                     gets the current step first), else at the
                                      fleet_state cadence
              uav_<j>/odom           nav_msgs/Odometry        sensor data (best effort)
              uav_<j>/aoi            feddpr_msgs/AoiReport    sensor data
              uav_<j>/markers        visualization_msgs/MarkerArray  sensor data
   subscribes fleet_action           feddpr_msgs/FleetAction  reliable, depth 10 (agent processes)
-             uav_<j>/action         feddpr_msgs/UavAction    reliable, depth 10 (any controller)
+             uav_<j>/action         feddpr_msgs/UavAction    reliable, depth 10 (any controller;
+                                     best effort in realtime mode)
+             round_status           feddpr_msgs/RoundStatus  (lockstep: from the server)
 Services:    reset_episode          feddpr_msgs/ResetEpisode
 
 Modes:
@@ -33,7 +35,16 @@ Modes:
             and logs the step latency per episode. Agents composed into the sim's process and
             thread (``sim_with_agents``) get each step directly and are driven step by step
             from here (drive_colocated).
-  realtime  a timer steps the world at ``rate_hz``; each UAV's last action is held.
+  realtime  a timer steps the world at ``rate_hz``; each UAV holds its last action,
+            whatever episode and step it names, so a shell can fly one:
+              ros2 topic pub -r 2 /feddpr/uav_1/action feddpr_msgs/msg/UavAction \
+                "{uav_id: 1, acceleration: [0.5, 0.0]}"
+
+End of a run: in lockstep mode the node exits 0 once the server's round_status says
+training is complete (the agents exit too); with ``max_episodes`` it exits 0 after that many.
+Parameters: ``ros2 param describe`` gives each one's meaning and constraint; the config keys
+(env.*, fl.*) are read-only, and rate_hz, step_deadline_s, monitoring_every_steps and
+stall_warning_s take effect when set (an invalid value is refused with the reason).
 """
 
 from __future__ import annotations
@@ -54,12 +65,12 @@ from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
 from feddpr_msgs.msg import (AoiReport, EpisodeMetrics, FleetAction, FleetObservation,
-                             FleetState, UavAction, UavState)
+                             FleetState, RoundStatus, UavAction, UavState)
 from feddpr_msgs.srv import ResetEpisode
 
-from .ros_params import (PUMP_SLICE_S, PUMP_WAIT_S, SubscriptionWaiter,
-                         declare_experiment_parameters, declare_lockstep_spin, float_array,
-                         require, run_node, without_qos_events)
+from .ros_params import (PUMP_SLICE_S, PUMP_WAIT_S, NodeParameters, SubscriptionWaiter,
+                         at_least, declare_experiment_parameters, declare_lockstep_spin,
+                         end_run, float_array, one_of, run_node, without_qos_events)
 from .world import FleetWorld, episode_seed
 
 DEFAULT_NAMESPACE = "feddpr"
@@ -68,6 +79,13 @@ MODES = ("lockstep", "realtime")
 LOCKSTEP_STATE_QOS = QoSProfile(depth=4, reliability=ReliabilityPolicy.RELIABLE,
                                 durability=DurabilityPolicy.TRANSIENT_LOCAL,
                                 history=HistoryPolicy.KEEP_LAST)
+# A late joiner of a UAV's state gets the current one, not a replay of older steps.
+UAV_STATE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                           history=HistoryPolicy.KEEP_LAST)
+# The server's round status (feddpr_server): the sim ends when training is complete.
+ROUND_STATUS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
 RELIABLE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 # A restarted server must still get the metrics of the episodes of its open round.
 EPISODE_METRICS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
@@ -103,22 +121,34 @@ class SimNode(Node):
         kwargs.setdefault("namespace", DEFAULT_NAMESPACE)
         super().__init__("uav_mec_sim", **kwargs)
         self.cfg = declare_experiment_parameters(self, sections=("env", "fl"))
-        self.mode = self.declare_parameter("mode", "lockstep").value
-        self.rate_hz = float(self.declare_parameter("rate_hz", 1.0).value)
-        self.step_deadline_s = float(self.declare_parameter("step_deadline_s", 5.0).value)
-        self.world_frame = self.declare_parameter("world_frame", "map").value
-        self.altitude_m = float(self.declare_parameter("altitude_m", 100.0).value)
-        self.monitoring_every = int(self.declare_parameter("monitoring_every_steps", 1).value)
-        self.max_episodes = int(self.declare_parameter("max_episodes", 0).value)
-        self.stall_warning_s = float(self.declare_parameter("stall_warning_s", 30.0).value)
-        require(self.mode in MODES, "mode", f"{self.mode!r} is not one of {list(MODES)}")
-        require(self.rate_hz > 0, "rate_hz", "must be > 0 Hz")
-        require(self.step_deadline_s > 0, "step_deadline_s", "must be > 0 s")
-        require(self.monitoring_every >= 0, "monitoring_every_steps", "must be >= 0 (0 = off)")
-        require(self.max_episodes >= 0, "max_episodes", "must be >= 0 (0 = unlimited)")
-        require(self.stall_warning_s > 0, "stall_warning_s", "must be > 0 s")
-        self.lockstep_spin_s = declare_lockstep_spin(self)
-        require(bool(self.world_frame), "world_frame", "must not be empty")
+        params = NodeParameters(self)
+        self.mode = params.declare("mode", "lockstep", "lockstep (training: a step per answer "
+                                   "of every agent) | realtime (a step per 1/rate_hz s)",
+                                   one_of(MODES), constraint=" | ".join(MODES))
+        self.rate_hz = float(params.declare(
+            "rate_hz", 1.0, "Hz, realtime steps per second", at_least(0.0, " Hz", strict=True),
+            live=True, apply=self.set_rate, constraint="> 0 Hz"))
+        self.step_deadline_s = float(params.declare(
+            "step_deadline_s", 5.0, "s, lockstep: a live agent silent this long mid-episode "
+            "hovers for the step", at_least(0.0, " s", strict=True), live=True,
+            apply=lambda v: setattr(self, "step_deadline_s", float(v)), constraint="> 0 s"))
+        self.world_frame = params.declare("world_frame", "map", "frame_id of every message "
+                                          "(REP 105 map frame)",
+                                          lambda v: None if v else "must not be empty")
+        self.altitude_m = float(params.declare("altitude_m", 100.0, "m, flight altitude "
+                                               "shown in poses (the model is planar)"))
+        self.monitoring_every = int(params.declare(
+            "monitoring_every_steps", 1, "steps between fleet_state/odom/aoi/markers messages "
+            "(0 = only at reset and end)", at_least(0), live=True,
+            apply=lambda v: setattr(self, "monitoring_every", int(v)), constraint=">= 0"))
+        self.max_episodes = int(params.declare(
+            "max_episodes", 0, "episodes to run before the node exits 0 (0 = unlimited)",
+            at_least(0), constraint=">= 0"))
+        self.stall_warning_s = float(params.declare(
+            "stall_warning_s", 30.0, "s, lockstep: how long a wait lasts before the log says "
+            "whom it waits for", at_least(0.0, " s", strict=True), live=True,
+            apply=lambda v: setattr(self, "stall_warning_s", float(v)), constraint="> 0 s"))
+        self.lockstep_spin_s = declare_lockstep_spin(params)
 
         env = self.cfg.env
         self.world = FleetWorld(env)
@@ -146,7 +176,7 @@ class SimNode(Node):
         for row, uav_id in enumerate(self.uav_ids):
             ns = uav_namespace(uav_id)
             self.state_pubs.append(self.create_publisher(UavState, f"{ns}/state",
-                                                         LOCKSTEP_STATE_QOS, **pub))
+                                                         UAV_STATE_QOS, **pub))
             self.odom_pubs.append(self.create_publisher(Odometry, f"{ns}/odom",
                                                         qos_profile_sensor_data, **pub))
             self.aoi_pubs.append(self.create_publisher(AoiReport, f"{ns}/aoi",
@@ -193,9 +223,11 @@ class SimNode(Node):
         self.reset_episode(0)
         if self.mode == "lockstep":
             # Liveness, listeners, deadlines: the steps themselves are driven by the actions.
-            self.create_timer(LOCKSTEP_TIMER_S, self.on_lockstep_timer)
+            self.step_timer = self.create_timer(LOCKSTEP_TIMER_S, self.on_lockstep_timer)
+            self.create_subscription(RoundStatus, "round_status", self.on_round_status,
+                                     ROUND_STATUS_QOS)
         else:
-            self.create_timer(1.0 / self.rate_hz, self.on_realtime_timer)
+            self.step_timer = self.create_timer(1.0 / self.rate_hz, self.on_realtime_timer)
         self.get_logger().info(
             f"{self.mode} simulation of {j} UAVs, {env.map_size_m:.0f} m areas, "
             f"{env.episode_steps} steps per episode, seed {self.cfg.fl.seed}")
@@ -211,6 +243,20 @@ class SimNode(Node):
         if self.mode == "realtime":
             self.pending[:] = 0.0  # hover-free start: no held action from the last episode
         self.publish_state()
+
+    def set_rate(self, rate_hz: float) -> None:
+        """A live ``rate_hz``: realtime steps at the new rate from now on."""
+        self.rate_hz = float(rate_hz)
+        if self.mode == "realtime":
+            self.destroy_timer(self.step_timer)
+            self.step_timer = self.create_timer(1.0 / self.rate_hz, self.on_realtime_timer)
+
+    def on_round_status(self, msg: RoundStatus) -> None:
+        """Lockstep: once the server says training is complete, nothing will step the world
+        again (the agents exit too): the sim exits 0."""
+        if msg.finished:
+            end_run(self, f"training complete ({msg.method}, {msg.round} rounds): "
+                          "the simulation ends")
 
     def on_reset(self, request, response):
         self.reset_episode(int(request.episode))
@@ -291,10 +337,8 @@ class SimNode(Node):
                             f"episode {episode} step {step}, current is episode "
                             f"{self.episode} step {self.world.step_index}")
             return False
-        if self.mode == "realtime" and episode != self.episode:
-            self.drops.drop("stale episode", f"UAVs {[self.uav_ids[r] for r in rows]} "
-                            f"episode {episode}")
-            return False
+        # realtime: the episode and step fields are not checked; a UAV holds its last
+        # command, as an autopilot holds its last setpoint (driven from `ros2 topic pub`).
         finite = np.isfinite(actions).all(axis=1)
         if not finite.all():
             for r, a in zip(rows[~finite], actions[~finite]):
@@ -446,7 +490,7 @@ class SimNode(Node):
     def next_episode(self) -> None:
         if self.max_episodes and self.episodes_started >= self.max_episodes:
             if not self.finished:
-                self.get_logger().info(f"{self.max_episodes} episodes done")
+                end_run(self, f"{self.max_episodes} episodes done")
             self.finished = True
             return
         self.reset_episode(self.episode + 1)
