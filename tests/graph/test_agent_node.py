@@ -23,7 +23,7 @@ def test_an_answer_waits_for_the_sims_reader_then_reaches_it():
     try:
         agent = AgentNode(uav_id=1, context=context)
         group = ClientGroup([agent])
-        executor.add_node(agent)
+        executor.add_node(group.channel)     # the group's channel, timer and publisher
         assert group.action_pub.get_subscription_count() == 0
         group.publish_actions(episode=0, step=5, actions=np.full((1, 2), 0.25, np.float32))
         assert group.held_answer and group.actions_published == 0

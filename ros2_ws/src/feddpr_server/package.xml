@@ -18,6 +18,8 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-torch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>      <!-- the launch files only -->
+  <exec_depend>ros2launch</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -16,6 +16,8 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <!-- gymnasium (pip) is needed only for feddpr_sim.gym_env, not by the node -->
+  <exec_depend>launch_ros</exec_depend>      <!-- the launch files only -->
+  <exec_depend>ros2launch</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -251,6 +251,23 @@ def end_run(node, message: str) -> None:
         future.set_result(0)
 
 
+def _spin_quietly(executor) -> None:
+    """Spin a background executor until it or the context is shut down."""
+    from rclpy.executors import ExternalShutdownException
+
+    try:
+        executor.spin()
+    except (ExternalShutdownException, KeyboardInterrupt):
+        pass
+    except Exception:
+        import traceback
+
+        import rclpy
+
+        if rclpy.ok():   # a bug, not the context going away under it: say so
+            traceback.print_exc()
+
+
 def spin_nodes(nodes) -> int:
     """Spin the nodes on one executor until one of them ends the run (``end_run``), Ctrl-C,
     SIGTERM or a shutdown, then destroy them; the exit code of main(): 0, or 1 after
@@ -259,6 +276,7 @@ def spin_nodes(nodes) -> int:
     import gc
     import signal
     import sys
+    import threading
     import traceback
 
     import rclpy
@@ -268,10 +286,18 @@ def spin_nodes(nodes) -> int:
     # rclpy's EventsExecutor halves lockstep latency in isolation, but with it our server and
     # agent nodes never showed up in the graph here, so the default executor it is.
     executor = SingleThreadedExecutor()
+    # Nodes that only answer services nobody waits for in lockstep (``spin_in_background``:
+    # the agents' parameter services) spin on a thread of their own, off the lockstep path.
+    background = SingleThreadedExecutor()
     run_complete = Future()
     for node in nodes:
         node.run_complete = run_complete
-        executor.add_node(node)
+        (background if getattr(node, "spin_in_background", False) else executor).add_node(node)
+    thread = None
+    if background.get_nodes():
+        thread = threading.Thread(target=_spin_quietly, args=(background,), daemon=True,
+                                  name="parameter-services")
+        thread.start()
     # Everything built so far (modules, torch, the nodes) lives for the whole run: keep it out
     # of the garbage collector's full passes, which otherwise stall a lockstep step now and then.
     gc.freeze()
@@ -289,6 +315,9 @@ def spin_nodes(nodes) -> int:
         # clean-up short.
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         executor.shutdown()
+        background.shutdown()
+        if thread is not None:
+            thread.join(timeout=5.0)
         for node in nodes:
             try:
                 node.destroy_node()
