@@ -3,8 +3,9 @@
 
     scripts/feddpr bench [--quick | --full] [--out results/bench/bench-<date>.json]
 
-Sizes: --quick (~35 s; the test suite; one tiny graph: 2 UAVs, 1 round, 5-step episodes), default "medium" (a few minutes:
-graph runs of a few rounds), --full (the 300-round, 10-UAV whole runs; tens of minutes).
+Sizes: --quick (~35 s; the test suite; one tiny graph: 2 UAVs, 1 round, 5-step episodes),
+default "medium" (a few minutes: graph runs of a few rounds), --full (the 300-round, 10-UAV
+whole runs; tens of minutes).
 Prints a table (figure, ours, anchor, ratio, target, pass) and writes the same figures, with
 every raw repetition and the machine, to JSON. Targets are reported, never asserted.
 Rows are described in docs/benchmarks.md.
@@ -245,9 +246,12 @@ def layer_shapes(obs_dim: int, ppo_cfg, action_dim: int = 2) -> list[tuple[int, 
 
 
 def minibatch_flops(shapes, batch: int, obs_dim: int) -> int:
-    """Matmul FLOPs of forward + backward of one minibatch of one model: forward 2·B·in·out per
-    layer; backward 2·B·in·out for the weight gradient and, except for each net's input layer
-    (the observation needs no gradient), 2·B·in·out for the input gradient."""
+    """Count the matmul FLOPs of forward + backward of one minibatch of one model.
+
+    Forward: 2·B·in·out per layer; backward: 2·B·in·out for the weight gradient and, except
+    for each net's input layer (the observation needs no gradient), 2·B·in·out for the input
+    gradient.
+    """
     return sum(2 * batch * a * b * (2 if a == obs_dim else 3) for a, b in shapes)
 
 
@@ -262,6 +266,7 @@ def bench_compute_limit(cfg, obs_dim: int, size) -> dict:
     flops_round = sum(minibatch_flops(shapes, b, obs_dim) for b in batches) * per_iter * iters * c
 
     g = torch.Generator().manual_seed(0)
+
     def mats(b):
         ops = []
         for k, (a, o) in enumerate(shapes):
@@ -419,9 +424,11 @@ def _descendants(root: int) -> list[int]:
 
 
 class ChildMemoryWatch:
-    """Polls every descendant process of this one: VmHWM (peak RSS, monotonic, so the last
-    reading before a process ends is its peak) and Pss (proportional share, from
-    smaps_rollup; the peak over the samples)."""
+    """Polls every descendant process of this one for VmHWM and Pss.
+
+    VmHWM is the peak RSS, monotonic, so the last reading before a process ends is its peak;
+    Pss is the proportional share, from smaps_rollup (the peak over the samples).
+    """
 
     def __init__(self, interval_s: float = 0.5):
         self.interval_s = interval_s
@@ -538,9 +545,11 @@ STEP_LOG = re.compile(r"episode (\d+) step latency: median ([0-9.]+) ms, p90 ([0
 
 
 def sim_step_timing(log_path: Path) -> dict:
-    """The sim's own per-episode lockstep timing (its log): median latency (observations
-    published -> every action in) and median period (step k published -> step k+1) per
-    episode; summarized over the episodes."""
+    """Summarize the sim's own per-episode lockstep timing (its log) over the episodes.
+
+    Per episode: median latency (observations published -> every action in) and median
+    period (step k published -> step k+1).
+    """
     latency, period, episodes = [], [], 0
     try:
         text = log_path.read_text(errors="replace")
@@ -609,9 +618,11 @@ json.dump({"marks": marks, "wall_s": wall, "final_model_sha256": summary["final_
 
 def inprocess_run(overrides: dict | list, out_dir: Path, env: dict | None = None) -> dict:
     """run_training in a child process (its own peak RSS, single-threaded torch).
+
     ``overrides``: what load_config takes (a dict, or "KEY=VALUE" strings); ``env``: the
     child's environment (default this one's; scripts/bench_compare.py points PYTHONPATH at
-    another revision's cores)."""
+    another revision's cores).
+    """
     result = out_dir / "inprocess.json"
     env = dict(os.environ if env is None else env, OMP_NUM_THREADS="1")
     subprocess.run([sys.executable, "-c", INPROC_CHILD, str(REPO / "scripts"),
@@ -628,8 +639,11 @@ def inprocess_run(overrides: dict | list, out_dir: Path, env: dict | None = None
 
 
 def graph_plain_round_s(g: dict) -> list[float]:
-    """The graph run's rounds comparable with plain_round_s: not an eval round, not round 0,
-    not the last (round_status.round counts rounds completed: round r has round = r + 1)."""
+    """Return the graph run's rounds comparable with plain_round_s.
+
+    Not an eval round, not round 0, not the last (round_status.round counts rounds completed:
+    round r has round = r + 1).
+    """
     from feddpr_sim.config import load_config
 
     eval_interval = load_config().fl.eval_interval
@@ -652,13 +666,16 @@ def target_pair(rounds: int, out_dir: Path, say) -> dict:
 
 
 def bench_reproduction(rounds: int, out_dir: Path, say) -> dict:
-    """Project the whole reproduction (scripts/feddpr reproduce, default seeds) from two
-    in-process runs of the paper's configuration side by side, one per core as its workers
-    run: train runs x R rounds x the measured seconds per round, plus each run's measured
-    fixed cost (start, final evaluation, files), divided by the workers. Measured on a real
-    invocation (every configuration at seed 0, docs/experiments.md), the sweep points cost
-    the same as the paper's configuration within noise and the five methods within +-8 % of
-    their mean, so the FedDPR + FedAvg pair stands for the plan's mix."""
+    """Project the whole reproduction from two in-process runs side by side.
+
+    The reproduction is scripts/feddpr reproduce, default seeds; the two runs are of the
+    paper's configuration, one per core as its workers run: train runs x R rounds x the
+    measured seconds per round, plus each run's measured fixed cost (start, final evaluation,
+    files), divided by the workers. Measured on a real invocation (every configuration at
+    seed 0, docs/experiments.md), the sweep points cost the same as the paper's configuration
+    within noise and the five methods within +-8 % of their mean, so the FedDPR + FedAvg pair
+    stands for the plan's mix.
+    """
     from reproduce import EXPERIMENTS, METHODS, Sizes, build_plan
 
     jobs = [j for j in build_plan(Sizes.full(), METHODS, None, {}, EXPERIMENTS)
@@ -690,8 +707,10 @@ def bench_reproduction(rounds: int, out_dir: Path, say) -> dict:
 
 
 def plain_round_s(rounds: list[dict]) -> list[float]:
-    """Per-round seconds of the rounds that are not evaluation rounds; round 0 (warm-up) and
-    the last round (final evaluation and model files) are excluded."""
+    """Return the per-round seconds of the rounds that are not evaluation rounds.
+
+    Round 0 (warm-up) and the last round (final evaluation and model files) are excluded.
+    """
     last = max((r["round"] for r in rounds), default=0)
     return [r["seconds"] for r in rounds if not r["eval_round"] and 0 < r["round"] < last]
 

@@ -47,8 +47,11 @@ def tree_env(tree: Path, extra: dict[str, str] | None = None) -> dict[str, str]:
 
 def side_by_side(tree: Path, methods: list[str], rounds: int, overrides: list[str],
                  scratch: Path, extra_env: dict[str, str] | None = None) -> list[dict]:
-    """One in-process run per method with ``tree``'s cores, all at once (one per core, as the
-    reproduction's workers run): {"round_s": median plain round, "final_model_sha256"}."""
+    """Run one in-process run per method with ``tree``'s cores, all at once.
+
+    One per core, as the reproduction's workers run: {"round_s": median plain round,
+    "final_model_sha256"}.
+    """
     env = tree_env(tree, extra_env)
     results: list = [None] * len(methods)
     errors: list[BaseException] = []

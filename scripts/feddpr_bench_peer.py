@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
-"""Service peer for scripts/bench.py: serves GetGlobalModel / UploadUpdate for a model of P
-floats, chunked exactly as the server node does (feddpr_agents.model_transfer), so the bench
-can time one download + upload between two processes over DDS.
+"""Service peer for scripts/bench.py: GetGlobalModel / UploadUpdate for a model of P floats.
+
+It serves them chunked exactly as the server node does (feddpr_agents.model_transfer), so
+the bench can time one download + upload between two processes over DDS.
 
     python scripts/feddpr_bench_peer.py --params 47340 --namespace /feddpr_bench_1234
 (domain and discovery range from the environment). Runs until SIGINT/SIGTERM.

@@ -22,7 +22,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from feddpr_results import METRIC_LABELS, METRICS, RunData, atomic_write_with, load_run  # noqa: E402
+from feddpr_results import (METRIC_LABELS, METRICS, RunData, atomic_write_with,  # noqa: E402
+                            load_run)
 from feddpr_stats import t_quantile  # noqa: E402
 
 FLOOR_STYLES = ("--", ":", "-.", (0, (6, 2, 1, 2, 1, 2)), (0, (1, 3)))
@@ -50,7 +51,9 @@ def _moving_average(values: np.ndarray, width: int) -> np.ndarray:
 def seed_band(curves: Sequence[tuple[np.ndarray, np.ndarray]], level: float = 0.95
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Align per-seed (rounds, values) on their common rounds -> (rounds, mean, lo, hi).
-    With one seed lo = hi = mean (no band)."""
+
+    With one seed lo = hi = mean (no band).
+    """
     common = None
     for rounds, _ in curves:
         common = set(rounds.tolist()) if common is None else common & set(rounds.tolist())
@@ -78,11 +81,14 @@ def _save(fig, out_png: str | Path) -> Path:
 def plot_learning_curves(runs: Mapping[str, object], out_png: str | Path, title: str,
                          source: str = "train", smooth: int = 1,
                          floors: Mapping[str, Mapping[str, float]] | None = None) -> Path:
-    """Three panels (EE, AoI, reward) vs round; ``runs``: label -> path or list of paths
-    (metrics CSV or run directory). ``source``: 'train' (every round's rollouts) or 'eval'
-    (held-out evaluations). ``smooth``: trailing moving average over that many points,
-    applied per seed before the mean and CI. ``floors``: scripted policy -> {metric: value}
-    on the held-out layouts, drawn as dashed horizontal lines (what learning has to beat)."""
+    """Plot three panels (EE, AoI, reward) vs round.
+
+    ``runs``: label -> path or list of paths (metrics CSV or run directory). ``source``:
+    'train' (every round's rollouts) or 'eval' (held-out evaluations). ``smooth``: trailing
+    moving average over that many points, applied per seed before the mean and CI.
+    ``floors``: scripted policy -> {metric: value} on the held-out layouts, drawn as dashed
+    horizontal lines (what learning has to beat).
+    """
     if source not in ("train", "eval"):
         raise ValueError(f"source must be 'train' or 'eval', got {source!r}")
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
@@ -118,8 +124,10 @@ def plot_learning_curves(runs: Mapping[str, object], out_png: str | Path, title:
 
 def plot_sweep(points: Mapping[str, Mapping[float, Mapping[str, tuple[float, float, float]]]],
                out_png: str | Path, title: str, xlabel: str) -> Path:
-    """``points``: method -> x -> metric -> (mean, lo, hi); error bars are the 95% CI
-    (no bar where the CI is undefined, e.g. one seed)."""
+    """Plot ``points``: method -> x -> metric -> (mean, lo, hi).
+
+    Error bars are the 95% CI (no bar where the CI is undefined, e.g. one seed).
+    """
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
     for ax, metric in zip(axes, METRICS):
         for i, (method, by_x) in enumerate(points.items()):
@@ -147,7 +155,7 @@ def plot_sweep(points: Mapping[str, Mapping[float, Mapping[str, tuple[float, flo
 
 def plot_bars(groups: Mapping[str, Mapping[str, tuple[float, float, float]]],
               out_png: str | Path, title: str) -> Path:
-    """``groups``: label -> metric -> (mean, lo, hi); one panel per metric."""
+    """Plot ``groups``: label -> metric -> (mean, lo, hi); one panel per metric."""
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
     labels = list(groups)
     x = np.arange(len(labels))

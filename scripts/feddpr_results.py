@@ -72,11 +72,11 @@ class RunData:
         return int(total)
 
     def train(self, metric: str) -> tuple[np.ndarray, np.ndarray]:
-        """(rounds, values) of the training-rollout metric, rows that have one."""
+        """Return (rounds, values) of the training-rollout metric, rows that have one."""
         return self._present(f"train_{metric}")
 
     def eval(self, metric: str) -> tuple[np.ndarray, np.ndarray]:
-        """(rounds, values) of the held-out evaluation, eval rows only."""
+        """Return (rounds, values) of the held-out evaluation, eval rows only."""
         return self._present(f"eval_{metric}")
 
     def _present(self, name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -110,7 +110,7 @@ def is_complete(run_dir: str | Path) -> bool:
 
 
 def load_run(path: str | Path) -> RunData:
-    """A run directory, or a metrics CSV path (its directory is searched for the summary)."""
+    """Load a run directory, or a metrics CSV path (its directory is searched for the summary)."""
     path = Path(path)
     csv_path = path if path.suffix == ".csv" else metrics_path(path)
     run_dir = csv_path.parent
@@ -130,16 +130,22 @@ def load_run(path: str | Path) -> RunData:
 
 
 def last_window(rounds_total: int, window: int | None = None) -> int:
-    """Rounds averaged for a Fig. 4/5 point: the paper's last 100 of 300, i.e. the last third
-    of the run (100 rounds at R = 300; at least one)."""
+    """Return the number of rounds averaged for a Fig. 4/5 point.
+
+    The paper's last 100 of 300, i.e. the last third of the run (100 rounds at R = 300; at
+    least one).
+    """
     if window is not None:
         return max(1, min(int(window), rounds_total))
     return max(1, min(100, int(round(rounds_total / 3.0))))
 
 
 def window_means(run: RunData, window: int | None = None) -> dict[str, float]:
-    """Mean of each metric over the last ``window`` rounds: train rows r in [R-w, R), eval rows
-    r in [R-w, R] (the evaluations of those rounds' models, including the final one)."""
+    """Return the mean of each metric over the last ``window`` rounds.
+
+    Train rows r in [R-w, R), eval rows r in [R-w, R] (the evaluations of those rounds'
+    models, including the final one).
+    """
     total = run.rounds_total
     w = last_window(total, window)
     out: dict[str, float] = {}
@@ -170,8 +176,10 @@ def atomic_write_json(path: str | Path, payload: Any) -> None:
 
 
 def atomic_write_with(path: str | Path, writer: Callable[[Any], None]) -> None:
-    """``writer(fh)`` writes a binary file (e.g. matplotlib's savefig) through a temp file,
-    fsynced and renamed into place: the trainer's own atomic write."""
+    """Write a binary file with ``writer(fh)`` (e.g. matplotlib's savefig) through a temp file.
+
+    The temp file is fsynced and renamed into place: the trainer's own atomic write.
+    """
     from feddpr_server.checkpoint import atomic_write_bytes as write_via_temp_file
 
     write_via_temp_file(path, writer)

@@ -174,15 +174,21 @@ def sign_flip_p(diffs: np.ndarray, max_exact: int = 16, draws: int = 20000,
 
 
 def smallest_sign_flip_p(n: int) -> float:
-    """The smallest two-sided p an exact sign-flip test of n pairs can give: 2 / 2^n (all
-    differences of one sign). With 5 seeds it is 0.0625, so no claim reaches 0.05 by it."""
+    """Return the smallest two-sided p an exact sign-flip test of n pairs can give.
+
+    That is 2 / 2^n (all differences of one sign). With 5 seeds it is 0.0625, so no claim
+    reaches 0.05 by it.
+    """
     return 2.0 / 2.0 ** n if n > 0 else math.nan
 
 
 def holm(p_values: Sequence[float]) -> list[float]:
-    """Holm's step-down adjustment of a family of p-values (NaN entries are left out of the
-    family and stay NaN): the k-th smallest of m becomes max over j <= k of (m - j + 1) p_(j),
-    capped at 1. It controls the family-wise error rate at any dependence between the tests."""
+    """Holm's step-down adjustment of a family of p-values.
+
+    NaN entries are left out of the family and stay NaN. The k-th smallest of m becomes max
+    over j <= k of (m - j + 1) p_(j), capped at 1. It controls the family-wise error rate at
+    any dependence between the tests.
+    """
     finite = sorted((p, i) for i, p in enumerate(p_values) if p is not None and math.isfinite(p))
     m, adjusted, running = len(finite), [math.nan] * len(p_values), 0.0
     for rank, (p, i) in enumerate(finite):
@@ -193,7 +199,7 @@ def holm(p_values: Sequence[float]) -> list[float]:
 
 def paired_test(a: Mapping[int, float], b: Mapping[int, float], level: float = 0.95
                 ) -> PairedResult:
-    """a, b: seed -> value. Pairs the seeds present (and finite) in both."""
+    """Test ``a`` against ``b`` (seed -> value) on the seeds present (and finite) in both."""
     seeds = tuple(sorted(s for s in a if s in b and a[s] is not None and b[s] is not None
                          and math.isfinite(a[s]) and math.isfinite(b[s])))
     va = np.array([a[s] for s in seeds], dtype=np.float64)
@@ -214,10 +220,12 @@ def paired_test(a: Mapping[int, float], b: Mapping[int, float], level: float = 0
 
 
 def tost_p(test: PairedResult, margin: float) -> float:
-    """Two one-sided t-tests of equivalence for a paired result: the p-value of "the mean
-    difference lies outside [-margin, +margin]" (Schuirmann 1987), the larger of the two
-    one-sided p's. Below 0.05 the 90% CI of the difference lies inside the margin, and "no
-    difference" may be said at that margin; NaN with fewer than 2 pairs."""
+    """Two one-sided t-tests of equivalence for a paired result (Schuirmann 1987).
+
+    The p-value of "the mean difference lies outside [-margin, +margin]", the larger of the
+    two one-sided p's. Below 0.05 the 90% CI of the difference lies inside the margin, and
+    "no difference" may be said at that margin; NaN with fewer than 2 pairs.
+    """
     if test.n < 2 or not margin > 0:
         return math.nan
     se = test.ci.std / math.sqrt(test.n)
@@ -230,8 +238,10 @@ def tost_p(test: PairedResult, margin: float) -> float:
 
 
 def band_verdict(lo: float, hi: float, band_lo: float, band_hi: float) -> str:
-    """A claim 'the value lies in [band_lo, band_hi]' read against our CI [lo, hi]:
-    CI inside the band -> holds; CI disjoint from it -> does not hold; else inconclusive."""
+    """Read a claim 'the value lies in [band_lo, band_hi]' against our CI [lo, hi].
+
+    CI inside the band -> holds; CI disjoint from it -> does not hold; else inconclusive.
+    """
     if not (math.isfinite(lo) and math.isfinite(hi)):
         return INCONCLUSIVE
     if band_lo <= lo and hi <= band_hi:
@@ -242,9 +252,12 @@ def band_verdict(lo: float, hi: float, band_lo: float, band_hi: float) -> str:
 
 
 def direction_verdict(lo: float, hi: float, direction: int, margin: float = 0.0) -> str:
-    """A claim 'x > -margin' (direction +1) or 'x < margin' (direction -1) read against the
-    CI of x: holds if the whole CI satisfies it, does not hold if the whole CI violates the
-    strict claim 'x > 0' / 'x < 0' by more than the margin, inconclusive otherwise."""
+    """Read a claim 'x > -margin' (direction +1) or 'x < margin' (direction -1) against a CI.
+
+    The CI is that of x: holds if the whole CI satisfies it, does not hold if the whole CI
+    violates the strict claim 'x > 0' / 'x < 0' by more than the margin, inconclusive
+    otherwise.
+    """
     if not (math.isfinite(lo) and math.isfinite(hi)):
         return INCONCLUSIVE
     if direction > 0:

@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Training layouts against unseen ones: the committed global models and the floors.
 
-    scripts/feddpr generalisation [--results results] [--episodes 10] [--out results/generalisation]
+    scripts/feddpr generalisation [--results results] [--episodes 10]
+                                  [--out results/generalisation]
 
 Every run trains on one UE layout per task area (env.ue_layout: fixed), and the report's
 "held-out" evaluation uses that same layout with new starts and no-fly zones. Here each
@@ -32,7 +33,7 @@ METRICS = (("ee", "EE (Kbits/J)"), ("aoi", "AoI (s)"), ("reward", "reward"))
 
 
 def evaluation_config(run_dir: str, layout_mode: str, episodes: int):
-    """The configuration of ``run_dir`` evaluated on ``episodes`` held-out episodes."""
+    """Return the configuration of ``run_dir`` evaluated on ``episodes`` held-out episodes."""
     from feddpr_sim.config import load_config
 
     return load_config(Path(run_dir) / "config.yaml", {"fl.eval_episodes": episodes,
@@ -40,7 +41,7 @@ def evaluation_config(run_dir: str, layout_mode: str, episodes: int):
 
 
 def evaluate_model(run_dir: str, layout_mode: str, episodes: int) -> dict:
-    """The final global model of ``run_dir`` on the held-out episodes."""
+    """Evaluate the final global model of ``run_dir`` on the held-out episodes."""
     from feddpr_agents.networks import build_layout
     from feddpr_server.checkpoint import load_model
     from feddpr_server.trainer import RunPaths, evaluate_global
@@ -54,7 +55,7 @@ def evaluate_model(run_dir: str, layout_mode: str, episodes: int) -> dict:
 
 
 def evaluate_script(run_dir: str, policy: str, layout_mode: str, episodes: int) -> dict:
-    """A floor in the configuration of ``run_dir`` (a fig3 run of the seed it stands for)."""
+    """Evaluate a floor in the configuration of ``run_dir`` (a fig3 run of its seed)."""
     from feddpr_sim.scripted import evaluate_floor
 
     floor = evaluate_floor(evaluation_config(run_dir, layout_mode, episodes), policy)

@@ -39,8 +39,8 @@ import numpy as np  # noqa: E402
 import feddpr_plots as plots  # noqa: E402
 import feddpr_stats as st  # noqa: E402
 from feddpr_sim import numerics  # noqa: E402
-from feddpr_results import (METRICS, RunData, atomic_write_text, last_window, load_run,  # noqa: E402
-                            window_means)
+from feddpr_results import (METRICS, RunData, atomic_write_text, last_window,  # noqa: E402
+                            load_run, window_means)
 
 REL_TOL = 0.10             # "approximately v" = within +-10% of v
 PCT_TOL = 0.10             # "+61%" = within +-10 percentage points
@@ -247,7 +247,8 @@ def claim_threshold(res: Results, cid: str, text: str, values_of: Callable[[str]
             continue
         ours[src] = fmt_ci(ci)
         verdict[src] = st.direction_verdict(ci.lo - threshold, ci.hi - threshold, direction)
-        detail[src] = f"mean {fmt(ci.mean - threshold)} {'above' if ci.mean >= threshold else 'below'} {threshold:g}, n={ci.n}"
+        detail[src] = (f"mean {fmt(ci.mean - threshold)} "
+                       f"{'above' if ci.mean >= threshold else 'below'} {threshold:g}, n={ci.n}")
     return Claim(cid, text, paper, ours, verdict, detail)
 
 
@@ -286,7 +287,7 @@ def claim_feddpr_best(res: Results, cid: str, text: str, metric: str, direction:
 
 
 def claim_relative(res: Results, cid: str, text: str, metric: str, value: float) -> Claim:
-    """FedDPR vs FedKL, per-seed relative change, CI against value +- PCT_TOL."""
+    """Compare FedDPR with FedKL: per-seed relative change, CI against value +- PCT_TOL."""
     ours, verdict, detail = {}, {}, {}
     for src in SOURCES:
         a = res.by_seed("fig3", f"{src}_{metric}", method="feddpr")
@@ -309,8 +310,11 @@ def claim_relative(res: Results, cid: str, text: str, metric: str, value: float)
 
 def curve_difference(res: Results, src: str, a: str, b: str
                      ) -> tuple[dict[int, float], dict[int, float], int, float]:
-    """Per seed: mean (a - b) of the per-round EE before and after R/3 (the paper's round
-    100 of 300); plus the crossover round of the seed-mean curves (smoothed over R/30)."""
+    """Return per seed the mean (a - b) of the per-round EE before and after R/3.
+
+    R/3 is the paper's round 100 of 300. Also returns the crossover round of the seed-mean
+    curves (smoothed over R/30).
+    """
     runs_a = {int(p.attrs["seed"]): p.run for p in res.select("fig3", method=a)}
     runs_b = {int(p.attrs["seed"]): p.run for p in res.select("fig3", method=b)}
     early, late, curves = {}, {}, []
@@ -504,8 +508,11 @@ def env_of(points: list[Point]) -> dict[str, Any]:
 
 def floor_points(res: Results, env: dict[str, Any], preset: str | None = None
                  ) -> dict[str, list[Point]]:
-    """The floors at an environment point, evaluated as the paper's runs are (``preset``
-    None) or as a preset's runs are (on the preset's held-out layouts)."""
+    """Return the floors at an environment point, evaluated as the paper's or a preset's runs.
+
+    As the paper's runs are with ``preset`` None, or as a preset's runs are (on the preset's
+    held-out layouts).
+    """
     out: dict[str, list[Point]] = {}
     for p in res.select("floors", kind="floor", preset=preset, **env):
         out.setdefault(p.attrs["policy"], []).append(p)
@@ -528,7 +535,8 @@ def table_methods(res: Results, experiment: str, axis: str | None, tables: Path,
         for method in methods_present(at):
             group = [p for p in at if p.attrs["method"] == method]
             label = method_label(method)
-            csv_rows.append(([] if x is None else [x]) + [method] + group_row(_group_values(group)))
+            csv_rows.append(([] if x is None else [x]) + [method]
+                            + group_row(_group_values(group)))
             md_rows.append(([] if x is None else [fmt(x, 0)]) + [label] + _md_cells(group))
         env = env_of(at)
         for policy, group in sorted(floor_points(res, env).items()):
@@ -543,7 +551,7 @@ def table_methods(res: Results, experiment: str, axis: str | None, tables: Path,
 
 def table_paired(res: Results, tables: Path
                  ) -> tuple[str, list[tuple[str, str, st.PairedResult]]]:
-    """The Fig. 3 table FedDPR − each other method, and its tests (other, key, result)."""
+    """Build the Fig. 3 table FedDPR − each other method, and its tests (other, key, result)."""
     tests = []
     for other in methods_present(res.select("fig3")):
         if other == "feddpr":
@@ -635,7 +643,7 @@ def table_heterogeneity(res: Results, tables: Path) -> str:
 
 
 def table_communication(res: Results, tables: Path) -> tuple[str, list[str]]:
-    """The paper's 2.93 GB recomputed, and ours from our parameter count and measured bytes."""
+    """Recompute the paper's 2.93 GB, and ours from our parameter count and measured bytes."""
     p_paper, j_paper, r_paper = PAPER["param_count"], PAPER["num_uavs"], PAPER["rounds"]
     copy_paper = 4 * p_paper
     rows = [["paper: one direction (uplink only)", p_paper, j_paper, r_paper, copy_paper,
@@ -658,10 +666,11 @@ def table_communication(res: Results, tables: Path) -> tuple[str, list[str]]:
                      copy_ours, float(np.mean(measured))])
         rows.append(["ours: measured bytes_up only (mean)", p_ours, j_ours, r_ours, copy_ours,
                      float(np.mean(up))])
-        rows.append(["ours: these runs' P at the paper's J=10, R=300, both directions", p_ours, j_paper,
-                     r_paper, copy_ours, 2 * j_paper * r_paper * copy_ours])
+        rows.append(["ours: these runs' P at the paper's J=10, R=300, both directions", p_ours,
+                     j_paper, r_paper, copy_ours, 2 * j_paper * r_paper * copy_ours])
         formula = 2 * j_ours * r_ours * copy_ours
-        notes.append(f"Measured bytes {'equal' if all(m == formula for m in measured) else 'DIFFER FROM'} "
+        notes.append("Measured bytes "
+                     f"{'equal' if all(m == formula for m in measured) else 'DIFFER FROM'} "
                      f"the formula 2·J·R·4P = {formula:,} B in all {len(measured)} fig3 runs.")
         if p_ours != p_paper:
             notes.append(f"Our model has {p_ours:,} trainable parameters, the paper states "
@@ -687,8 +696,11 @@ LEARNER_METRICS = (("ee", "EE (Kbits/J)", 1), ("reward", "reward", 1), ("aoi", "
 
 
 def _final_values(points: list[Point], metric: str) -> dict[int, float]:
-    """seed -> the final global model's held-out value (summary.json ``final_eval``) of a
-    run, or a floor's (floor.json ``eval_*``): the same episodes for both."""
+    """Return seed -> the final global model's held-out value of a run, or a floor's.
+
+    The run's is summary.json ``final_eval``, the floor's floor.json ``eval_*``: the same
+    episodes for both.
+    """
     out = {}
     for p in points:
         if p.kind == "floor":
@@ -711,9 +723,11 @@ class LearnerTest(NamedTuple):
 
 
 def learner_tests(res: Results) -> list[LearnerTest]:
-    """One family: FedDPR (learner preset) against the best floor on EE and on reward (issue
-    17's bar), and against every other method under the preset on every metric; Holm's
-    adjustment over all of them."""
+    """Test FedDPR (learner preset) as one family, with Holm's adjustment over all of it.
+
+    FedDPR against the best floor on EE and on reward (issue 17's bar), and against every
+    other method under the preset on every metric.
+    """
     points = res.select("learner")
     floors = floor_points(res, env_of(points), preset="learner") if points else {}
     feddpr = [p for p in points if p.attrs["method"] == "feddpr"]
@@ -739,9 +753,11 @@ def learner_tests(res: Results) -> list[LearnerTest]:
 
 
 def _direction_word(test: st.PairedResult, higher_is_better: bool, p_adjusted: float) -> str:
-    """'better than' / 'worse than' where the (family-adjusted) p is below 0.05, else 'not
-    distinguishable from', for a paired difference (a − b) of a metric where higher (or
-    lower) is better."""
+    """Word a paired difference (a − b) of a metric where higher (or lower) is better.
+
+    'better than' / 'worse than' where the (family-adjusted) p is below 0.05, else 'not
+    distinguishable from'.
+    """
     if not (math.isfinite(p_adjusted) and p_adjusted < 0.05) or test.mean_diff == 0:
         return "not distinguishable from"
     return "better than" if (test.mean_diff > 0) == higher_is_better else "worse than"
@@ -750,8 +766,11 @@ def _direction_word(test: st.PairedResult, higher_is_better: bool, p_adjusted: f
 def section_conclusions(res: Results, counts: dict[str, int], num_claims: int,
                         paired: list[tuple[str, str, st.PairedResult]],
                         learner: list[LearnerTest]) -> list[str]:
-    """What the numbers of this report add up to, each sentence computed from them: the
-    claims' verdict ``counts``, the Fig. 3 ``paired`` tests and the ``learner`` family."""
+    """Write what the numbers of this report add up to, each sentence computed from them.
+
+    From the claims' verdict ``counts``, the Fig. 3 ``paired`` tests and the ``learner``
+    family.
+    """
     lines = ["## Conclusions", ""]
     lines.append(f"- **The paper's claims** (training rollouts): {counts.get(st.HOLDS, 0)} hold, "
                  f"{counts.get(st.FAILS, 0)} do not hold, {counts.get(st.INCONCLUSIVE, 0)} are "
@@ -813,8 +832,10 @@ def section_conclusions(res: Results, counts: dict[str, int], num_claims: int,
 
 def section_learner(res: Results, tables: Path, figures: Path,
                     learner: list[LearnerTest]) -> list[str]:
-    """The learner preset's methods against every floor on the same held-out layouts, with
-    the ``learner`` family of paired tests."""
+    """Compare the learner preset's methods with every floor on the same held-out layouts.
+
+    With the ``learner`` family of paired tests.
+    """
     points = res.select("learner")
     if not points:
         return []
@@ -972,8 +993,9 @@ def make_figures(res: Results, figures: Path) -> dict[str, Path]:
             group = [p for p in ablation if p.attrs["variant"] == variant]
             if group:
                 values = _group_values(group)
-                groups[variant] = {m: (lambda c: (c.mean, c.lo, c.hi))(_ci_of(values[f"train_{m}"]))
-                                   for m in METRICS}
+                groups[variant] = {
+                    m: (lambda c: (c.mean, c.lo, c.hi))(_ci_of(values[f"train_{m}"]))
+                    for m in METRICS}
         made["ablations"] = plots.plot_bars(groups, figures / "ablations.png",
                                             "FedDPR ablations (training rollouts, 95% CI)")
     if res.select("heterogeneity"):
@@ -1014,17 +1036,20 @@ def _wall_time_line(res: Results) -> str:
 
 
 def dirty_note(manifest: dict, subject: str = "working tree") -> str:
-    """" (<subject> had uncommitted changes[: paths])" for a manifest's git fields, or ""."""
+    """Return " (<subject> had uncommitted changes[: paths])" or "" for a manifest.
+
+    It is read from the manifest's git fields.
+    """
     if not manifest.get("git_dirty"):
         return ""
     paths = manifest.get("git_dirty_paths") or []
     shown = ", ".join(f"`{p}`" for p in paths[:6]) + (f" and {len(paths) - 6} more"
-                                                     if len(paths) > 6 else "")
+                                                      if len(paths) > 6 else "")
     return f" ({subject} had uncommitted changes{': ' + shown if paths else ''})"
 
 
 def time_span(started: Any, updated: Any) -> str:
-    """"<started> → <updated>", with the elapsed time when both are ISO-8601 timestamps."""
+    """Return "<started> → <updated>", with the elapsed time when both are ISO-8601 timestamps."""
     span = f"{started} → {updated}"
     try:
         seconds = (_dt.datetime.fromisoformat(str(updated))
@@ -1036,7 +1061,7 @@ def time_span(started: Any, updated: Any) -> str:
 
 
 def _verification_lines(out: Path) -> list[str]:
-    """The header line citing verification.json (scripts/verify_results.py), if present."""
+    """Return the header line citing verification.json (scripts/verify_results.py), if present."""
     path = out / "verification.json"
     if not path.exists():
         return []

@@ -206,8 +206,11 @@ def build_plan(sizes: Sizes, methods: Sequence[str], config_path: Path | None,
 
 def _floor_jobs(train_jobs: list[Job], config_path: Path | None, sizes: Sizes,
                 user_overrides: dict) -> list[Job]:
-    """Scripted policies at every environment setting the training jobs use; a preset's runs
-    (which may evaluate on other held-out layouts) get floors of their own, attrs "preset"."""
+    """Return the floor jobs: scripted policies at every environment setting the jobs use.
+
+    A preset's runs (which may evaluate on other held-out layouts) get floors of their own,
+    attrs "preset".
+    """
     env_points: dict[tuple, set] = {}
     for job in train_jobs:
         preset = LEARNER_PRESET if job.attrs["variant"] == LEARNER_PRESET else ""
@@ -235,8 +238,10 @@ def _floor_jobs(train_jobs: list[Job], config_path: Path | None, sizes: Sizes,
 
 # ------------------------------------------------------------------------------- floors
 def run_floor(cfg: ExperimentConfig, policy: str) -> dict[str, Any]:
-    """A scripted policy (feddpr_sim.scripted) on the held-out layouts fl.eval_seed + k, with
-    the numeric fingerprint of the machine that evaluated it."""
+    """Run a scripted policy (feddpr_sim.scripted) on the held-out layouts fl.eval_seed + k.
+
+    The result carries the numeric fingerprint of the machine that evaluated it.
+    """
     import feddpr_agents  # noqa: F401 -- the fingerprint's MKL mode is the workers'
     from feddpr_sim import numerics
     from feddpr_sim.scripted import evaluate_floor
@@ -302,8 +307,11 @@ def _git(*args: str) -> str | None:
 
 
 def excluded_pathspec(out: Path) -> list[str]:
-    """The results directory as a git pathspec exclusion: the runs it writes, its own report
-    and manifest are not "uncommitted changes" of the code that made them."""
+    """Return the results directory as a git pathspec exclusion.
+
+    The runs it writes, its own report and manifest are not "uncommitted changes" of the
+    code that made them.
+    """
     try:
         rel = Path(out).resolve().relative_to(REPO)
     except ValueError:
@@ -312,8 +320,10 @@ def excluded_pathspec(out: Path) -> list[str]:
 
 
 def dirty_paths(status_lines: str) -> list[str]:
-    """The paths of ``git status --porcelain`` lines (the first line's leading blank may have
-    been stripped with the output's)."""
+    """Return the paths of ``git status --porcelain`` lines.
+
+    The first line's leading blank may have been stripped with the output's.
+    """
     return [line.split(maxsplit=1)[1] for line in status_lines.splitlines() if line.strip()]
 
 
@@ -382,7 +392,8 @@ def _parse_set(items: Sequence[str]) -> dict:
 
 
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="scripts/feddpr reproduce", description=__doc__.split("\n\n")[0],
+    p = argparse.ArgumentParser(prog="scripts/feddpr reproduce",
+                                description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true",
                    help="smoke size (3 UAVs, 20-step episodes, 6 rounds, 2 seeds, 2 sweep points)")

@@ -46,7 +46,8 @@ def parse_args(argv):
     parser.add_argument("--discovery-range", default="LOCALHOST",
                         choices=["LOCALHOST", "SUBNET", "SYSTEM_DEFAULT"],
                         help="graph mode: ROS_AUTOMATIC_DISCOVERY_RANGE (default LOCALHOST)")
-    parser.add_argument("--fresh", action="store_true", help="start over even if --out holds a run")
+    parser.add_argument("--fresh", action="store_true",
+                        help="start over even if --out holds a run")
     return parser.parse_args(argv)
 
 
@@ -83,8 +84,10 @@ CURVE_FLOORS = ("hover", "densest_hover")   # the plain and the strongest script
 
 
 def make_plots(out_dir: Path, method: str, cfg=None) -> list[Path]:
-    """Training and evaluation curves, with scripted floors on the run's held-out layouts
-    (``cfg``: the run's configuration; without it, no floors)."""
+    """Plot training and evaluation curves, with scripted floors on the run's held-out layouts.
+
+    ``cfg``: the run's configuration; without it, no floors.
+    """
     from feddpr_plots import plot_learning_curves
     from feddpr_sim.scripted import evaluate_floor
 
@@ -149,11 +152,14 @@ def main(argv=None) -> int:
     print(f"\nresults: {out_dir}  (plots: {', '.join(p.name for p in plots)})")
     print(f"  global policy, held-out layouts: EE {final.get('ee', float('nan')):.3f} Kbit/J, "
           f"AoI {final.get('aoi', float('nan')):.2f} s, reward "
-          f"{final.get('reward', float('nan')):.1f} (round 0: {first.get('reward', float('nan')):.1f})")
-    print(f"  training, last {train.get('rounds', 0)} rounds: EE {train.get('ee') or float('nan'):.3f} "
+          f"{final.get('reward', float('nan')):.1f} "
+          f"(round 0: {first.get('reward', float('nan')):.1f})")
+    print(f"  training, last {train.get('rounds', 0)} rounds: "
+          f"EE {train.get('ee') or float('nan'):.3f} "
           f"Kbit/J, AoI {train.get('aoi') or float('nan'):.2f} s, reward "
           f"{train.get('reward') or float('nan'):.1f}")
-    print(f"  {summary['param_count']} parameters, {summary['bytes_total'] / 1e9:.3f} GB exchanged, "
+    print(f"  {summary['param_count']} parameters, "
+          f"{summary['bytes_total'] / 1e9:.3f} GB exchanged, "
           f"{time.monotonic() - start:.0f} s, final model {summary['final_model_sha256'][:16]}")
     return 0
 

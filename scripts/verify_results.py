@@ -54,7 +54,7 @@ def _read_json(path: Path) -> Any:
 
 
 def run_fingerprint(run: Path) -> dict | None:
-    """The numeric fingerprint a run or floor recorded (None: made before fingerprints)."""
+    """Return the numeric fingerprint a run or floor recorded (None: made before fingerprints)."""
     data = _read_json(run / FLOOR_FILE) if (run / FLOOR_FILE).exists() else \
         results.read_summary(run)
     return (data or {}).get("numerics")
@@ -88,7 +88,10 @@ def compare_run(rerun: Path, committed: Path) -> tuple[str, str | None]:
 
 
 def numbers_agree(a: Any, b: Any, rtol: float) -> bool:
-    """Same structure, strings and flags equal, numbers within ``rtol`` (relative)."""
+    """Tell whether ``a`` and ``b`` agree: same structure, strings and flags equal.
+
+    Numbers agree within ``rtol`` (relative).
+    """
     if isinstance(a, dict) and isinstance(b, dict):
         return a.keys() == b.keys() and all(numbers_agree(a[k], b[k], rtol) for k in a)
     if isinstance(a, list) and isinstance(b, list):
@@ -99,8 +102,11 @@ def numbers_agree(a: Any, b: Any, rtol: float) -> bool:
 
 
 def seed_spreads(committed_runs: Path) -> dict[str, dict[str, float]]:
-    """Configuration (job id less its seed) -> standard deviation over its committed seeds of
-    each last-window training mean."""
+    """Map each configuration (job id less its seed) to the spread over its committed seeds.
+
+    The spread is the standard deviation, over those seeds, of each last-window training
+    mean.
+    """
     groups: dict[str, list[dict]] = {}
     for run in committed_runs.iterdir():
         if run.is_dir() and results.is_complete(run) and not (run / FLOOR_FILE).exists():

@@ -12,7 +12,10 @@ import sys
 import time
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import TYPE_CHECKING, Callable, Iterator
+
+if TYPE_CHECKING:
+    import rclpy.node
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -30,7 +33,7 @@ def wait_until(predicate: Callable[[], bool], timeout_s: float, spin: Callable[[
 
 @contextmanager
 def ros_node(name: str) -> Iterator["rclpy.node.Node"]:
-    """A node in its own rclpy context, shut down on exit."""
+    """Yield a node in its own rclpy context, shut down on exit."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
@@ -49,7 +52,8 @@ def ros_node(name: str) -> Iterator["rclpy.node.Node"]:
 
 
 @contextmanager
-def started_process(cmd: list[str], log_path: Path, env: dict | None = None) -> Iterator[subprocess.Popen]:
+def started_process(cmd: list[str], log_path: Path,
+                    env: dict | None = None) -> Iterator[subprocess.Popen]:
     """Start cmd in its own process group; on exit end that group (and only it)."""
     log_path.parent.mkdir(parents=True, exist_ok=True)
     with open(log_path, "w") as log:

@@ -1,5 +1,4 @@
 """Shared helpers for the agents tests: configs and a tiny training loop on the toy task."""
-import numpy as np
 
 from feddpr_sim.config import load_config
 from feddpr_agents.client import LocalTrainer
@@ -17,8 +16,10 @@ def toy_config(method="fedavg", steps=20, **extra):
 
 def train_rounds(cfg, client_ids, rounds, num_uavs=3, seed=0, trainer=None, start_round=0,
                  global_params=None):
-    """FedAvg-free local training: every round starts from the same fixed global model, so
-    a client's result depends only on its own stream (what the determinism tests need)."""
+    """Train locally without FedAvg: every round starts from the same fixed global model.
+
+    So a client's result depends only on its own stream (what the determinism tests need).
+    """
     layout = build_layout(TOY_OBS_DIM, cfg.ppo)
     world = PointMassFleet(num_uavs, cfg.env.episode_steps, TOY_OBS_DIM)
     if trainer is None:

@@ -113,7 +113,7 @@ def test_a_waypoint_output_flies_to_that_point_and_holds_it():
     obs = world.reset(4)
     here, _, _ = adapter.state(obs)
     target = np.stack([here.real, here.imag], -1) + np.array([[40.0, 0.0], [0.0, -40.0],
-                                                               [25.0, 25.0], [0.0, 0.0]])
+                                                              [25.0, 25.0], [0.0, 0.0]])
     target = np.clip(target, 10, cfg.env.map_size_m - 10)
     output = adapter.output_for_waypoint(target)
     np.testing.assert_allclose(np.stack([adapter.waypoint(output).real,

@@ -1,5 +1,7 @@
-"""The hand-written loss-head gradient must give autograd's bits: a user would notice any
-difference as runs that no longer reproduce the committed results."""
+"""The hand-written loss-head gradient must give autograd's bits.
+
+A user would notice any difference as runs that no longer reproduce the committed results.
+"""
 
 import pytest
 import torch

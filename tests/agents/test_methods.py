@@ -6,7 +6,7 @@ from feddpr_sim.config import ConfigError
 from feddpr_agents.client import LocalTrainer
 from feddpr_agents.methods import available_methods, get_method
 from feddpr_agents.methods.base import (MinibatchContext, RowBlocks, add_proximal_gradient,
-                                         add_proximal_gradients, proximal_term)
+                                        add_proximal_gradients, proximal_term)
 from feddpr_agents.methods.fedkl import SQRT_EPS
 from feddpr_agents.networks import build_layout, init_parameters
 from feddpr_agents.ppo import diag_gaussian_kl
@@ -22,7 +22,7 @@ def test_registry_lists_names_on_unknown():
         assert name in str(err.value)
     assert get_method("fmarl").policy_objective == "clip"
     assert all(get_method(n).policy_objective == "penalty" for n in ("fedavg", "fedprox", "fedkl",
-                                                                      "feddpr"))
+                                                                     "feddpr"))
 
 
 def test_proximal_term_gradient_is_mu_times_difference():
@@ -56,7 +56,8 @@ def _random_trainer_gradient(method, mu_global=3e-2):
     g = torch.Generator().manual_seed(5)
     # random current, old and global models (all different)
     trainer.theta.add_(0.1 * torch.randn(trainer.theta.shape, generator=g))
-    trainer.theta_old.copy_(trainer.theta_global + 0.1 * torch.randn(trainer.theta.shape, generator=g))
+    trainer.theta_old.copy_(trainer.theta_global
+                            + 0.1 * torch.randn(trainer.theta.shape, generator=g))
     mb = {"obs": torch.randn(2, 8, TOY_OBS_DIM, generator=g),
           "actions": torch.randn(2, 8, 2, generator=g),
           "old_mean": torch.randn(2, 8, 2, generator=g) * 0.1,
@@ -121,7 +122,8 @@ def test_fmarl_step_is_scaled_by_decay_power():
         trainer.collect_and_update(PointMassFleet(1, 40, TOY_OBS_DIM), [3])
         deltas.append(trainer.local_params()[0] - g)
     # float32 theta + delta - theta is exact only to ~1e-8, hence the norm ratio
-    assert np.linalg.norm(deltas[1]) / np.linalg.norm(deltas[0]) == pytest.approx(0.98 ** 5, rel=1e-3)
+    assert (np.linalg.norm(deltas[1]) / np.linalg.norm(deltas[0])
+            == pytest.approx(0.98 ** 5, rel=1e-3))
     np.testing.assert_allclose(deltas[1], 0.98 ** 5 * deltas[0], atol=2e-7)
     assert np.abs(deltas[0]).max() > 0
 

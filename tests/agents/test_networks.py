@@ -51,7 +51,8 @@ def test_batched_forward_matches_per_client_reference():
     mean = model.policy_mean(model.split(torch.from_numpy(flat)), obs)
     value = model.value(model.split(torch.from_numpy(flat)), obs)
     for c in range(3):
-        t = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in layout.from_flat(flat[c]).items()}
+        t = {k: torch.from_numpy(np.ascontiguousarray(v))
+             for k, v in layout.from_flat(flat[c]).items()}
         x = obs[c]
         for i in range(3):
             x = torch.tanh(x @ t[f"policy.{i}.weight"].T + t[f"policy.{i}.bias"])
@@ -74,7 +75,7 @@ def test_batched_linear_is_bitwise_independent_of_batch(out_features):
 
 
 @pytest.mark.parametrize("net, clients, batch", [("policy", 3, 64), ("value", 3, 64),
-                                                  ("policy", 1, 22), ("value", 10, 22)])
+                                                 ("policy", 1, 22), ("value", 10, 22)])
 def test_hand_written_backward_gives_autograds_bits(net, clients, batch):
     # the trainer back-propagates through the MLPs by hand; a user would notice any change
     # as runs that no longer reproduce earlier results, so the bits must be autograd's

@@ -1,7 +1,8 @@
 """scripts/bench_compare.py: a before/after comparison against a git revision.
 
 Compared with HEAD itself, at a tiny size: the tool must report every pair, find the
-results bit-identical when the cores are unchanged, and leave no worktree behind."""
+results bit-identical when the cores are unchanged, and leave no worktree behind.
+"""
 
 from __future__ import annotations
 

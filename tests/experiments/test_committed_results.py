@@ -2,9 +2,9 @@
 
 Each of the five methods' seed-0 runs at the paper's configuration, and the learner preset's
 two, is retrained for its first rounds from the config.yaml committed beside it and compared
-with the committed metrics.csv. Round r's rollouts depend on the global model after round r-1, so equal rows mean the same
-actions, updates and aggregation -- a change to the trainer, the methods or the world shows
-up here, long before anyone reruns the 205 runs.
+with the committed metrics.csv. Round r's rollouts depend on the global model after round
+r-1, so equal rows mean the same actions, updates and aggregation -- a change to the
+trainer, the methods or the world shows up here, long before anyone reruns the 205 runs.
 
 How equal is the numeric contract's (docs/experiments.md, "The numeric contract"): on a
 machine of the numeric class the results were recorded in (the ``numerics`` of
@@ -48,8 +48,11 @@ def rows(path: Path) -> list[dict]:
 
 
 def compared_cells(ours: list[dict], committed: list[dict]):
-    """(round, column, ours, committed) of every cell the check covers: the training columns
-    of the first rounds and round 0's evaluation of the initial model."""
+    """Yield (round, column, ours, committed) of every cell the check covers.
+
+    The cells are the training columns of the first rounds and round 0's evaluation of the
+    initial model.
+    """
     for r in range(ROUNDS):
         for column in TRAIN_COLUMNS:
             yield r, column, ours[r][column], committed[r][column]
@@ -58,7 +61,7 @@ def compared_cells(ours: list[dict], committed: list[dict]):
 
 
 def largest_drift(ours: list[dict], committed: list[dict]) -> tuple[float, str]:
-    """The largest relative difference over the compared cells, and where it is."""
+    """Return the largest relative difference over the compared cells, and where it is."""
     worst, where = 0.0, ""
     for r, column, a, b in compared_cells(ours, committed):
         try:

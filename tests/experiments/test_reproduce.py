@@ -156,8 +156,11 @@ def test_quick_reproduction_end_to_end(tmp_path):
 
 
 def test_the_results_directory_does_not_count_as_uncommitted_code(tmp_path):
-    """A reproduction into results/ rewrites tracked files there (runs, report, manifest); the
-    manifest's git_dirty is about the code that made them, so git status leaves it out."""
+    """A reproduction's own writes into results/ do not count as uncommitted code.
+
+    It rewrites tracked files there (runs, report, manifest); the manifest's git_dirty is
+    about the code that made them, so git status leaves it out.
+    """
     inside = reproduce.REPO / "results"
     assert reproduce.excluded_pathspec(inside) == [":(exclude)results"]
     assert reproduce.excluded_pathspec(tmp_path) == []          # outside: git never sees it

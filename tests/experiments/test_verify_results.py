@@ -93,8 +93,10 @@ def test_a_changed_trajectory_or_floor_is_reported(tmp_path):
 
 
 def seeds_of_one_configuration(root, fingerprint, ee_by_seed, floor_ee=0.5):
-    """Three seeds of one configuration, named as reproduce names them, with their
-    last-window means; and a floor."""
+    """Write three seeds of one configuration with their last-window means, and a floor.
+
+    The runs are named as reproduce names them.
+    """
     for seed, ee in ee_by_seed.items():
         run = root / "runs" / f"fedavg-k10-L300-a0.03-s{seed}-0123abcd"
         run.mkdir(parents=True)

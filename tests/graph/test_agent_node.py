@@ -7,9 +7,12 @@ WAIT_S = 30.0
 
 
 def test_an_answer_waits_for_the_sims_reader_then_reaches_it():
-    """fleet_action is volatile: an answer published before discovery has matched the sim's
+    """An answer waits for the sim's reader, then reaches it.
+
+    fleet_action is volatile: an answer published before discovery has matched the sim's
     reader would be lost for good (the sim would wait for it forever at step 0). The agent
-    holds it until a reader is matched, then its timer sends it."""
+    holds it until a reader is matched, then its timer sends it.
+    """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy

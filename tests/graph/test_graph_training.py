@@ -100,9 +100,12 @@ def test_graph_run_equals_in_process_run_file_for_file(tmp_path, agents_per_proc
 
 
 def test_live_graph_as_a_ros_user_sees_it(tmp_path):
-    """Node, topic and service names with types while training runs, and a plain subscriber
-    (default QoS) receives the fleet state; one on a UAV's state topic gets every step while it
-    listens (the agents train on the fleet observation channel, docs/architecture.md)."""
+    """The live graph as a ROS user sees it while training runs.
+
+    Node, topic and service names with types, and a plain subscriber (default QoS) receives
+    the fleet state; one on a UAV's state topic gets every step while it listens (the agents
+    train on the fleet observation channel, docs/architecture.md).
+    """
     from feddpr_msgs.msg import FleetAction, FleetObservation, FleetState, UavState
 
     # The main job's layout; enough rounds (~0.1 s each here) to outlast the observer's look.
@@ -206,7 +209,7 @@ class HandStartedGraph:
 
 
 def watch_steps(node) -> list[int]:
-    """The step numbers of the fleet observations from now on (the lockstep channel)."""
+    """Return the step numbers of the fleet observations from now on (the lockstep channel)."""
     from feddpr_msgs.msg import FleetObservation
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 

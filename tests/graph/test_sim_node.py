@@ -1,5 +1,8 @@
-"""The sim node as a ROS user sees it: its graph, lockstep stepping equal to the core, bad input,
-parameter validation and real-time mode. The node runs as its installed executable."""
+"""The sim node as a ROS user sees it, run as its installed executable.
+
+Its graph, lockstep stepping equal to the core, bad input, parameter validation and
+real-time mode.
+"""
 import subprocess
 import sys
 
@@ -25,7 +28,7 @@ def sim_cmd(*extra):
 
 
 def expected_episode(episode):
-    """The same episode stepped by the ROS-free core."""
+    """Return the same episode stepped by the ROS-free core."""
     from feddpr_sim.config import load_config
     from feddpr_sim.world import FleetWorld, episode_seed
 
@@ -48,16 +51,17 @@ def test_lockstep_graph_matches_core_and_survives_bad_actions(tmp_path):
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
     from visualization_msgs.msg import MarkerArray
 
-    with started_process(sim_cmd(), tmp_path / "sim.log") as sim, ros_node("sim_test_driver") as node:
+    with started_process(sim_cmd(), tmp_path / "sim.log") as sim, \
+            ros_node("sim_test_driver") as node:
         state_qos = QoSProfile(depth=4, reliability=ReliabilityPolicy.RELIABLE,
                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
         states: dict[tuple, UavState] = {}
         fleet: list[FleetState] = []
         pubs = {}
         for j in range(1, NUM_UAVS + 1):
-            node.create_subscription(UavState, f"/feddpr/uav_{j}/state",
-                                     lambda m: states.__setitem__((m.episode, m.step, m.uav_id), m),
-                                     state_qos)
+            node.create_subscription(
+                UavState, f"/feddpr/uav_{j}/state",
+                lambda m: states.__setitem__((m.episode, m.step, m.uav_id), m), state_qos)
             pubs[j] = node.create_publisher(UavAction, f"/feddpr/uav_{j}/action", 10)
         node.create_subscription(FleetState, "/feddpr/fleet_state", fleet.append, 10)
         # monitoring topics are built only for subscribers: an RViz-like listener on UAV 1
@@ -129,11 +133,14 @@ def test_lockstep_graph_matches_core_and_survives_bad_actions(tmp_path):
 
 
 def test_fleet_channel_matches_core_one_message_per_agent_process(tmp_path):
-    """The lockstep training channel: one FleetObservation per step with every UAV's
-    observation, answered by one FleetAction per agent process (here UAVs 1-2 in one, 3 in
-    another), steps exactly as the core does; malformed, foreign and stale fleet actions are
-    dropped and logged once per kind; the sim logs its step latency per episode. The sim
-    polls before it blocks here (lockstep_spin_s), which changes timing, never numbers."""
+    """The lockstep training channel steps exactly as the core does, one message per process.
+
+    One FleetObservation per step with every UAV's observation, answered by one FleetAction
+    per agent process (here UAVs 1-2 in one, 3 in another); malformed, foreign and stale
+    fleet actions are dropped and logged once per kind; the sim logs its step latency per
+    episode. The sim polls before it blocks here (lockstep_spin_s), which changes timing,
+    never numbers.
+    """
     from feddpr_msgs.msg import FleetAction, FleetObservation, UavAction
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
@@ -216,8 +223,11 @@ def test_realtime_mode_steps_on_its_own_holding_the_last_action(tmp_path):
 
 
 def test_a_lockstep_that_waits_says_for_whom(tmp_path):
-    """Before the first episode and at an episode start nothing has a deadline: the sim logs
-    which UAVs it waits for, first those without an agent, then those whose agent is silent."""
+    """A lockstep that waits says for whom.
+
+    Before the first episode and at an episode start nothing has a deadline: the sim logs
+    which UAVs it waits for, first those without an agent, then those whose agent is silent.
+    """
     from feddpr_msgs.msg import UavAction
 
     log_path = tmp_path / "sim.log"

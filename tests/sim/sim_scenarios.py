@@ -17,7 +17,7 @@ def env_config(**overrides) -> EnvConfig:
 
 
 def blank_world(num_ues: int = 5, uav_ids=(1,), **overrides) -> FleetWorld:
-    """A world without random no-fly zones; UEs parked in a corner; reset with seed 0."""
+    """Return a world without random no-fly zones; UEs parked in a corner; reset with seed 0."""
     cfg = env_config(num_ues=num_ues, obstacles_min=0, obstacles_max=0, **overrides)
     world = FleetWorld(cfg, uav_ids=list(uav_ids))
     world.reset(0)

@@ -48,7 +48,10 @@ def test_fields_encode_the_state():
                           obstacles=[(np.array([[100.0, 225.0], [75.0, 100.0]]),
                                       np.array([10.0, 20.0]))])[0]
     layout = world.layout
-    field = lambda name: obs[layout[name].slice]
+
+    def field(name):
+        return obs[layout[name].slice]
+
     np.testing.assert_allclose(field("position"), [-0.5, 0.5])
     np.testing.assert_allclose(field("velocity"), [0.5, -0.25])
     np.testing.assert_allclose(field("hardware"), [0.06, 0.01, 0.05], atol=1e-6)

@@ -46,7 +46,7 @@ def test_densest_hover_flies_around_no_fly_zones_and_beats_the_plain_floors():
             pass
         assert world.episode_metrics().fleet.collisions == 0
     densest, hover, random = (evaluate_floor(cfg, p) for p in ("densest_hover", "hover",
-                                                                  "random"))
+                                                               "random"))
     assert densest["eval_ee"] > 1.5 * hover["eval_ee"]
     assert densest["eval_reward"] > max(hover["eval_reward"], random["eval_reward"])
     assert densest["policy"] == "densest_hover" and len(densest["ee_per_uav"]) == 10

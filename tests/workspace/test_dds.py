@@ -27,7 +27,8 @@ def test_subscriber_receives_fleet_state_from_another_process(peer):
         node.create_subscription(FleetState, "fleet_state", received.append, 10)
         wait_until(lambda: node.count_publishers("fleet_state") > 0, DISCOVERY_S,
                    node.spin_once, "the peer's fleet_state publisher")
-        wait_until(lambda: len(received) >= 3, DISCOVERY_S, node.spin_once, "3 FleetState messages")
+        wait_until(lambda: len(received) >= 3, DISCOVERY_S, node.spin_once,
+                   "3 FleetState messages")
         assert peer.poll() is None
         names = dict(node.get_topic_names_and_types())
         assert names["/fleet_state"] == ["feddpr_msgs/msg/FleetState"]

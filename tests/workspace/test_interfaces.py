@@ -21,7 +21,8 @@ def fill(message, depth=0):
         value = getattr(message, name)
         if type_name == "boolean":
             setattr(message, name, True)
-        elif type_name.startswith(("uint", "int")) and "[" not in type_name and "<" not in type_name:
+        elif (type_name.startswith(("uint", "int")) and "[" not in type_name
+              and "<" not in type_name):
             setattr(message, name, 7)
         elif type_name in ("float", "double"):
             setattr(message, name, 2.5)

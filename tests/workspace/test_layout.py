@@ -20,7 +20,7 @@ REQUIRED_DEPENDS = {"rclpy", "feddpr_msgs", "std_msgs", "geometry_msgs", "nav_ms
 
 
 def console_scripts(pkg: str) -> dict[str, str]:
-    """node name -> 'module:function', read from the package's setup.py."""
+    """Return node name -> 'module:function', read from the package's setup.py."""
     tree = ast.parse((SRC / pkg / "setup.py").read_text())
     for node in ast.walk(tree):
         if isinstance(node, ast.Dict):

@@ -19,7 +19,8 @@ def train(*args, timeout=300):
 
 
 def bootstrap_module():
-    loader = importlib.machinery.SourceFileLoader("feddpr_bootstrap", str(REPO / "scripts" / "feddpr"))
+    loader = importlib.machinery.SourceFileLoader("feddpr_bootstrap",
+                                                  str(REPO / "scripts" / "feddpr"))
     spec = importlib.util.spec_from_loader("feddpr_bootstrap", loader)
     module = importlib.util.module_from_spec(spec)
     loader.exec_module(module)
@@ -81,6 +82,7 @@ def test_setup_uses_a_sourced_system_ros_only_when_rclpy_imports(monkeypatch):
 
 
 def test_second_setup_with_nothing_changed_does_no_work():
-    proc = subprocess.run([sys.executable, str(REPO / "scripts" / "feddpr"), "setup"], capture_output=True, text=True, cwd=REPO, timeout=120)
+    proc = subprocess.run([sys.executable, str(REPO / "scripts" / "feddpr"), "setup"],
+                          capture_output=True, text=True, cwd=REPO, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert "installing" not in proc.stdout and "building" not in proc.stdout, proc.stdout

@@ -1,4 +1,4 @@
-from glob import glob
+from glob import glob  # noqa: F401 -- for data_files globs, as feddpr_sim uses it
 
 from setuptools import find_packages, setup
 
@@ -17,7 +17,8 @@ setup(
     zip_safe=False,
     maintainer="feddpr maintainers",
     maintainer_email="feddpr-maintainers@example.com",
-    description="Federated RL clients of feddpr: PPO-Penalty/Clip, the FL methods (FedDPR, FedAvg, FedProx, FedKL, FMARL) and the per-UAV agent node.",
+    description=("Federated RL clients of feddpr: PPO-Penalty/Clip, the FL methods (FedDPR, "
+                 "FedAvg, FedProx, FedKL, FMARL) and the per-UAV agent node."),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

@@ -1,4 +1,4 @@
-from glob import glob
+from glob import glob  # noqa: F401 -- for data_files globs, as feddpr_sim uses it
 
 from setuptools import find_packages, setup
 
@@ -17,7 +17,9 @@ setup(
     zip_safe=False,
     maintainer="feddpr maintainers",
     maintainer_email="feddpr-maintainers@example.com",
-    description="Federated server of feddpr: weighted FedAvg, mu_global annealing, round state machine, checkpoints and the server node; also the in-process trainer.",
+    description=("Federated server of feddpr: weighted FedAvg, mu_global annealing, round "
+                 "state machine, checkpoints and the server node; also the in-process "
+                 "trainer."),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

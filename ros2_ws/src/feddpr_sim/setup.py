@@ -18,7 +18,8 @@ setup(
     zip_safe=False,
     maintainer="feddpr maintainers",
     maintainer_email="feddpr-maintainers@example.com",
-    description="UAV-MEC fleet simulator of feddpr: rotary-wing energy model, AoI, no-fly zones; ROS-free vectorized core, Gymnasium environment and the sim node.",
+    description=("UAV-MEC fleet simulator of feddpr: rotary-wing energy model, AoI, no-fly "
+                 "zones; ROS-free vectorized core, Gymnasium environment and the sim node."),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

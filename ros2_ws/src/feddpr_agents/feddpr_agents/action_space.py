@@ -58,8 +58,10 @@ class ActionAdapter:
         return self.action_space == "acceleration" and self.shield == "none"
 
     def state(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(position (J,) complex [m], velocity (J,) complex [m/s], a_max (J,) [m/s²])
-        decoded from the observation's normalised fields."""
+        """Decode (position, velocity, a_max) from the observation's normalised fields.
+
+        Position (J,) complex [m], velocity (J,) complex [m/s], a_max (J,) [m/s²].
+        """
         obs = np.asarray(obs, dtype=np.float64)
         half = 0.5 * self.cfg.map_size_m
         pos = (obs[:, self._position] + 1.0) * half
@@ -68,8 +70,10 @@ class ActionAdapter:
         return pos[:, 0] + 1j * pos[:, 1], vel[:, 0] + 1j * vel[:, 1], amax
 
     def obstacles(self, obs: np.ndarray, here: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(centres (J, K) complex [m], radii (J, K) [m]) of the observed discs; padding has
-        radius 0 and is never an obstacle."""
+        """Return (centres (J, K) complex [m], radii (J, K) [m]) of the observed discs.
+
+        Padding has radius 0 and is never an obstacle.
+        """
         zones = np.asarray(obs, dtype=np.float64)[:, self._obstacles].reshape(len(obs), -1, 3)
         centres = here[:, None] + (zones[..., 0] + 1j * zones[..., 1]) * self.cfg.map_size_m
         return centres, zones[..., 2] * self.cfg.obstacle_radius_max_m
@@ -96,8 +100,10 @@ class ActionAdapter:
         return np.stack([ideal.real, ideal.imag], axis=-1).astype(np.float32)
 
     def _towards_waypoint(self, output, here, amax) -> np.ndarray:
-        """The velocity that flies to the waypoint (u + 1) / 2 · L and stops on it, as the
-        densest_dash floor flies (scripted.approach_velocity)."""
+        """Return the velocity that flies to the waypoint (u + 1) / 2 · L and stops on it.
+
+        It flies as the densest_dash floor flies (scripted.approach_velocity).
+        """
         return approach_velocity(self.waypoint(output) - here, self.cfg.max_speed_mps, amax,
                                  WAYPOINT_TIME_S)
 
@@ -106,14 +112,17 @@ class ActionAdapter:
         return (output[:, 0] + 1.0 + 1j * (output[:, 1] + 1.0)) * (0.5 * self.cfg.map_size_m)
 
     def output_for_waypoint(self, point_m: np.ndarray) -> np.ndarray:
-        """The output (J, 2) float32 that names the points ``point_m`` (J, 2) [m]."""
+        """Return the output (J, 2) float32 that names the points ``point_m`` (J, 2) [m]."""
         return np.clip(2.0 * np.asarray(point_m, np.float64) / self.cfg.map_size_m - 1.0,
                        -1, 1).astype(np.float32)
 
     def _shielded(self, ideal, want, here, vel, amax, obs) -> np.ndarray:
-        """The wanted action where its move stays clear of every observed disc by
+        """Return the wanted action if its move stays clear, else the best clear candidate.
+
+        The wanted action where its move stays clear of every observed disc by
         BRAKE_CLEARANCE_M plus the braking distance at the new speed; else the clear candidate
-        whose new velocity is nearest the wanted one; else the one with most clearance."""
+        whose new velocity is nearest the wanted one; else the one with most clearance.
+        """
         cfg, dt = self.cfg, self.cfg.step_s
         actions = np.concatenate([ideal[:, None], np.broadcast_to(
             CANDIDATE_ACTIONS, (len(ideal), len(CANDIDATE_ACTIONS)))], axis=1)          # (J, M)
@@ -139,8 +148,10 @@ class ActionAdapter:
         return actions[np.arange(len(ideal)), best]
 
     def output_for(self, action: np.ndarray, obs: np.ndarray) -> np.ndarray:
-        """The policy output that asks for the world action ``action`` (J, 2) in this state:
-        the inverse map, for cloning a script's actions (feddpr_agents.imitation)."""
+        """Return the policy output that asks for the world action ``action`` (J, 2) in this state.
+
+        The inverse map, for cloning a script's actions (feddpr_agents.imitation).
+        """
         action = np.asarray(action, dtype=np.float64)
         if self.action_space == "acceleration":
             return action.astype(np.float32)

@@ -4,7 +4,8 @@ One round:
     trainer.start_round(r, theta_global, mu_global)
     for i in range(I):                      # local iterations
         obs = world.reset(seed)             # caller's job (or collect_and_update(world, seeds))
-        until done: a = trainer.act(obs); res = world.step(a); trainer.observe(res.reward, res.done)
+        until done: a = trainer.act(obs); res = world.step(a)
+                    trainer.observe(res.reward, res.done)
         stats = trainer.update()            # GAE + the method's objective, epochs x minibatches
     upload trainer.local_params(), trainer.num_samples()
 
@@ -28,7 +29,7 @@ from feddpr_sim.config import ExperimentConfig
 from feddpr_agents.action_space import ActionAdapter
 from feddpr_agents.loss_head import head_gradients
 from feddpr_agents.methods.base import (PROXIMAL_BLOCK_ROWS, FLMethod, MinibatchContext,
-                                         RowBlocks, add_proximal_gradients, proximal_term)
+                                        RowBlocks, add_proximal_gradients, proximal_term)
 from feddpr_agents.methods.registry import get_method
 from feddpr_agents.networks import BatchedModel, ModelLayout
 from feddpr_agents.ppo import (RolloutBuffer, adapt_beta, clip_coefficients, clip_policy_loss,
@@ -86,7 +87,8 @@ class LocalTrainer:
         # made once, and preallocated (C, 1, out) outputs; the last one is the mean.
         # A width-1 layer (batched_linear's elementwise path) takes the generic BatchedModel.mlp.
         policy_layers = self._theta_policy
-        self._act_generic = policy_layers if any(w.shape[1] == 1 for w, _ in policy_layers) else None
+        self._act_generic = (policy_layers if any(w.shape[1] == 1 for w, _ in policy_layers)
+                             else None)
         self._act_layers = [(bias.unsqueeze(1), weight.transpose(1, 2))
                             for weight, bias in policy_layers]
         self._act_out = [torch.zeros(c, 1, weight.shape[1]) for weight, _ in policy_layers]
@@ -111,8 +113,11 @@ class LocalTrainer:
         self._bind_rollout_views()
 
     def _bind_rollout_views(self) -> None:
-        """Views act() writes and reads, made once per buffer allocation: a step costs
-        ~20 us of slicing and conversions otherwise, a fifth of a 10-client act() call."""
+        """Make the views act() writes and reads, once per buffer allocation.
+
+        A step costs ~20 us of slicing and conversions otherwise, a fifth of a 10-client act()
+        call.
+        """
         buf = self.buffer
         self._obs_np = buf.obs.numpy()
         self._actions_np = buf.actions.numpy()
@@ -144,7 +149,9 @@ class LocalTrainer:
     # ------------------------------------------------------------------ rollout
     def _draw_noise(self) -> None:
         """Pre-draw action noise up to the buffer's capacity, each client from its own rng.
-        theta is fixed during a rollout, so the noise is scaled by the std once here."""
+
+        theta is fixed during a rollout, so the noise is scaled by the std once here.
+        """
         steps = self.buffer.capacity - self._scaled_noise.shape[1]
         block = np.stack([rng.standard_normal((steps, self.layout.action_dim), dtype=np.float32)
                           for rng in self.rngs])
@@ -154,12 +161,14 @@ class LocalTrainer:
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Sample a ~ N(mu(obs), exp(log_std)^2) per client, obs (C, obs_dim) -> (C, 2).
+
         The returned action is clipped to [-1, 1] (what the world applies anyway); the
         unclipped sample is stored for the log-probabilities.
 
         The forward is BatchedModel.mlp with layer views and outputs prepared once (same
         kernels, same bits); the noise sum and the clip are float32 numpy operations on views
-        of the same buffers, which round exactly as torch.add / torch.clamp do (IEEE-754)."""
+        of the same buffers, which round exactly as torch.add / torch.clamp do (IEEE-754).
+        """
         if self.round_index < 0:
             raise RuntimeError("call start_round before act")
         buf = self.buffer
@@ -213,8 +222,10 @@ class LocalTrainer:
         return penalty_policy_loss(logp, mb["old_logp"], mb["adv"], kl_old, beta)
 
     def minibatch_gradient(self, mb: dict, beta: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Fill ``theta_grad`` with the gradient of every client's total loss on minibatch
-        ``mb`` (dict of (C, B, ...) tensors); returns the per-client loss parts (C,)."""
+        """Fill ``theta_grad`` with the gradient of every client's total loss on minibatch ``mb``.
+
+        ``mb`` is a dict of (C, B, ...) tensors; returns the per-client loss parts (C,).
+        """
         with warnings.catch_warnings():
             # (C, 1)-shaped leaves are strided views of theta; accumulation is still in place.
             warnings.filterwarnings("ignore", message="grad and param do not obey")
@@ -223,13 +234,15 @@ class LocalTrainer:
 
     def _minibatch_gradient(self, mb: dict, beta: torch.Tensor, losses: bool = True
                             ) -> tuple[torch.Tensor | None, torch.Tensor | None, torch.Tensor]:
-        """minibatch_gradient without the warnings filter (update() sets it once);
+        """Compute minibatch_gradient without the warnings filter (update() sets it once).
+
         ``losses=False`` may skip computing the loss values (None is returned for them).
 
         The MLPs run forward without autograd (keeping their activations) and their
         gradients are back-propagated by hand (BatchedModel.mlp_backward) straight into
         theta_grad. The loss head on top of them is differentiated by hand too
-        (loss_head.head_gradients), or by autograd for a method with an extra loss."""
+        (loss_head.head_gradients), or by autograd for a method with an extra loss.
+        """
         with torch.no_grad():
             policy_acts = self.model.mlp_with_activations(mb["obs"], self._theta_policy)
             value_acts = self.model.mlp_with_activations(mb["obs"], self._theta_value)
@@ -257,7 +270,7 @@ class LocalTrainer:
                 self._zeros if extra is None else extra.detach())
 
     def _context(self, mb: dict, mean: torch.Tensor, log_std: torch.Tensor) -> MinibatchContext:
-        """What the method sees on this minibatch (pi_global's outputs if it asks for them)."""
+        """Return what the method sees on this minibatch, pi_global's outputs if asked for."""
         ctx = MinibatchContext(self.theta, self.theta_old, self.theta_global, self.round_index,
                                mb["obs"], mean, log_std)
         if self.method.needs_global_policy:
@@ -288,8 +301,11 @@ class LocalTrainer:
         return head.policy_loss, head.value_loss, self._zeros
 
     def _sgd_step(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """theta -= lr * lambda^k * clip(grad) (SGD), or Adam's step on clip(grad) with the
-        same lr * lambda^k; returns the pre-clip policy/value gradient norms."""
+        """Take one SGD or Adam step on the clipped gradient.
+
+        theta -= lr * lambda^k * clip(grad) (SGD), or Adam's step on clip(grad) with the
+        same lr * lambda^k; returns the pre-clip policy/value gradient norms.
+        """
         ppo, split = self.ppo, self.layout.policy_size
         policy_coef, value_coef, policy_norm, value_norm = clip_coefficients(
             self.theta_grad, split, ppo.max_grad_norm, ppo.grad_clip_mode)
@@ -328,7 +344,8 @@ class LocalTrainer:
         Always: kl, beta, entropy, episode_return, num_samples and the method's own stats.
         ``diagnostics=True`` adds the mean policy / value / extra loss and pre-clip gradient
         norms over the SGD steps and the proximal loss; they cost ~1 ms per update in (C, P)
-        passes that training itself does not need, and they never change the parameters."""
+        passes that training itself does not need, and they never change the parameters.
+        """
         buf, ppo, c = self.buffer, self.ppo, self.num_clients
         n = buf.size
         if n == 0 or buf.pending:
@@ -442,10 +459,12 @@ class LocalTrainer:
 
     def collect_and_update(self, world, episode_seeds: Sequence[int],
                            diagnostics: bool = False) -> dict[str, np.ndarray]:
-        """One local iteration against a FleetWorld-like ``world``: for each seed (one per
-        episode, ``ppo.episodes_per_iteration`` of them) reset the world with it and run the
-        episode to its end, then ``update()``. Client j drives the row of UAV client_ids[j]; rows
-        not held by this trainer are inactive (they hover)."""
+        """Run one local iteration against a FleetWorld-like ``world``.
+
+        For each seed (one per episode, ``ppo.episodes_per_iteration`` of them) reset the world
+        with it and run the episode to its end, then ``update()``. Client j drives the row of UAV
+        client_ids[j]; rows not held by this trainer are inactive (they hover).
+        """
         if len(episode_seeds) != self.ppo.episodes_per_iteration:
             raise ValueError(f"need {self.ppo.episodes_per_iteration} episode seeds, got "
                              f"{len(episode_seeds)}")
@@ -471,8 +490,11 @@ class LocalTrainer:
         return self.update(diagnostics)
 
     def _world_rows(self, world) -> np.ndarray:
-        """World row of each client. Client ids are 0-based UAV indices; a FleetWorld names
-        its rows by 1-based ``uav_ids`` (UAV j+1 of eqs 1-3), other worlds by row number."""
+        """Return the world row of each client.
+
+        Client ids are 0-based UAV indices; a FleetWorld names its rows by 1-based ``uav_ids``
+        (UAV j+1 of eqs 1-3), other worlds by row number.
+        """
         ids = getattr(world, "uav_ids", None)
         if ids is None:
             row_of = {j: j for j in range(world.num_uavs)}
@@ -485,7 +507,7 @@ class LocalTrainer:
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:
-        """Method state that persists across rounds (beta, sigma, rng streams), plain values."""
+        """Return the state kept across rounds (beta, sigma, rng streams) as plain values."""
         return {
             "client_ids": list(self.client_ids),
             "seed": self.seed,
@@ -513,9 +535,12 @@ class LocalTrainer:
 
 
 def episode_seeds_for(cfg: ExperimentConfig, round_index: int, iteration: int) -> list[int]:
-    """World seeds of a local iteration: episode e = (round * I + iteration) * E + k, with
+    """Return the world seeds of a local iteration.
+
+    Episode e = (round * I + iteration) * E + k, with
     ``feddpr_sim.world.episode_seed(fl.seed, e)`` (E = episodes_per_iteration; E = 1 gives the
-    architecture's e = round * I + iteration)."""
+    architecture's e = round * I + iteration).
+    """
     from feddpr_sim.world import episode_seed
     per_iter = cfg.ppo.episodes_per_iteration
     first = (round_index * cfg.fl.local_iterations + iteration) * per_iter

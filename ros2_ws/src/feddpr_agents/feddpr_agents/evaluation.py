@@ -3,8 +3,9 @@
 ``ppo.eval_action`` picks the action: "sample" (default) draws a ~ N(mu(s), std^2) as in
 training, with noise from a generator seeded by the evaluation seed alone (so an evaluation
 is a pure function of the model and the seeds); "mean" acts with mu(s) (no noise). All J UAVs
-run as one batched forward pass per step. Metrics are the world's ``episode_metrics()`` after each full
-episode, averaged over the seeds (fl.eval_seed + k in the trainer, never used in training).
+run as one batched forward pass per step. Metrics are the world's ``episode_metrics()`` after
+each full episode, averaged over the seeds (fl.eval_seed + k in the trainer, never used in
+training).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from feddpr_agents.networks import BatchedModel, ModelLayout
 
 
 def _as_tree(metrics: Any) -> Any:
-    """NamedTuple / dict / number / array -> nested dicts of float or float arrays."""
+    """Convert a NamedTuple / dict / number / array to nested dicts of float or float arrays."""
     if hasattr(metrics, "_asdict"):
         metrics = metrics._asdict()
     if isinstance(metrics, dict):
@@ -41,11 +42,14 @@ EVAL_NOISE_STREAM = 0xE7A1    # spawn key of the evaluation noise: SeedSequence(
 
 def evaluate(cfg: ExperimentConfig, layout: ModelLayout, params: np.ndarray,
              seeds: Sequence[int], world=None, action: str | None = None) -> dict[str, Any]:
-    """params (P,) global model for every UAV, or (J, P) one per UAV. Returns the world's
-    episode metrics averaged over ``seeds`` (for FleetWorld: ``per_uav`` arrays (J,) and
-    ``fleet`` scalars of energy efficiency [Kbits/J], average AoI [s], cumulative reward, ...)
-    plus ``num_episodes``. ``world`` defaults to a fresh ``FleetWorld(cfg.env)``; ``action``
-("sample" | "mean") overrides ``cfg.ppo.eval_action``."""
+    """Evaluate ``params`` on the world's episodes of ``seeds``.
+
+    ``params`` (P,) is the global model for every UAV, or (J, P) one per UAV. Returns the
+    world's episode metrics averaged over ``seeds`` (for FleetWorld: ``per_uav`` arrays (J,)
+    and ``fleet`` scalars of energy efficiency [Kbits/J], average AoI [s], cumulative reward,
+    ...) plus ``num_episodes``. ``world`` defaults to a fresh ``FleetWorld(cfg.env)``;
+    ``action`` ("sample" | "mean") overrides ``cfg.ppo.eval_action``.
+    """
     action_mode = cfg.ppo.eval_action if action is None else action
     if action_mode not in ("sample", "mean"):
         raise ValueError(f"unknown evaluation action {action_mode!r}")

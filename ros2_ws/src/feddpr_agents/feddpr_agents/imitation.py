@@ -33,9 +33,11 @@ BC_LEARNING_RATE = 1e-3
 
 def demonstrations(cfg: ExperimentConfig, policy_name: str, seed: int,
                    episodes: int) -> tuple[np.ndarray, np.ndarray]:
-    """(observations (N, obs_dim) float32, policy outputs (N, 2) float32) of the scripted
-    policy flying every UAV of the fleet for ``episodes`` episodes: its actions, expressed in
-    ``ppo.action_space`` (the velocity commands they reach, under ``velocity``)."""
+    """Record the scripted policy flying every UAV of the fleet for ``episodes`` episodes.
+
+    Returns (observations (N, obs_dim) float32, policy outputs (N, 2) float32): its actions,
+    expressed in ``ppo.action_space`` (the velocity commands they reach, under ``velocity``).
+    """
     if policy_name not in POLICIES:
         raise ValueError(f"ppo.init_from: unknown scripted policy {policy_name!r}; known: "
                          f"none, {', '.join(POLICIES)}")

@@ -42,11 +42,14 @@ class HeadGradients:
 def head_gradients(objective: str, mb: dict, mean: torch.Tensor, log_std: torch.Tensor,
                    value_out: torch.Tensor, beta: torch.Tensor, clip_ratio: float,
                    value_coef: float, losses: bool = False) -> HeadGradients:
-    """Gradients of sum_j [policy_loss_j + value_loss_j] (ppo.penalty_policy_loss or
-    ppo.clip_policy_loss, and ppo.value_loss) with the bits ``loss.sum().backward()`` gives.
+    """Return the gradients of sum_j [policy_loss_j + value_loss_j], bit for bit.
+
+    The loss parts are ppo.penalty_policy_loss or ppo.clip_policy_loss, and ppo.value_loss;
+    the gradients have the bits ``loss.sum().backward()`` gives.
 
     ``mb`` holds actions, old_logp, adv, returns (and old_mean, old_log_std for "penalty");
-    ``losses=True`` also returns the loss values (C,), computed as ppo.py computes them."""
+    ``losses=True`` also returns the loss values (C,), computed as ppo.py computes them.
+    """
     c, b = mean.shape[0], mean.shape[1]
     # ---- forward: the ops of ppo.py's functions, keeping what the backward reads
     logp, d, e, z, t1 = gaussian_log_prob_parts(mean, log_std, mb["actions"])

@@ -53,8 +53,11 @@ class ChunkAssembler:
 
     def add(self, msg: ModelParameters, key=None,
             verify_checksum: bool = True) -> tuple[np.ndarray | None, str]:
-        """Chunks with another (key, checksum) start a new vector. The server passes
-        verify_checksum=False: its round state machine checks (and refuses) the upload."""
+        """Add one chunk; chunks with another (key, checksum) start a new vector.
+
+        The server passes verify_checksum=False: its round state machine checks (and
+        refuses) the upload.
+        """
         if msg.num_parameters != self.expected_size:
             return None, (f"wrong_length: model has {msg.num_parameters} parameters, expected "
                           f"{self.expected_size}")

@@ -50,7 +50,7 @@ class ModelLayout:
         return slice(self.offsets[i], self.offsets[i] + int(np.prod(self.shapes[i])))
 
     def to_flat(self, tensors: Mapping[str, np.ndarray]) -> np.ndarray:
-        """Dict name -> array (exact shapes, all names) -> flat float32 vector (P,)."""
+        """Flatten a dict name -> array (exact shapes, all names) to a float32 vector (P,)."""
         missing = set(self.names) - set(tensors)
         extra = set(tensors) - set(self.names)
         if missing or extra:
@@ -65,8 +65,10 @@ class ModelLayout:
         return flat
 
     def from_flat(self, flat) -> dict[str, np.ndarray]:
-        """Flat (P,) or (C, P) numpy array / torch tensor -> dict of views with shapes
-        ``shape`` or ``(C, *shape)``."""
+        """Split a flat (P,) or (C, P) numpy array / torch tensor into a dict of views.
+
+        The views have shapes ``shape`` or ``(C, *shape)``.
+        """
         if flat.shape[-1] != self.total_size:
             raise ValueError(f"flat parameters have {flat.shape[-1]} entries, the layout "
                              f"needs {self.total_size}")
@@ -84,8 +86,11 @@ def _mlp_tensors(prefix: str, widths: list[int]) -> list[tuple[str, tuple[int, .
 
 
 def build_layout(obs_dim: int, ppo_cfg: PPOConfig, action_dim: int = ACTION_DIM) -> ModelLayout:
-    """Policy MLP obs -> hidden (tanh) -> action mean, log-std (action_dim,); value MLP
-    obs -> hidden (tanh) -> 1 (linear)."""
+    """Lay out the policy and value MLPs' parameters.
+
+    Policy MLP obs -> hidden (tanh) -> action mean, log-std (action_dim,); value MLP
+    obs -> hidden (tanh) -> 1 (linear).
+    """
     if obs_dim < 1:
         raise ValueError(f"obs_dim must be >= 1, got {obs_dim}")
     policy = _mlp_tensors("policy", [obs_dim, *ppo_cfg.policy_hidden, action_dim])
@@ -107,7 +112,7 @@ def build_layout(obs_dim: int, ppo_cfg: PPOConfig, action_dim: int = ACTION_DIM)
 
 
 def parameter_count(obs_dim: int, ppo_cfg: PPOConfig, action_dim: int = ACTION_DIM) -> int:
-    """sum over layers of (fan_in + 1) * fan_out, plus action_dim log-stds."""
+    """Return the sum over layers of (fan_in + 1) * fan_out, plus action_dim log-stds."""
     def mlp(widths):
         return sum((a + 1) * b for a, b in zip(widths[:-1], widths[1:]))
     return (mlp([obs_dim, *ppo_cfg.policy_hidden, action_dim]) + action_dim
@@ -140,7 +145,7 @@ def init_parameters(layout: ModelLayout, seed: int, initial_log_std: float = 0.0
 
 
 def batched_linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
-    """x (C, N, in), weight (C, out, in), bias (C, out) -> (C, N, out), batch-size stable."""
+    """``x`` (C, N, in), weight (C, out, in), bias (C, out) -> (C, N, out), batch-size stable."""
     if weight.shape[1] == 1:
         # bmm with one output column takes a C-dependent BLAS path; this one does not.
         return (x * weight).sum(-1, keepdim=True) + bias.unsqueeze(1)
@@ -202,8 +207,11 @@ class BatchedModel:
     @staticmethod
     def mlp_backward(grad_out: torch.Tensor, activations: list[torch.Tensor], layers,
                      grad_layers) -> None:
-        """Write d loss / d (weight, bias) of every layer into ``grad_layers`` (views shaped
-        like ``layers``), given d loss / d output; the input's gradient is not needed."""
+        """Write d loss / d (weight, bias) of every layer into ``grad_layers``.
+
+        ``grad_layers`` are views shaped like ``layers``; d loss / d output is given, and the
+        input's gradient is not needed.
+        """
         grad = grad_out
         for k in range(len(layers) - 1, -1, -1):
             weight, _ = layers[k]
@@ -229,7 +237,7 @@ class BatchedModel:
                     grad = grad.bmm(weight)
 
     def policy_mean(self, tensors, obs: torch.Tensor) -> torch.Tensor:
-        """obs (C, N, obs_dim) -> action means (C, N, action_dim)."""
+        """``obs`` (C, N, obs_dim) -> action means (C, N, action_dim)."""
         return self.mlp(obs, self.layers(tensors, "policy"))
 
     def log_std(self, tensors) -> torch.Tensor:
@@ -237,5 +245,5 @@ class BatchedModel:
         return tensors[self._log_std].unsqueeze(1)
 
     def value(self, tensors, obs: torch.Tensor) -> torch.Tensor:
-        """obs (C, N, obs_dim) -> state values (C, N)."""
+        """``obs`` (C, N, obs_dim) -> state values (C, N)."""
         return self.mlp(obs, self.layers(tensors, "value")).squeeze(-1)

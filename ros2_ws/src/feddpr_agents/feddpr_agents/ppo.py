@@ -23,13 +23,15 @@ _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 # ----------------------------------------------------------------------------- distributions
 def gaussian_log_prob(mean: torch.Tensor, log_std: torch.Tensor,
                       actions: torch.Tensor) -> torch.Tensor:
-    """log N(actions; mean, diag(exp(log_std))^2), summed over the action axis -> (C, N)."""
+    """Return log N(actions; mean, diag(exp(log_std))^2), summed over the action axis -> (C, N)."""
     return gaussian_log_prob_parts(mean, log_std, actions)[0]
 
 
 def gaussian_log_prob_parts(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor):
-    """gaussian_log_prob and the intermediates its gradient reads (loss_head.py):
-    (log_prob, actions - mean, exp(-log_std), z, -0.5 z); the ops of -0.5 z^2 - log_std - c."""
+    """Return gaussian_log_prob and the intermediates its gradient reads (loss_head.py).
+
+    (log_prob, actions - mean, exp(-log_std), z, -0.5 z); the ops of -0.5 z^2 - log_std - c.
+    """
     diff = actions - mean
     inv_std = torch.exp(-log_std)
     z = diff * inv_std
@@ -39,15 +41,19 @@ def gaussian_log_prob_parts(mean: torch.Tensor, log_std: torch.Tensor, actions: 
 
 def diag_gaussian_kl(mean_p: torch.Tensor, log_std_p: torch.Tensor,
                      mean_q: torch.Tensor, log_std_q: torch.Tensor) -> torch.Tensor:
-    """Closed-form KL(p || q) of diagonal Gaussians, summed over the action axis -> (C, N):
-    sum_d [log s_q - log s_p + (s_p^2 + (m_p - m_q)^2) / (2 s_q^2) - 1/2]."""
+    """Closed-form KL(p || q) of diagonal Gaussians, summed over the action axis -> (C, N).
+
+    sum_d [log s_q - log s_p + (s_p^2 + (m_p - m_q)^2) / (2 s_q^2) - 1/2].
+    """
     return diag_gaussian_kl_parts(mean_p, log_std_p, mean_q, log_std_q)[0]
 
 
 def diag_gaussian_kl_parts(mean_p: torch.Tensor, log_std_p: torch.Tensor,
                            mean_q: torch.Tensor, log_std_q: torch.Tensor, terms: bool = True):
-    """diag_gaussian_kl (None unless ``terms``) and the intermediates its gradient reads
-    (loss_head.py): (kl, s_p^2 / s_q^2, m_p - m_q, (m_p - m_q)^2, 1 / s_q^2)."""
+    """Return diag_gaussian_kl (None unless ``terms``) and the intermediates its gradient reads.
+
+    The intermediates (loss_head.py): (kl, s_p^2 / s_q^2, m_p - m_q, (m_p - m_q)^2, 1 / s_q^2).
+    """
     var_ratio = torch.exp(2.0 * (log_std_p - log_std_q))
     mean_diff = mean_p - mean_q
     mean_diff_sq = mean_diff ** 2
@@ -66,9 +72,11 @@ def gaussian_entropy(log_std: torch.Tensor) -> torch.Tensor:
 # ----------------------------------------------------------------------------- advantages
 def compute_gae(rewards: np.ndarray, values: np.ndarray, episode_end: np.ndarray,
                 gamma: float, lam: float) -> tuple[np.ndarray, np.ndarray]:
-    """GAE over a (C, N) rollout of consecutive steps; ``episode_end`` (N,) bool marks the
-    last step of each episode. The value after an episode's last step is 0: episodes are
-    time-limited to T steps and the objective (eq. 9) is the finite sum up to T-1.
+    """GAE over a (C, N) rollout of consecutive steps.
+
+    ``episode_end`` (N,) bool marks the last step of each episode. The value after an
+    episode's last step is 0: episodes are time-limited to T steps and the objective (eq. 9)
+    is the finite sum up to T-1.
 
     delta_t = r_t + gamma * V_{t+1} * (1 - end_t) - V_t
     A_t     = delta_t + gamma * lam * (1 - end_t) * A_{t+1};   returns R_t = A_t + V_t.
@@ -124,8 +132,11 @@ def value_loss(values: torch.Tensor, returns: torch.Tensor, value_coef: float) -
 
 # ----------------------------------------------------------------------------- beta rule
 def adapt_beta(beta: np.ndarray, kl: np.ndarray, cfg: PPOConfig) -> np.ndarray:
-    """After each local iteration: beta *= factor if KL > 1.1 * target, beta /= factor if
-    KL < target / 1.1, then clamp to [kl_beta_min, kl_beta_max]."""
+    """Adapt beta after each local iteration.
+
+    beta *= factor if KL > 1.1 * target, beta /= factor if KL < target / 1.1, then clamp
+    to [kl_beta_min, kl_beta_max].
+    """
     beta = np.asarray(beta, dtype=np.float64).copy()
     kl = np.asarray(kl, dtype=np.float64)
     beta[kl > KL_ADAPT_BAND * cfg.kl_target] *= cfg.kl_beta_factor
@@ -136,11 +147,14 @@ def adapt_beta(beta: np.ndarray, kl: np.ndarray, cfg: PPOConfig) -> np.ndarray:
 # ----------------------------------------------------------------------------- SGD step
 def clip_coefficients(grad: torch.Tensor, policy_size: int, max_norm: float, mode: str
                       ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Per-client gradient-norm clipping factors (policy_coef, value_coef) (C,) and the
-    policy / value gradient norms (C,) before clipping; grad is (C, P), policy first.
+    """Return per-client gradient-norm clipping factors and the norms before clipping.
+
+    The factors are (policy_coef, value_coef) (C,), the norms the policy / value gradient
+    norms (C,) before clipping; grad is (C, P), policy first.
 
     "separate": the policy part and the value part are each clipped to ``max_norm``;
-    "joint": one norm over the whole vector (the literal setting)."""
+    "joint": one norm over the whole vector (the literal setting).
+    """
     policy_norm = torch.linalg.vector_norm(grad[:, :policy_size], dim=1)
     value_norm = torch.linalg.vector_norm(grad[:, policy_size:], dim=1)
     if mode == "separate":

@@ -69,7 +69,7 @@ class PointMassFleet:
         return ToyStepResult(self._observe(), reward, done, {"distance": distance})
 
     def episode_metrics(self) -> dict:
-        """Same nesting as FleetWorld's EpisodeMetrics (steps, per_uav, fleet)."""
+        """Return metrics nested as FleetWorld's EpisodeMetrics are (steps, per_uav, fleet)."""
         distance = np.linalg.norm(self.goal - self.pos, axis=1)
         return {"steps": self.step_index,
                 "per_uav": {"cumulative_reward": self.cumulative_reward.copy(),

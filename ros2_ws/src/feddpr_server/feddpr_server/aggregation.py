@@ -16,7 +16,7 @@ class AggregationError(ValueError):
 
 
 def fedavg_weights(num_samples) -> np.ndarray:
-    """Normalized weights n_j / sum_k n_k (float64, shape (C,))."""
+    """Return the normalized weights n_j / sum_k n_k (float64, shape (C,))."""
     counts = np.asarray(num_samples, dtype=np.float64)
     if counts.ndim != 1 or counts.size == 0:
         raise AggregationError(f"num_samples must be a non-empty 1-D array, got shape "

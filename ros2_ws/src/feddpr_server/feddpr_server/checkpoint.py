@@ -113,7 +113,7 @@ def _fsync_dir(directory: Path) -> None:
 
 
 def atomic_write_bytes(path: str | Path, write: Any) -> None:
-    """Call ``write(fileobj)`` on a temp file next to ``path``, fsync, then rename over ``path``."""
+    """Call ``write(fileobj)`` on a temp file beside ``path``, fsync, then rename over ``path``."""
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
@@ -146,7 +146,7 @@ def save_checkpoint(path: str | Path, state: dict[str, Any]) -> None:
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
-    """Read and verify a checkpoint; raises ``CheckpointError`` if it is not complete and intact."""
+    """Read and verify a checkpoint; raise ``CheckpointError`` unless it is complete and intact."""
     source = Path(path)
     if not source.exists():
         raise FileNotFoundError(f"no checkpoint at {source}")

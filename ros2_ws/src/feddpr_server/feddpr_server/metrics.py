@@ -109,7 +109,7 @@ class MetricsLog:
 
 
 def eval_row(metrics: Mapping[str, Any] | None) -> dict[str, Any]:
-    """Eval columns from ``{ee, aoi, aoi_all, reward, ee_per_uav, aoi_per_uav, reward_per_uav}``."""
+    """Eval columns of ``{ee, aoi, aoi_all, reward, ee_per_uav, aoi_per_uav, reward_per_uav}``."""
     if metrics is None:
         return {}
     row: dict[str, Any] = {f"eval_{k}": float(metrics[k])

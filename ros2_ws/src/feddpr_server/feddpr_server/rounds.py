@@ -134,7 +134,7 @@ class RoundState:
     @classmethod
     def from_config(cls, cfg: Any, global_params: Any, schedule: MuGlobalSchedule,
                     now_s: float = 0.0) -> "RoundState":
-        """Expected clients 0..J-1, ``fl.min_clients`` and ``fl.round_deadline_s`` from cfg."""
+        """Build from cfg: expected clients 0..J-1, ``fl.min_clients``, ``fl.round_deadline_s``."""
         return cls(global_params, range(cfg.env.num_uavs), schedule,
                    min_clients=cfg.fl.min_clients, round_deadline_s=cfg.fl.round_deadline_s,
                    opened_at_s=now_s)

@@ -188,7 +188,7 @@ def available_schedules() -> tuple[str, ...]:
 
 
 def make_schedule(method_cfg: Any) -> MuGlobalSchedule:
-    """The schedule named by ``method_cfg.mu_global_schedule``, built from its coefficients."""
+    """Build the schedule named by ``method_cfg.mu_global_schedule`` from its coefficients."""
     name = method_cfg.mu_global_schedule
     if name not in _REGISTRY:
         raise ScheduleError(f"unknown mu_global schedule {name!r}; available: "

@@ -81,8 +81,11 @@ class Progress:
 
 
 def default_run_dir(environ: Mapping[str, str] | None = None) -> Path:
-    """Where a server started without ``out_dir`` writes: ``$ROS_HOME/feddpr/runs/graph``
-    (ROS_HOME defaults to ~/.ros, as ROS 2's own logs do), never the caller's cwd."""
+    """Return where a server started without ``out_dir`` writes, never the caller's cwd.
+
+    That is ``$ROS_HOME/feddpr/runs/graph`` (ROS_HOME defaults to ~/.ros, as ROS 2's own logs
+    do).
+    """
     environ = os.environ if environ is None else environ
     ros_home = environ.get("ROS_HOME") or str(Path(environ.get("HOME") or Path.home()) / ".ros")
     return Path(ros_home).expanduser() / "feddpr" / "runs" / "graph"
@@ -330,8 +333,11 @@ class FederatedRun:
     # The server side of a run, step by step. ``execute`` drives it in process; the ROS
     # server node drives the same steps from its services, so both write the same files.
     def begin(self, resume: bool) -> dict[str, Any] | None:
-        """Open the run directory: resume or start over. Returns the summary of a run that
-        is already complete (nothing left to do), else None; ``next_round`` is where to go on."""
+        """Open the run directory: resume or start over.
+
+        Returns the summary of a run that is already complete (nothing left to do), else None;
+        ``next_round`` is where to go on.
+        """
         paths = self.paths
         paths.root.mkdir(parents=True, exist_ok=True)
         if resume and paths.summary.exists() and not paths.checkpoint.exists():
@@ -366,14 +372,16 @@ class FederatedRun:
 
     def record_round(self, r: int, result: Any, train: dict[str, float],
                      evaluation: dict[str, Any] | None, local_params: np.ndarray) -> None:
-        """CSV row r, checkpoint and summary after round r closed (then the progress report,
-        which may raise StopTraining).
+        """Record round r: its CSV row, checkpoint and summary, then the progress report.
+
+        The progress report may raise StopTraining.
 
         With ``checkpoint_interval_s`` > 0 the files are written only when that much time has
         passed since they last were (they cost ~14 ms a round, ~5% of an in-process round:
         the checkpoint's digest, zip and fsync, the summary's model hashes, the CSV), and
         by ``write_files`` before a stop and at the end. A run killed outright (SIGKILL,
-        power loss) then resumes from at most that many seconds back, to the same results."""
+        power loss) then resumes from at most that many seconds back, to the same results.
+        """
         self.local_params = local_params
         start = np.asarray(self._round_start_global, dtype=np.float64)
         drift = [float(np.linalg.norm(np.asarray(local_params[u], dtype=np.float64) - start))
@@ -395,8 +403,10 @@ class FederatedRun:
         self.report(r, result.mu_global, train, evaluation)
 
     def write_files(self) -> None:
-        """Bring the CSV, the checkpoint and the partial summary up to the last closed round
-        (only between rounds: mid-round state is never written)."""
+        """Bring the CSV, the checkpoint and the partial summary up to the last closed round.
+
+        Only between rounds: mid-round state is never written.
+        """
         if self._files_round == self.next_round - 1:
             return
         self.log.write()

@@ -81,7 +81,7 @@ class UavMecEnv(gym.Env):
 
 
 def make_fleet_env(env_cfg: EnvConfig | None = None) -> FleetWorld:
-    """The whole fleet (UAVs 1..J) as one vectorized ``FleetWorld``."""
+    """Return the whole fleet (UAVs 1..J) as one vectorized ``FleetWorld``."""
     return FleetWorld(EnvConfig() if env_cfg is None else env_cfg)
 
 

@@ -62,8 +62,10 @@ def _mkl_cbwr_functions():
 
 
 def mkl_mode() -> str | None:
-    """MKL's reproducibility mode in force, e.g. "AUTO,STRICT" or "BRANCH_OFF" (MKL's default
-    dispatch); None without MKL."""
+    """Return MKL's reproducibility mode in force; None without MKL.
+
+    E.g. "AUTO,STRICT" or "BRANCH_OFF" (MKL's default dispatch).
+    """
     functions = _mkl_cbwr_functions()
     if functions is None:
         return None
@@ -73,10 +75,12 @@ def mkl_mode() -> str | None:
 
 
 def pin_blas_mode() -> str | None:
-    """Put MKL into AUTO,STRICT before its first call (every package that computes with torch
-    calls this on import). Left alone where the user chose: ``MKL_CBWR`` set, or
-    ``FEDDPR_BLAS_MODE=default`` (MKL's default dispatch, outside the numeric contract).
-    Returns the mode in force."""
+    """Put MKL into AUTO,STRICT before its first call; return the mode in force.
+
+    Every package that computes with torch calls this on import. Left alone where the user
+    chose: ``MKL_CBWR`` set, or ``FEDDPR_BLAS_MODE=default`` (MKL's default dispatch, outside
+    the numeric contract).
+    """
     functions = _mkl_cbwr_functions()
     if functions is None:
         return None
@@ -126,8 +130,10 @@ def _mkl_version() -> str | None:
 
 
 def fingerprint(native_step: str | None = None) -> dict[str, Any]:
-    """This process's numeric fingerprint. ``native_step`` is "c" or "numpy" (default: what
-    the simulator would use here)."""
+    """Return this process's numeric fingerprint.
+
+    ``native_step`` is "c" or "numpy" (default: what the simulator would use here).
+    """
     import numpy as np
     import torch
     if native_step is None:
@@ -154,14 +160,17 @@ def _class_fields(fp: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def numeric_class(fp: Mapping[str, Any]) -> str:
-    """A short name for the class: runs of one class end on the same bits."""
+    """Return a short name for the class: runs of one class end on the same bits."""
     blob = json.dumps(_class_fields(fp), sort_keys=True).encode()
     return hashlib.sha256(blob).hexdigest()[:12]
 
 
 def differences(a: Mapping[str, Any] | None, b: Mapping[str, Any] | None) -> list[str]:
-    """What separates two fingerprints' classes, in words ([] = the same class). A missing
-    fingerprint (results recorded before fingerprints existed) is a difference of its own."""
+    """Say what separates two fingerprints' classes, in words ([] = the same class).
+
+    A missing fingerprint (results recorded before fingerprints existed) is a difference of
+    its own.
+    """
     if not a or not b:
         return ["no numeric fingerprint recorded"]
     fa, fb = _class_fields(a), _class_fields(b)
@@ -179,8 +188,10 @@ def describe(fp: Mapping[str, Any]) -> str:
 
 
 def recorded_fingerprints(results: Path) -> list[dict | None]:
-    """The fingerprint each run and floor under ``results/runs`` recorded (None: made before
-    fingerprints existed)."""
+    """Return the fingerprint each run and floor under ``results/runs`` recorded.
+
+    None: made before fingerprints existed.
+    """
     found = []
     for run in sorted(p for p in (results / "runs").glob("*") if p.is_dir()):
         for name in ("summary.json", "floor.json"):
@@ -194,8 +205,11 @@ def recorded_fingerprints(results: Path) -> list[dict | None]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m feddpr_sim.numerics [RESULTS_DIR]``: this machine's numeric class, and
-    which promise applies between it and each run recorded in RESULTS_DIR/runs."""
+    """Print this machine's numeric class and the promise between it and each recorded run.
+
+    ``python -m feddpr_sim.numerics [RESULTS_DIR]``: this machine's numeric class, and
+    which promise applies between it and each run recorded in RESULTS_DIR/runs.
+    """
     import argparse
     parser = argparse.ArgumentParser(prog="python -m feddpr_sim.numerics",
                                      description=main.__doc__.split("\n")[0])

@@ -177,8 +177,11 @@ class ObservationBuilder:
             self._features[:, 2] = radius_feature.ravel()
 
     def obstacle_offsets_for(self, position_c: np.ndarray) -> np.ndarray | None:
-        """The (J, M) complex ``centres - position_c`` of the last build, if that build used
-        this very position array (else None); the caller may overwrite it (used once)."""
+        """Return the (J, M) complex ``centres - position_c`` of the last build, or None.
+
+        Only if that build used this very position array; the caller may overwrite it (used
+        once).
+        """
         if self._offset_for is not position_c:
             return None
         self._offset_for = None
@@ -203,7 +206,7 @@ class ObservationBuilder:
         return self._buffer.astype(np.float32)
 
     def _write_obstacles(self, position_c: np.ndarray) -> None:
-        """The K no-fly zones nearest by edge distance: (c - p) / L, r / r_max; zeros pad."""
+        """Write the K no-fly zones nearest by edge distance: (c - p) / L, r / r_max; zeros pad."""
         offset_c = np.subtract(self._centers_c, position_c[:, None], out=self._offset_c)
         self._offset_for = position_c
         edge_m = np.abs(offset_c, out=self._edge_m)

@@ -52,7 +52,7 @@ def _lawnmower_waypoints(size_m: float, radius_m: float) -> list[complex]:
 
 
 def _velocity_action(want: complex, vel: complex, step_s: float, amax: float) -> tuple:
-    """The acceleration that reaches velocity ``want`` in one step, as a fraction of amax."""
+    """Return the acceleration reaching velocity ``want`` in one step, as a fraction of amax."""
     accel = (want - vel) / step_s
     return accel.real / amax, accel.imag / amax
 
@@ -63,9 +63,12 @@ def _towards(delta: complex, cruise: float, step_s: float) -> complex:
 
 
 def approach_velocity(delta, max_speed: float, amax, time_constant_s: float):
-    """Velocity (complex, scalar or array) that flies the offset ``delta`` and stops on it:
-    towards it at the least of ``max_speed``, d / ``time_constant_s`` and sqrt(amax d), the
-    speed from which half the acceleration amax brakes within the distance d left."""
+    """Return the velocity that flies the offset ``delta`` and stops on it.
+
+    The velocity is complex, scalar or array: towards the offset at the least of
+    ``max_speed``, d / ``time_constant_s`` and sqrt(amax d), the speed from which half the
+    acceleration amax brakes within the distance d left.
+    """
     d = np.abs(delta)
     speed = np.minimum(np.minimum(max_speed, d / time_constant_s), np.sqrt(amax * d))
     return np.where(d > 0, delta / np.maximum(d, 1e-12) * speed, 0j)
@@ -73,8 +76,10 @@ def approach_velocity(delta, max_speed: float, amax, time_constant_s: float):
 
 def _slide_around(here: complex, want: complex, centers: np.ndarray,
                   radii: np.ndarray) -> complex:
-    """``want`` with its component into any no-fly disc ahead removed (it slides along the
-    disc's edge instead), for every disc within LOOKAHEAD_S at this speed."""
+    """Return ``want`` with its component into any no-fly disc ahead removed.
+
+    It slides along the disc's edge instead, for every disc within LOOKAHEAD_S at this speed.
+    """
     for c, r in zip(centers, radii):
         to_c = complex(*c) - here
         dist = abs(to_c)
@@ -98,9 +103,11 @@ BRAKE_CLEARANCE_M = 1.0    # kept from a disc's edge after a move, besides the b
 
 def _safe_action(want: complex, here: complex, vel: complex, amax: float, cfg: EnvConfig,
                  centers: np.ndarray, radii: np.ndarray) -> tuple[float, float]:
-    """The action nearest to reaching velocity ``want`` whose move (the world's eqs (4)-(5))
-    stays clear of every no-fly disc by 1 m plus the braking distance at its new speed; the
-    clearest one if none does."""
+    """Return the action nearest to reaching velocity ``want`` whose move stays clear.
+
+    Its move (the world's eqs (4)-(5)) stays clear of every no-fly disc by 1 m plus the
+    braking distance at its new speed; the clearest action if none does.
+    """
     step_s = cfg.step_s
     ideal = (want - vel) / (step_s * amax)
     ideal = complex(np.clip(ideal.real, -1, 1), np.clip(ideal.imag, -1, 1))
@@ -130,8 +137,11 @@ def _safe_action(want: complex, here: complex, vel: complex, amax: float, cfg: E
 
 
 def densest_points(world: FleetWorld) -> np.ndarray:
-    """(J, 2): per area, the grid point whose coverage disc holds the most UEs, outside every
-    no-fly disc (with a margin); among equals, the one nearest the UAV."""
+    """Return per area (J, 2) the grid point whose coverage disc holds the most UEs.
+
+    The point lies outside every no-fly disc (with a margin); among equals, it is the one
+    nearest the UAV.
+    """
     size = world.cfg.map_size_m
     axis = np.arange(GRID_STEP_M / 2, size, GRID_STEP_M)
     grid = np.stack(np.meshgrid(axis, axis, indexing="ij"), -1).reshape(-1, 2)
@@ -152,8 +162,10 @@ def densest_points(world: FleetWorld) -> np.ndarray:
 
 
 class ScriptedPolicy:
-    """reset(world) at each episode start, then act(world) -> (J, 2) every step; a policy
-    that steers each UAV on its own implements row_action."""
+    """A scripted policy: reset(world) at each episode start, then act(world) every step.
+
+    act(world) returns (J, 2); a policy that steers each UAV on its own implements row_action.
+    """
 
     def __init__(self, cfg: EnvConfig, seed: int):
         self.cfg = cfg
@@ -229,8 +241,10 @@ class DensestHover(ScriptedPolicy):
 
 
 class DensestDash(DensestHover):
-    """As densest_hover, but at full speed with a braking approach (WAYPOINT_TIME_S): the
-    transit is shorter, and the hover starts earlier. Our best script."""
+    """As densest_hover, but at full speed with a braking approach (WAYPOINT_TIME_S).
+
+    The transit is shorter, and the hover starts earlier. Our best script.
+    """
 
     def row_action(self, world, row, here, vel, amax):
         want = complex(approach_velocity(self.targets[row] - here, self.cfg.max_speed_mps,
@@ -268,8 +282,10 @@ def make_policy(name: str, cfg: EnvConfig, seed: int) -> ScriptedPolicy:
 
 
 def evaluate_floor(cfg: ExperimentConfig, name: str) -> dict[str, Any]:
-    """The scripted policy ``name`` on the held-out layouts fl.eval_seed + k (k <
-    fl.eval_episodes): fleet means and per-UAV means, as floor.json holds them."""
+    """Evaluate the scripted policy ``name`` on the held-out layouts fl.eval_seed + k.
+
+    k < fl.eval_episodes; returns fleet means and per-UAV means, as floor.json holds them.
+    """
     world = FleetWorld(cfg.env)
     policy = make_policy(name, cfg.env, cfg.fl.seed)
     fleet, per_uav = [], []

@@ -269,8 +269,11 @@ class FleetWorld:
 
     @property
     def ue_backlog_kb(self) -> np.ndarray:
-        """(J, N) data generated and not yet processed; tracked under service_rule "backlog"
-        only (all zeros under "paper", where every service is credited 50 KB)."""
+        """(J, N) data generated and not yet processed.
+
+        Tracked under service_rule "backlog" only (all zeros under "paper", where every service
+        is credited 50 KB).
+        """
         return _readonly(self._require_episode()._backlog_kb)
 
     @property
@@ -296,8 +299,11 @@ class FleetWorld:
 
     # ----------------------------------------------------------------- episode
     def reset(self, seed: int) -> np.ndarray:
-        """Start an episode: UAV starts and no-fly zones (and, with env.ue_layout
-        "per_episode", the UE layout) drawn from ``seed``; returns obs."""
+        """Start an episode from ``seed``; returns obs.
+
+        UAV starts and no-fly zones (and, with env.ue_layout "per_episode", the UE layout) are
+        drawn from ``seed``.
+        """
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
         cfg, j, n = self.cfg, self.num_uavs, self.cfg.num_ues
@@ -331,8 +337,11 @@ class FleetWorld:
 
     def _draw_obstacles(self, rng: np.random.Generator, start_m: np.ndarray,
                         uav_id: int) -> tuple[np.ndarray, np.ndarray]:
-        """Rejection sampling: zones whose edge is within START_CLEARANCE_M of the start are
-        redrawn, in batches, for a bounded number of rounds."""
+        """Draw the no-fly zones by rejection sampling.
+
+        Zones whose edge is within START_CLEARANCE_M of the start are redrawn, in batches, for a
+        bounded number of rounds.
+        """
         cfg = self.cfg
         count = int(rng.integers(cfg.obstacles_min, cfg.obstacles_max + 1))
         centers, radii = np.empty((0, 2)), np.empty(0)
@@ -517,8 +526,8 @@ class FleetWorld:
         num_served = np.add.reduce(in_cov, axis=1)
         if max(num_served.tolist()) > self._k_max:
             # Stable sort on -AoI with uncovered UEs last: ties go to the lower UE index.
-            order = np.where(in_cov, -self._aoi_s, 1.0).argsort(axis=1,
-                                                                 kind="stable")[:, :self._k_max]
+            order = np.where(in_cov, -self._aoi_s, 1.0).argsort(
+                axis=1, kind="stable")[:, :self._k_max]
             served = np.zeros(in_cov.shape, dtype=bool)
             served[self._rows_col, order] = in_cov[self._rows_col, order]
             num_served = served.sum(axis=1)
@@ -580,8 +589,9 @@ class FleetWorld:
         ee = np.where(energy > 0.0, 8.0 * data / np.where(energy > 0.0, energy, 1.0), 0.0)
         per_uav = UavEpisodeMetrics(
             energy_efficiency_kbits_per_j=ee, avg_aoi_s=self._sum_aoi_served_s * per_step,
-            avg_aoi_all_s=self._sum_aoi_all_s * per_step, cumulative_reward=self._sum_reward.copy(),
-            total_energy_j=energy, total_data_kb=data, collisions=self._num_collisions.copy())
+            avg_aoi_all_s=self._sum_aoi_all_s * per_step,
+            cumulative_reward=self._sum_reward.copy(), total_energy_j=energy, total_data_kb=data,
+            collisions=self._num_collisions.copy())
         total_energy = float(energy.sum())
         fleet = FleetEpisodeMetrics(
             energy_efficiency_kbits_per_j=8.0 * float(data.sum()) / total_energy
@@ -681,9 +691,12 @@ class FleetWorld:
 
     # ----------------------------------------------------------------- the C step
     def _bind_native(self) -> None:
-        """The C step's arguments that live for the episode (arrays it reads, and the state
-        it updates in place), or None where the numpy step must run: no module, or state
-        (set_state) whose row sums would not be exact (non-integer AoI or backlog)."""
+        """Bind the C step's arguments that live for the episode (None where numpy must step).
+
+        The arguments are the arrays it reads and the state it updates in place. None where the
+        numpy step must run: no module, or state (set_state) whose row sums would not be exact
+        (non-integer AoI or backlog).
+        """
         self._native_static = None
         if self._native is None:
             return

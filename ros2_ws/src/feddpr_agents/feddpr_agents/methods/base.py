@@ -36,17 +36,23 @@ class MinibatchContext:
 
 
 def proximal_term(theta: torch.Tensor, reference: torch.Tensor, mu: float) -> torch.Tensor:
-    """mu / 2 * ||theta - reference||^2 per client (C,), over the whole federated vector
-    (policy and value network)."""
+    """Return mu / 2 * ||theta - reference||^2 per client (C,).
+
+    It is taken over the whole federated vector (policy and value network).
+    """
     return 0.5 * mu * ((theta - reference) ** 2).sum(1)
 
 
 def add_proximal_gradient(grad: torch.Tensor, theta: torch.Tensor, reference: torch.Tensor,
                           mu: float, scratch: torch.Tensor | None = None) -> None:
-    """grad += d/dtheta [mu / 2 ||theta - reference||^2] = mu * (theta - reference), in place
-    (``scratch``, shaped like theta, avoids allocating the difference)."""
+    """Add the proximal term's gradient to ``grad``, in place.
+
+    grad += d/dtheta [mu / 2 ||theta - reference||^2] = mu * (theta - reference)
+    (``scratch``, shaped like theta, avoids allocating the difference).
+    """
     if mu != 0.0:
-        diff = torch.sub(theta, reference, out=scratch) if scratch is not None else theta - reference
+        diff = (torch.sub(theta, reference, out=scratch) if scratch is not None
+                else theta - reference)
         grad.add_(diff, alpha=mu)
 
 
@@ -56,9 +62,12 @@ PROXIMAL_BLOCK_ROWS = 2
 
 
 class RowBlocks:
-    """Row-block views (blocks of ``block_rows`` clients) of persistent (C, P) tensors, made
-    once and reused: slicing costs ~1.5 us a view, and a FedDPR minibatch step would slice
-    ~40 times. Holds a bounded number of tensors (a method may pass temporaries)."""
+    """Row-block views of persistent (C, P) tensors, made once and reused.
+
+    The blocks hold ``block_rows`` clients each. Slicing costs ~1.5 us a view, and a FedDPR
+    minibatch step would slice ~40 times. Holds a bounded number of tensors (a method may pass
+    temporaries).
+    """
 
     MAX_TENSORS = 8
 
@@ -77,7 +86,7 @@ class RowBlocks:
         return hit[1]
 
     def scratch(self, scratch: torch.Tensor) -> list[torch.Tensor]:
-        """Views of a (>= block_rows, P) scratch tensor, one per block, sized like it."""
+        """Return views of a (>= block_rows, P) scratch tensor, one per block, sized like it."""
         if self._scratch is None or self._scratch[0] is not scratch:
             self._scratch = (scratch, [scratch[:e - s] for s, e in self.bounds])
         return self._scratch[1]
@@ -92,7 +101,8 @@ def add_proximal_gradients(grad: torch.Tensor, theta: torch.Tensor,
     calls over the whole (C, P) tensor (so the result is bit-identical), but a block's rows
     stay in cache between the anchors' passes; on this 2-core VM that halves the cost
     (~1.0 -> 0.5 ms per FedDPR minibatch, memory-bound). ``scratch`` has >= block rows;
-    ``blocks`` (made once by the caller) holds the block views."""
+    ``blocks`` (made once by the caller) holds the block views.
+    """
     anchors = [(mu, ref) for mu, ref in anchors if mu != 0.0]
     if not anchors:
         return
@@ -123,9 +133,11 @@ class FLMethod:
         self.mu_global = float(mu_global)
 
     def extra_loss(self, ctx: MinibatchContext) -> torch.Tensor | None:
-        """Per-client extra loss (C,) added to the PPO loss, or None. A method that overrides
-        this is differentiated by autograd; the others get the PPO head's gradient by hand
-        (loss_head.py), with the same bits."""
+        """Return the per-client extra loss (C,) added to the PPO loss, or None.
+
+        A method that overrides this is differentiated by autograd; the others get the PPO head's
+        gradient by hand (loss_head.py), with the same bits.
+        """
         return None
 
     def proximal_anchors(self, ctx: MinibatchContext) -> list[tuple[float, torch.Tensor]]:

@@ -1,4 +1,6 @@
-"""FedDPR (eq. 17): PPO-Penalty + mu_local/2 ||theta - theta_old||^2
+"""FedDPR (eq. 17): PPO-Penalty plus a local and a global proximal term.
+
+The loss is PPO-Penalty + mu_local/2 ||theta - theta_old||^2
 + mu_global(r)/2 ||theta - theta_global||^2.
 
 theta_old is the model before the current local iteration; mu_global(r) is scheduled by the

@@ -60,5 +60,6 @@ class FedKL(FLMethod):
     def load_state_dict(self, state):
         sigma = np.asarray(state["sigma"], dtype=np.float64)
         if sigma.shape != (self.num_clients,):
-            raise ValueError(f"fedkl sigma has shape {sigma.shape}, expected ({self.num_clients},)")
+            raise ValueError(f"fedkl sigma has shape {sigma.shape}, "
+                             f"expected ({self.num_clients},)")
         self.sigma = sigma

@@ -56,8 +56,10 @@ def build_path() -> Path:
 
 
 def _build(target: Path) -> None:
-    """Compile into a temporary file and rename it into place (atomic: two processes that
-    build at once both end with a complete module)."""
+    """Compile into a temporary file and rename it into place.
+
+    Atomic: two processes that build at once both end with a complete module.
+    """
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=target.parent, suffix=".so.tmp")
     os.close(fd)
@@ -82,8 +84,10 @@ def _import(path: Path) -> ModuleType:
 
 
 def load() -> ModuleType | None:
-    """The compiled module (built now if not cached), or None (``unavailable_reason`` says
-    why; a RuntimeWarning says it once per process)."""
+    """Return the compiled module (built now if not cached), or None.
+
+    ``unavailable_reason`` says why it is None; a RuntimeWarning says it once per process.
+    """
     global _loaded, _tried, unavailable_reason
     if _tried:
         return _loaded
