@@ -50,7 +50,7 @@ def _dump_env(script: str) -> dict:
 
 
 def _built_kit() -> Path:
-    """The prefix of the ros2cli build for this venv, built now if it is not there yet."""
+    """Return the prefix of the ros2cli build for this venv, built now if it is not there yet."""
     tarball = KIT / "ros2cli-jazzy-src.tgz"
     if not (KIT / "build.sh").is_file() or not tarball.is_file():
         raise CliMissing(f"no ros2 on PATH and no ros2cli kit at {KIT} to build one from")

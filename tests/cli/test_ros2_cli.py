@@ -8,12 +8,13 @@ ends only the groups it started.
 from __future__ import annotations
 
 import signal
+import time
 from pathlib import Path
 
 import pytest
 import yaml
 
-from ros2_cli import NO_DAEMON, REPO, ros2, started, wait_for_node
+from ros2_cli import INSTALL, NO_DAEMON, REPO, ros2, started, wait_for_node
 
 # A tiny world and run: two UAVs, short episodes, two rounds.
 TINY = {"env": {"num_uavs": 2, "episode_steps": 10, "num_ues": 10, "obstacles_min": 2,
@@ -45,10 +46,12 @@ def assert_clean_exit(process, code: int, timeout_s: float = 20.0) -> None:
 
 # ---------------------------------------------------------------- ros2 run, no arguments
 def test_ros2_run_every_executable_without_arguments(cli_env, tmp_path):
-    """Each executable does something sensible with no arguments: the sim waits in
-    lockstep, the server writes under $ROS_HOME (not the caller's cwd) and says where,
-    agents and sim_with_agents start every UAV of the configuration, agent_node says how to
-    name its UAV; SIGINT and SIGTERM end each with exit code 0."""
+    """Each executable does something sensible with no arguments.
+
+    The sim waits in lockstep, the server writes under $ROS_HOME (not the caller's cwd) and
+    says where, agents and sim_with_agents start every UAV of the configuration, agent_node
+    says how to name its UAV; SIGINT and SIGTERM end each with exit code 0.
+    """
     listed = ros2("pkg", "executables", env=cli_env).stdout.split("\n")
     executables = sorted(line.strip() for line in listed if line.startswith("feddpr_"))
     assert executables == ["feddpr_agents agent_node", "feddpr_agents agents",
@@ -67,11 +70,16 @@ def test_ros2_run_every_executable_without_arguments(cli_env, tmp_path):
     for k, (executable, nodes) in enumerate(expect.items()):
         package = {"sim_node": "feddpr_sim", "server_node": "feddpr_server"}.get(
             executable, "feddpr_agents")
-        with started(["ros2", "run", package, executable], tmp_path / f"{executable}.log",
-                     cwd=cwd, env=env) as process:
+        # Ctrl-C reaches `ros2 run` and the node (one process group); SIGTERM is what a
+        # supervisor sends the node itself (`ros2 run` would die of it with -15, its own
+        # behaviour), so that case starts the very file `ros2 run` resolves.
+        terminate = k % 2 == 1
+        cmd = ([str(INSTALL / package / "lib" / package / executable)] if terminate
+               else ["ros2", "run", package, executable])
+        with started(cmd, tmp_path / f"{executable}.log", cwd=cwd, env=env) as process:
             for name in nodes:
                 wait_for_node(name, env=env)
-            process.signal_group(signal.SIGTERM if k % 2 else signal.SIGINT)
+            process.signal_group(signal.SIGTERM if terminate else signal.SIGINT)
             assert_clean_exit(process, 0)
         if executable == "server_node":
             run_dir = tmp_path / "ros_home" / "feddpr" / "runs" / "graph"
@@ -113,43 +121,51 @@ def test_param_describe_set_and_refusals(cli_env, tmp_path):
 
 
 # ---------------------------------------------------------------- topics and services
+def echo_once(topic: str, field: str | None = None):
+    """Return one message of ``topic`` (or one field of it) as ``ros2 topic echo`` gives it."""
+    args = ["topic", "echo", "--once", *(["--field", field] if field else []), topic]
+    out = ros2(*args, *NO_DAEMON, timeout_s=60).stdout
+    # echo's own notices come first: a discovery WARNING, "A message was lost!!!" and its
+    # tab-indented counts
+    lines = [line for line in out.splitlines()
+             if not line.startswith(("WARNING", "A message was lost", "\t"))]
+    return yaml.safe_load("\n".join(lines).split("---")[0])
+
+
 def current_step() -> int:
-    out = ros2("topic", "echo", "--once", "--field", "step", "/feddpr/fleet_state",
-               "--no-daemon", timeout_s=60).stdout
-    return int(out.split()[0])
+    return int(echo_once("/feddpr/fleet_state", "step"))
 
 
 def test_realtime_state_echo_pub_and_reset(cli_env, tmp_path):
-    """A late ``topic echo --once`` gets the current state, ``topic pub`` flies a UAV as
-    documented, and ``service call reset_episode`` starts the episode it names."""
+    """Echo, publish and reset the real-time sim with the ros2 CLI.
+
+    A late ``topic echo --once`` gets the current state, ``topic pub`` flies a UAV as
+    documented, and ``service call reset_episode`` starts the episode it names.
+    """
     with started(["ros2", "run", "feddpr_sim", "sim_node", "--ros-args", "--params-file",
                   str(realtime_params(tmp_path, rate_hz=2.0))], tmp_path / "sim.log") as sim:
         wait_for_node(SIM)
         before = current_step()
-        echoed = ros2("topic", "echo", "--once", "--field", "step", "/feddpr/uav_1/state",
-                      "--no-daemon", timeout_s=60).stdout
-        assert int(echoed.split()[0]) >= before, (before, echoed)
+        echoed = echo_once("/feddpr/uav_1/state", "step")
+        assert echoed >= before, (before, echoed)
 
         # fly towards the middle of the area (an outward speed dies at its edge)
-        state = yaml.safe_load(ros2("topic", "echo", "--once", "/feddpr/uav_1/state",
-                                    "--no-daemon", timeout_s=60).stdout.split("---")[0])
+        state = echo_once("/feddpr/uav_1/state")
         x = state["position"]["x"] - state["area_origin"]["x"]
         east = 1.0 if x < state["area_size"] / 2 else -1.0
         with started(["ros2", "topic", "pub", "-r", "5", "/feddpr/uav_1/action",
                       "feddpr_msgs/msg/UavAction",
-                      f"{{uav_id: 1, acceleration: [{east}, 0.0]}}"],
+                      f"{{uav_id: 1, acceleration: [{0.3 * east}, 0.0]}}"],
                      tmp_path / "pub.log") as pub:
-            pub.wait_for_output("publishing #3", 30)
-            speed = ros2("topic", "echo", "--once", "--field", "velocity.x",
-                         "/feddpr/uav_1/state", "--no-daemon", timeout_s=60).stdout
-        assert east * float(speed.split()[0]) > 0.5, (x, speed)
+            pub.wait_for_output("publishing #15", 30)   # (discovery takes ~3 s)
+            moved = echo_once("/feddpr/uav_1/state")
+        dx = moved["position"]["x"] - state["position"]["x"]
+        assert east * dx > 1.0 and east * moved["velocity"]["x"] >= 0.0, (state, moved)
 
         reply = ros2("service", "call", "/feddpr/reset_episode",
                      "feddpr_msgs/srv/ResetEpisode", "{episode: 7}", timeout_s=60).stdout
         assert "success=True" in reply, reply
-        episode = ros2("topic", "echo", "--once", "--field", "episode", "/feddpr/uav_2/state",
-                       "--no-daemon", timeout_s=60).stdout
-        assert int(episode.split()[0]) == 7
+        assert echo_once("/feddpr/uav_2/state", "episode") == 7
         sim.signal_group(signal.SIGINT)
         assert_clean_exit(sim, 0)
 
@@ -157,8 +173,10 @@ def test_realtime_state_echo_pub_and_reset(cli_env, tmp_path):
 # ---------------------------------------------------------------- launch
 @pytest.mark.parametrize("layout", ["sim_with_agents", "agents", "per_uav"])
 def test_launch_train_ends_by_itself(cli_env, tmp_path, layout):
-    """``ros2 launch feddpr_server train.launch.py`` trains in each process layout and
-    ends with exit 0 when training is complete, the run written."""
+    """``ros2 launch feddpr_server train.launch.py`` trains in each process layout.
+
+    It ends with exit 0 when training is complete, the run written.
+    """
     out_dir = tmp_path / "run"
     with started(["ros2", "launch", "feddpr_server", "train.launch.py",
                   f"params_file:={params_file(tmp_path)}", f"layout:={layout}",
@@ -171,15 +189,29 @@ def test_launch_train_ends_by_itself(cli_env, tmp_path, layout):
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_launch_sim_stops_cleanly_on_signal(cli_env, tmp_path, sig):
-    """The real-time sim under ros2 launch: the installed params file loads, and a signal
-    to the launch's process group ends everything with exit code 0."""
+    """Stop the real-time sim under ros2 launch with a signal to the launch's group.
+
+    The installed params file loads; SIGINT (Ctrl-C) ends everything with exit code 0.
+    ros2 launch answers SIGTERM by cancelling itself at once (its own "terminating ... can
+    result in orphaned processes" path, exit -15), so there the test checks what is ours:
+    the sim ends on it without a traceback and nothing of the group is left running.
+    """
     with started(["ros2", "launch", "feddpr_sim", "sim.launch.py", "num_uavs:=2",
                   "rate_hz:=20.0"], tmp_path / "launch.log") as launch:
         wait_for_node(SIM)
         assert "Double value is: 20.0" in ros2("param", "get", SIM, "rate_hz",
                                                *NO_DAEMON).stdout
         launch.signal_group(sig)
-        assert_clean_exit(launch, 0)
+        if sig == signal.SIGINT:
+            assert_clean_exit(launch, 0)
+            assert "process has finished cleanly" in launch.output()
+        else:
+            launch.wait(20)
+            deadline = time.monotonic() + 20
+            while launch.group_alive() and time.monotonic() < deadline:
+                time.sleep(0.1)
+            assert not launch.group_alive(), "a process of the launch outlived SIGTERM"
+            assert "Traceback" not in launch.output()
 
 
 def test_launch_files_are_installed_with_their_params(cli_env):

@@ -48,13 +48,12 @@ def expected_episode(episode):
 def test_lockstep_graph_matches_core_and_survives_bad_actions(tmp_path):
     from feddpr_msgs.msg import FleetState, UavAction, UavState
     from nav_msgs.msg import Odometry
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+    from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
     from visualization_msgs.msg import MarkerArray
 
     with started_process(sim_cmd(), tmp_path / "sim.log") as sim, \
             ros_node("sim_test_driver") as node:
-        state_qos = QoSProfile(depth=4, reliability=ReliabilityPolicy.RELIABLE,
-                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        state_qos = QoSProfile(depth=4, reliability=ReliabilityPolicy.RELIABLE)
         states: dict[tuple, UavState] = {}
         fleet: list[FleetState] = []
         pubs = {}

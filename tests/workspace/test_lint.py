@@ -24,15 +24,8 @@ TARGETS = {
 }
 # Python files without a .py suffix, which a directory walk would miss.
 EXTRA_FILES = {"scripts": [REPO / "scripts" / "feddpr"]}
-# These files are being rewritten elsewhere. Lint them again once that work lands, then
-# empty this set.
-NOT_YET_LINTED = {
-    "ros2_ws/src/feddpr_sim/feddpr_sim/config.py",
-    "ros2_ws/src/feddpr_sim/feddpr_sim/ros_params.py",
-    "ros2_ws/src/feddpr_sim/feddpr_sim/sim_node.py",
-    "ros2_ws/src/feddpr_agents/feddpr_agents/agent_node.py",
-    "ros2_ws/src/feddpr_server/feddpr_server/server_node.py",
-}
+# Files exempt from linting while they are rewritten elsewhere; none at present.
+NOT_YET_LINTED = set()
 
 
 def files(target: str) -> list[str]:

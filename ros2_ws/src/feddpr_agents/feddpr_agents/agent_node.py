@@ -18,11 +18,12 @@ an action and feeds each reward to the trainer; when the episode is done it runs
 update, and after the round's last episode it uploads (n_j, theta_j). All service calls are
 asynchronous (the members of a process upload together): while any is in flight, incoming
 states queue up. A lost server is retried until it is back, and the uploads a restarted
-server lost are sent again; an agent started mid-round rejoins at the next episode start. Once the server answers that
-training is over, the process exits 0.
+server lost are sent again; an agent started mid-round rejoins at the next episode start.
+Once the server answers that training is over, the process exits 0.
 
-``agents [--uav-ids 1,2,3]`` (default: every UAV) runs several agent nodes in one process on one executor, their
-clients trained as one batched computation; each computes exactly what it would alone.
+``agents [--uav-ids 1,2,3]`` (default: every UAV) runs several agent nodes in one process
+on one executor, their clients trained as one batched computation; each computes exactly
+what it would alone.
 """
 
 from __future__ import annotations
@@ -50,22 +51,26 @@ from .client import LocalTrainer
 from .model_transfer import DEFAULT_CHUNK_SIZE, ChunkAssembler, chunk_message
 from .networks import build_layout
 
+DEFAULT_NAMESPACE = "feddpr"
 STATE_QOS = QoSProfile(depth=4, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 ACTION_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 
 class AgentNode(Node):
-    """One UAV's agent: its parameters and its action publisher. The federated client behind
-    it is a ``ClientGroup`` (of one, or of every agent in the process), which also holds the
-    process's lockstep channel."""
+    """One UAV's agent: its parameters and its action publisher.
+
+    The federated client behind it is a ``ClientGroup`` (of one, or of every agent in the
+    process), which also holds the process's lockstep channel.
+    """
 
     def __init__(self, uav_id: int | None = None, **kwargs):
         overrides = kwargs.pop("parameter_overrides", [])
         if uav_id is not None:
             overrides.append(Parameter("uav_id", value=int(uav_id)))
         uav_id = uav_id or _uav_id_from_args()
-        kwargs.setdefault("namespace", f"feddpr/uav_{uav_id}" if uav_id else "feddpr")
+        kwargs.setdefault("namespace", f"{DEFAULT_NAMESPACE}/uav_{uav_id}" if uav_id
+                          else DEFAULT_NAMESPACE)
         super().__init__("agent", parameter_overrides=overrides, **kwargs)
         self.cfg = declare_experiment_parameters(self, sections=("env", "ppo", "fl", "method"))
         params = NodeParameters(self)
@@ -93,9 +98,11 @@ class AgentNode(Node):
 
 
 class ClientGroup:
-    """The federated clients of the agent nodes of one process, trained as one batched
-    ``LocalTrainer``: a step is answered once every member's state for it has arrived, with
-    one batched action; each episode ends in one batched update. Client j's numbers are
+    """The federated clients of the agent nodes of one process.
+
+    They are trained as one batched ``LocalTrainer``: a step is answered once every member's
+    state for it has arrived, with one batched action; each episode ends in one batched
+    update. Client j's numbers are
     bit-identical to training it alone, so a group changes speed, not results. Every member
     asks the server for its model (the server counts each client's copy, as in process), but
     only the first member's request carries the data (``shared_copy``, the other members'
@@ -113,7 +120,8 @@ class ClientGroup:
         self.layout = build_layout(obs_dim, self.cfg.ppo)
         self.trainer = LocalTrainer(self.cfg, self.layout, [j - 1 for j in self.uav_ids],
                                     self.cfg.fl.seed)
-        self.episodes_per_round = self.cfg.fl.local_iterations * self.cfg.ppo.episodes_per_iteration
+        self.episodes_per_round = (self.cfg.fl.local_iterations
+                                   * self.cfg.ppo.episodes_per_iteration)
 
         server_ns = (lead.get_namespace().rsplit("/", 1)[0] or "/").rstrip("/")
         # The process's lockstep channel, server calls and timer live on a hidden node of
@@ -128,7 +136,7 @@ class ClientGroup:
         self.upload_client = channel.create_client(UploadUpdate, f"{server_ns}/upload_update")
         quiet = without_qos_events()
         self.action_pub = channel.create_publisher(FleetAction, f"{server_ns}/fleet_action",
-                                                ACTION_QOS, **quiet["publisher"])
+                                                   ACTION_QOS, **quiet["publisher"])
         # One message object for every step (publish copies it out): only the step's fields
         # change, which halves the Python cost of an answer.
         self.action_msg = FleetAction(uav_ids=list(self.uav_ids))
@@ -152,7 +160,8 @@ class ClientGroup:
         self.finished = False
         self.actions_published = 0
         self.held_answer = False       # the current step's answer waits for the sim's reader
-        self.colocated_sim = None      # sim_with_agents: the SimNode on this thread (add_colocated)
+        # sim_with_agents: the SimNode on this thread (add_colocated)
+        self.colocated_sim = None
         self.download = ChunkAssembler(self.layout.total_size)
         self.wanted = {"round": 0, "chunk": 0}    # the first member's download, chunk by chunk
         self.downloaded: np.ndarray | None = None  # the process's one copy of theta_global(r)
@@ -183,8 +192,11 @@ class ClientGroup:
 
     def accept_observation(self, key: tuple[int, int], ids: tuple, done: bool,
                            rewards: np.ndarray, obs: np.ndarray) -> None:
-        """One step of the fleet (rewards (n,), observations (n, obs_dim) of UAVs ``ids``),
-        from the topic or, composed with the sim, handed over directly; queued for process()."""
+        """One step of the fleet, queued for process().
+
+        Rewards (n,), observations (n, obs_dim) of UAVs ``ids``, from the topic or, composed
+        with the sim, handed over directly.
+        """
         if key <= self.last_handled:
             return  # a transient-local replay, or the topic's copy of a step handed over
         if ids not in self.rows_for:
@@ -202,16 +214,18 @@ class ClientGroup:
         self.pending[key] = (done, rewards, obs)
 
     def pump(self) -> None:
-        """After answering a step, take the next observations on ``fleet_observation`` directly
-        (SubscriptionWaiter.pump) while no service call is pending, then hand back to the
-        executor. Composed with the sim on one thread, the sim drives instead."""
+        """After answering a step, take the next observations on ``fleet_observation`` directly.
+
+        Take them (SubscriptionWaiter.pump) while no service call is pending, then hand back to
+        the executor. Composed with the sim on one thread, the sim drives instead.
+        """
         if self.colocated_sim is not None:
             self.colocated_sim.pump()
             return
         self.waiter.pump(self.on_taken, lambda: not self.calls and not self.finished)
 
     def can_answer(self) -> bool:
-        """A step is queued and nothing (a service call) holds it back."""
+        """Answer whether a step is queued and nothing (a service call) holds it back."""
         return bool(self.pending) and not self.calls and not self.finished
 
     def on_taken(self, msg: FleetObservation) -> None:
@@ -264,11 +278,14 @@ class ClientGroup:
         self.action_pub.publish(self.action_msg)
 
     def send_held_answer(self) -> None:
-        """Publish the step's answer once the sim's reader is matched. fleet_action is volatile:
-        an answer published before discovery has matched the sim's subscription never reaches
-        it, and the sim waits for it (at step 0 without a deadline). Seen once with 12
-        processes starting on 2 cores: the sim already saw the agent's ``action`` publisher,
-        not yet its ``fleet_action`` one. Until then the timer retries."""
+        """Publish the step's answer once the sim's reader is matched.
+
+        fleet_action is volatile: an answer published before discovery has matched the sim's
+        subscription never reaches it, and the sim waits for it (at step 0 without a
+        deadline). Seen once with 12 processes starting on 2 cores: the sim already saw the
+        agent's ``action`` publisher, not yet its ``fleet_action`` one. Until then the timer
+        retries.
+        """
         if not self.held_answer:
             return
         if self.colocated_sim is not None:
@@ -309,7 +326,7 @@ class ClientGroup:
         self.request_model_chunk()
 
     def request_model_chunk(self, delay_s: float = 0.0) -> None:
-        """The first member's download, one chunk at a time."""
+        """Request the first member's download, one chunk at a time."""
         request = GetGlobalModel.Request(uav_id=self.uav_ids[0],
                                          chunk_index=self.wanted["chunk"],
                                          min_round=self.wanted["round"], shared_copy=False)
@@ -428,8 +445,10 @@ class ClientGroup:
             self.process()
 
     def issue(self, client, request, on_reply, what: str, delay_s: float = 0.0) -> None:
-        """Call a service without blocking the executor; on_timer sends it after ``delay_s``
-        and re-sends it while the server is unreachable."""
+        """Call a service without blocking the executor.
+
+        on_timer sends it after ``delay_s`` and re-sends it while the server is unreachable.
+        """
         call = ServiceCall(client, request, on_reply, what, retry_at=time.monotonic() + delay_s)
         self.calls.append(call)
         if delay_s == 0.0:
@@ -491,7 +510,10 @@ class ServiceCall:
 
 
 def _uav_id_from_args() -> int | None:
-    """The uav_id given as ``-p uav_id:=N`` on the command line, for the default namespace."""
+    """Return the uav_id given as ``-p uav_id:=N`` on the command line.
+
+    Used for the default namespace.
+    """
     args = sys.argv
     for i, arg in enumerate(args):
         if arg.startswith("uav_id:="):
@@ -503,8 +525,11 @@ def _uav_id_from_args() -> int | None:
 
 
 def grouped(nodes: list[AgentNode]) -> list[Node]:
-    """The agent nodes as one ClientGroup: [its channel node (main thread), *the agent
-    nodes (spun in the background: spin_in_background)]."""
+    """Return the agent nodes as one ClientGroup.
+
+    The list is [its channel node (main thread), *the agent nodes (spun in the background:
+    spin_in_background)].
+    """
     group = ClientGroup(nodes)
     return [group.channel, *nodes]
 
@@ -515,8 +540,11 @@ def main(args=None) -> int:
 
 
 def _uav_ids_option(argv: list[str], program: str) -> list[int] | None:
-    """The ``--uav-ids 1,2,3`` option, removed from argv: [] when absent (every UAV of the
-    configuration), None (after printing the usage) when malformed."""
+    """Return the ``--uav-ids 1,2,3`` option, removed from argv.
+
+    It is [] when absent (every UAV of the configuration), None (after printing the usage)
+    when malformed.
+    """
     if "--uav-ids" not in argv:
         return []
     i = argv.index("--uav-ids")
@@ -526,50 +554,75 @@ def _uav_ids_option(argv: list[str], program: str) -> list[int] | None:
         ids = []
     del argv[i:i + 2]
     if not ids:
-        print(f"[{program}] usage: {program} [--uav-ids 1,2,3] [--ros-args ...] (default: "
-              "every UAV, 1..env.num_uavs)", file=sys.stderr)
+        print(f"[{program}] usage: {program} [--uav-ids 1,2,3] [--namespace NS] [--ros-args ...]"
+              " (default: every UAV, 1..env.num_uavs, in /feddpr)", file=sys.stderr)
         return None
     return ids
 
 
-def fleet_agents(ids: list[int]) -> list[AgentNode]:
-    """Agent nodes for UAVs ``ids``, or for 1..env.num_uavs when ``ids`` is empty (the
-    first node's parameters say how many there are), grouped in one ClientGroup."""
+def _namespace_option(argv: list[str]) -> str:
+    """Return the ``--namespace NS`` option (removed from argv) or the default, feddpr.
+
+    A multi-node process cannot take ``-r __ns:=``, which would put all its nodes in one
+    namespace: the graph's namespace NS gives the agents NS/uav_<j> and the sim NS.
+    """
+    if "--namespace" not in argv:
+        return DEFAULT_NAMESPACE
+    i = argv.index("--namespace")
+    namespace = argv[i + 1].strip("/") if i + 1 < len(argv) else ""
+    del argv[i:i + 2]
+    return namespace or DEFAULT_NAMESPACE
+
+
+def fleet_agents(ids: list[int], namespace: str = "feddpr") -> list[Node]:
+    """Build the agent nodes of UAVs ``ids`` (empty: 1..env.num_uavs) as one ClientGroup.
+
+    With ``ids`` empty, the first node's parameters say how many UAVs there are. Returns
+    grouped()'s list: the group's channel node, then the agent nodes.
+    """
+    def agent(j: int) -> AgentNode:
+        return AgentNode(uav_id=j, namespace=f"{namespace}/uav_{j}")
+
     if ids:
-        return grouped([AgentNode(uav_id=j) for j in ids])
-    first = AgentNode(uav_id=1)
-    rest = [AgentNode(uav_id=j) for j in range(2, first.cfg.env.num_uavs + 1)]
-    return grouped([first, *rest])
+        return grouped([agent(j) for j in ids])
+    first = agent(1)
+    return grouped([first, *(agent(j) for j in range(2, first.cfg.env.num_uavs + 1))])
 
 
 def main_fleet(args=None) -> int:
-    """``agents [--uav-ids 1,2,3] [--ros-args ...]`` -- several clients (default: every UAV),
-    one batched trainer."""
+    """``agents [--uav-ids 1,2,3] [--ros-args ...]`` -- several clients, one batched trainer.
+
+    The clients default to every UAV.
+    """
     argv = list(sys.argv if args is None else args)
     ids = _uav_ids_option(argv, "agents")
     if ids is None:
         return 2
-    return run_node(lambda: fleet_agents(ids), "agents", argv)
+    namespace = _namespace_option(argv)
+    return run_node(lambda: fleet_agents(ids, namespace), "agents", argv)
 
 
 def main_sim_with_agents(args=None) -> int:
-    """``sim_with_agents [--uav-ids 1,...,J] [--ros-args ...]`` -- the sim node and the agent
-    nodes of UAVs 1..J (default: every UAV) composed in one process (as in a ROS 2 component
-    container), on one executor and thread. Same nodes, topics and numbers as in separate
-    processes; the sim drives the step loop (SimNode.drive_colocated) and the lockstep
-    messages between it and the agents are handed over directly, as rclcpp's intra-process
-    delivery does, published on the topics while anyone else listens (docs/architecture.md,
-    "Process layouts")."""
+    """``sim_with_agents [--uav-ids 1,...,J] [--ros-args ...]`` -- sim and agents, one process.
+
+    The sim node and the agent nodes of UAVs 1..J (default: every UAV) composed in one
+    process (as in a ROS 2 component container), on one executor and thread. Same nodes,
+    topics and numbers as in separate processes; the sim drives the step loop
+    (SimNode.drive_colocated) and the lockstep messages between it and the agents are handed
+    over directly, as rclcpp's intra-process delivery does, published on the topics while
+    anyone else listens (docs/architecture.md, "Process layouts").
+    """
     from feddpr_sim.sim_node import SimNode
 
     argv = list(sys.argv if args is None else args)
     ids = _uav_ids_option(argv, "sim_with_agents")
     if ids is None:
         return 2
+    namespace = _namespace_option(argv)
 
     def make_nodes():
-        sim = SimNode()
-        agents = fleet_agents(ids)
+        sim = SimNode(namespace=namespace)
+        agents = fleet_agents(ids, namespace)
         # One thread for all: the sim hands the group each step and takes its answer directly
         # (no thread hand-off, no GIL contention); the executor runs the rest (timers,
         # service replies) and restarts the sim's drive loop.

@@ -69,7 +69,8 @@ class ServerNode(Node):
         self.run = FederatedRun(self.cfg, Path(out_dir), progress=None)
         self.rounds = self.run.rounds
         self.num_uavs = self.cfg.env.num_uavs
-        self.episodes_per_round = self.cfg.fl.local_iterations * self.cfg.ppo.episodes_per_iteration
+        self.episodes_per_round = (self.cfg.fl.local_iterations
+                                   * self.cfg.ppo.episodes_per_iteration)
         self.assemblers = {uav: ChunkAssembler(self.rounds.param_count)
                            for uav in range(self.num_uavs)}
         self.uploaded_params: dict[int, np.ndarray] = {}
@@ -119,9 +120,11 @@ class ServerNode(Node):
         self.try_close_round()
 
     def try_close_round(self) -> None:
-        """Close the open round if it can be: from the timer (deadlines) and as soon as its
-        last upload or episode report arrives, so the next round's model is ready when the
-        agents ask for it."""
+        """Close the open round if it can be.
+
+        Called from the timer (deadlines) and as soon as its last upload or episode report
+        arrives, so the next round's model is ready when the agents ask for it.
+        """
         if self.finished:
             return
         now = time.monotonic()
@@ -234,7 +237,8 @@ class ServerNode(Node):
             return response
         if vector is None:
             response.accepted = True
-            response.reason = f"chunk {request.model.chunk_index + 1} of {request.model.num_chunks}"
+            response.reason = (f"chunk {request.model.chunk_index + 1} "
+                               f"of {request.model.num_chunks}")
             return response
         accepted, reason = self.rounds.submit(uav, int(request.round), int(request.num_samples),
                                               vector, request.model.checksum)

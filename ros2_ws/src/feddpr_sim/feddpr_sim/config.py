@@ -116,7 +116,8 @@ class PPOConfig:
     normalize_advantages: bool = True
     kl_target: float = 3e-3
     kl_beta_init: float = 1.0
-    kl_beta_factor: float = 2.0          # beta *= factor above 1.1*target, /= factor below target/1.1
+    # beta *= factor above 1.1*target, /= factor below target/1.1
+    kl_beta_factor: float = 2.0
     kl_beta_min: float = 1e-8            # bounds as in FedKL's code
     kl_beta_max: float = 20.0
     clip_ratio: float = 0.2              # PPO-Clip (FMARL)
@@ -296,7 +297,10 @@ class ExperimentConfig:
                  f"must be <= env.num_uavs ({self.env.num_uavs})")
 
     def replace(self, **flat: Any) -> "ExperimentConfig":
-        """Copy with dotted overrides, e.g. ``cfg.replace(**{"env.k_max": 12})``."""
+        """Copy with dotted overrides.
+
+        For example: ``cfg.replace(**{"env.k_max": 12})``.
+        """
         merged = to_flat_dict(self)
         for key, value in flat.items():
             if key not in merged:
@@ -330,11 +334,13 @@ def _coerce(key: str, value: Any, annotation: Any) -> Any:
         return int(value)
     if annotation is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"invalid config value for '{key}': expected a number, got {value!r}")
+            raise ConfigError(f"invalid config value for '{key}': expected a number, "
+                              f"got {value!r}")
         return float(value)
     if annotation is str:
         if not isinstance(value, str):
-            raise ConfigError(f"invalid config value for '{key}': expected a string, got {value!r}")
+            raise ConfigError(f"invalid config value for '{key}': expected a string, "
+                              f"got {value!r}")
         return value
     raise TypeError(f"unsupported config field type for {key}: {annotation}")
 
@@ -375,7 +381,8 @@ def to_nested_dict(cfg: ExperimentConfig) -> dict[str, dict[str, Any]]:
 
 def to_flat_dict(cfg: ExperimentConfig) -> dict[str, Any]:
     """Dotted keys (``env.k_max``), the names the ROS nodes declare as parameters."""
-    return {f"{s}.{k}": v for s, section in to_nested_dict(cfg).items() for k, v in section.items()}
+    return {f"{s}.{k}": v for s, section in to_nested_dict(cfg).items()
+            for k, v in section.items()}
 
 
 def from_flat_dict(flat: Mapping[str, Any]) -> ExperimentConfig:
@@ -407,7 +414,7 @@ def _merge(base: dict, extra: Mapping, where: str) -> None:
 
 def load_config(path: str | Path | None = None,
                 overrides: Iterable[str] | Mapping[str, Any] = ()) -> ExperimentConfig:
-    """Packaged defaults <- optional YAML file <- overrides; validated."""
+    """Load packaged defaults <- optional YAML file <- overrides; validated."""
     with open(DEFAULT_CONFIG_PATH, encoding="utf-8") as fh:
         data: dict = yaml.safe_load(fh) or {}
     if path is not None:
@@ -421,7 +428,8 @@ def load_config(path: str | Path | None = None,
         if not isinstance(user, Mapping):
             raise ConfigError(f"config file {path} must hold a mapping of sections")
         _merge(data, user, str(path))
-    items = overrides.items() if isinstance(overrides, Mapping) else map(_parse_override, overrides)
+    items = (overrides.items() if isinstance(overrides, Mapping)
+             else map(_parse_override, overrides))
     flat = to_flat_dict(from_nested_dict(data))
     for key, value in items:
         if key not in flat:
@@ -431,8 +439,11 @@ def load_config(path: str | Path | None = None,
 
 
 def key_descriptions() -> dict[str, str]:
-    """{"env.k_max": "K_max", ...}: each key's comment in the packaged paper.yaml, the one
-    place that says what a key means (ROS parameter descriptors show it)."""
+    """Return each key's comment in the packaged paper.yaml: {"env.k_max": "K_max", ...}.
+
+    That comment is the one place that says what a key means (ROS parameter descriptors show
+    it).
+    """
     out: dict[str, str] = {}
     section = None
     with open(DEFAULT_CONFIG_PATH, encoding="utf-8") as fh:
@@ -452,7 +463,10 @@ PRESETS_DIR = Path(__file__).resolve().parent / "presets"
 
 
 def preset_path(name: str) -> Path:
-    """The packaged preset ``name`` (presets/<name>.yaml, merged over paper.yaml when used)."""
+    """Return the packaged preset ``name``.
+
+    That is presets/<name>.yaml, merged over paper.yaml when used.
+    """
     path = PRESETS_DIR / f"{name}.yaml"
     if not path.is_file():
         known = sorted(p.stem for p in PRESETS_DIR.glob("*.yaml"))
@@ -461,7 +475,7 @@ def preset_path(name: str) -> Path:
 
 
 def preset_overrides(name: str) -> dict[str, Any]:
-    """The preset's keys as dotted overrides ({"ppo.optimizer": "adam", ...}), validated."""
+    """Return the preset's keys as dotted overrides ({"ppo.optimizer": "adam", ...}), validated."""
     with open(preset_path(name), encoding="utf-8") as fh:
         nested = yaml.safe_load(fh) or {}
     load_config(preset_path(name))                   # refuses an invalid preset here

@@ -29,9 +29,11 @@ def _ros_value(value):
 
 
 def declare_experiment_parameters(node, sections: Iterable[str]) -> ExperimentConfig:
-    """Declare ``config_file`` and every key of ``sections``, read-only (the world and the
-    trainers are built from them: a change mid-run could not take effect), each described
-    by its comment in paper.yaml; return the validated config."""
+    """Declare ``config_file`` and every key of ``sections``; return the validated config.
+
+    Each is read-only (the world and the trainers are built from them: a change mid-run could
+    not take effect), each described by its comment in paper.yaml.
+    """
     config_file = node.declare_parameter(
         "config_file", "",
         ParameterDescriptor(description="feddpr YAML to load before the individual parameters "
@@ -59,10 +61,12 @@ def declare_experiment_parameters(node, sections: Iterable[str]) -> ExperimentCo
 
 
 class NodeParameters:
-    """A node's own parameters (beside the config keys): each declared with its description
-    and constraint, checked at start-up (a refused value raises ConfigError, so the node
-    exits 2 with the reason), and, for the ``live`` ones, checked again and applied on
-    ``ros2 param set``; a refused set answers with the reason. The others are read-only.
+    """A node's own parameters (beside the config keys).
+
+    Each is declared with its description and constraint, checked at start-up (a refused value
+    raises ConfigError, so the node exits 2 with the reason), and, for the ``live`` ones,
+    checked again and applied on ``ros2 param set``; a refused set answers with the reason.
+    The others are read-only.
 
         params = NodeParameters(node)
         rate = params.declare("rate_hz", 1.0, "steps per second in realtime mode",
@@ -78,9 +82,11 @@ class NodeParameters:
     def declare(self, name: str, default, description: str,
                 check: Callable[[Any], str | None] | None = None, *, live: bool = False,
                 apply: Callable[[Any], None] | None = None, constraint: str = ""):
-        """The parameter's value (after --params-file / -p); ``check(value)`` returns why a
-        value is refused (None: fine) and ``constraint`` says it in words for ``ros2 param
-        describe``; ``apply(value)`` takes a live change."""
+        """Return the parameter's value (after --params-file / -p).
+
+        ``check(value)`` returns why a value is refused (None: fine) and ``constraint`` says it
+        in words for ``ros2 param describe``; ``apply(value)`` takes a live change.
+        """
         descriptor = ParameterDescriptor(description=description, read_only=not live,
                                          additional_constraints=constraint)
         value = self.node.declare_parameter(name, default, descriptor).value
@@ -111,7 +117,7 @@ class NodeParameters:
 
 
 def at_least(low: float, unit: str = "", strict: bool = False) -> Callable[[Any], str | None]:
-    """A check: the value is a number >= low (> low when strict)."""
+    """Return a check: the value is a number >= low (> low when strict)."""
     def check(value):
         ok = isinstance(value, (int, float)) and not isinstance(value, bool) and \
             math.isfinite(value) and (value > low if strict else value >= low)
@@ -120,7 +126,7 @@ def at_least(low: float, unit: str = "", strict: bool = False) -> Callable[[Any]
 
 
 def within(low: float, high: float, unit: str = "") -> Callable[[Any], str | None]:
-    """A check: low <= value <= high."""
+    """Return a check: low <= value <= high."""
     def check(value):
         ok = isinstance(value, (int, float)) and not isinstance(value, bool) and \
             low <= value <= high
@@ -156,8 +162,10 @@ PUMP_SLICE_S = 0.05
 
 
 class SubscriptionWaiter:
-    """A lean wait on one subscription for a lockstep hot path: take its next message, waiting
-    up to ``timeout_s`` on one reused wait set, without a pass through the executor.
+    """A lean wait on one subscription for a lockstep hot path.
+
+    It takes its next message, waiting up to ``timeout_s`` on one reused wait set, without a
+    pass through the executor.
 
     rclpy's executor rebuilds its wait set from every entity of every node on each spin (a
     few hundred microseconds here); between two lockstep steps a node only waits for the one
@@ -180,10 +188,13 @@ class SubscriptionWaiter:
         self._pumping = False
 
     def pump(self, handle, keep_going) -> None:
-        """The lean lockstep path: while ``keep_going()``, take the next message (waiting up to
-        PUMP_WAIT_S for each, PUMP_SLICE_S in all) and ``handle(msg)`` it; then hand back to
-        the executor. Changes when messages are taken, never what is computed. Re-entrant
-        calls (from inside ``handle``) return at once."""
+        """Run the lean lockstep path.
+
+        While ``keep_going()``, take the next message (waiting up to PUMP_WAIT_S for each,
+        PUMP_SLICE_S in all) and ``handle(msg)`` it; then hand back to the executor. Changes
+        when messages are taken, never what is computed. Re-entrant calls (from inside
+        ``handle``) return at once.
+        """
         if self._pumping:
             return
         self._pumping = True
@@ -198,7 +209,7 @@ class SubscriptionWaiter:
             self._pumping = False
 
     def take(self, timeout_s: float = 0.0):
-        """The next message, or None when none arrived within timeout_s (or on shutdown)."""
+        """Return the next message, or None when none arrived within timeout_s (or on shutdown)."""
         sub = self.sub
         try:
             with sub.handle:
@@ -219,8 +230,10 @@ class SubscriptionWaiter:
 
 
 def float_array(values, typecode: str = "f"):
-    """A numpy array as the ``array.array`` a ROS float32[]/float64[] field holds, copied in
-    one block (assigning the ndarray itself converts element by element)."""
+    """Return a numpy array as the ``array.array`` a ROS float32[]/float64[] field holds.
+
+    It is copied in one block (assigning the ndarray itself converts element by element).
+    """
     import array
 
     import numpy as np
@@ -236,8 +249,11 @@ def require(condition: bool, name: str, message: str) -> None:
 
 
 def declare_lockstep_spin(params: NodeParameters) -> float:
-    """The ``lockstep_spin_s`` parameter of a lockstep node (the sim, an agent): how long its
-    SubscriptionWaiter polls before it blocks; 0 (the default) blocks at once."""
+    """Return the ``lockstep_spin_s`` parameter of a lockstep node (the sim, an agent).
+
+    It is how long its SubscriptionWaiter polls before it blocks; 0 (the default) blocks at
+    once.
+    """
     return float(params.declare(
         "lockstep_spin_s", 0.0, "s a lockstep wait polls before it blocks (0 = block at once)",
         within(0.0, 0.01, " s"), constraint="0 <= value <= 0.01 s"))
@@ -269,10 +285,13 @@ def _spin_quietly(executor) -> None:
 
 
 def spin_nodes(nodes) -> int:
-    """Spin the nodes on one executor until one of them ends the run (``end_run``), Ctrl-C,
-    SIGTERM or a shutdown, then destroy them; the exit code of main(): 0, or 1 after
-    printing the traceback of a callback that raised while the process was still running
-    (one raised because a signal shut the context down under it is part of stopping)."""
+    """Spin the nodes on one executor until the run ends, then destroy them.
+
+    The run ends when one of them ends it (``end_run``), or on Ctrl-C, SIGTERM or a shutdown.
+    Return the exit code of main(): 0, or 1 after printing the traceback of a callback that
+    raised while the process was still running (one raised because a signal shut the context
+    down under it is part of stopping).
+    """
     import gc
     import signal
     import sys
@@ -328,9 +347,11 @@ def spin_nodes(nodes) -> int:
 
 
 def run_node(make_nodes, label: str, args=None, errors=(ConfigError,)) -> int:
-    """main() of a feddpr node: init, build (a refused configuration exits 2 with its
-    message), spin until the run ends, Ctrl-C or SIGTERM. ``make_nodes()`` returns a node or
-    a list of nodes (one executor, one thread: spin_nodes)."""
+    """Act as main() of a feddpr node: init, build, spin until the run ends, Ctrl-C or SIGTERM.
+
+    A refused configuration exits 2 with its message. ``make_nodes()`` returns a node or a
+    list of nodes (one executor, one thread: spin_nodes).
+    """
     import sys
 
     import rclpy

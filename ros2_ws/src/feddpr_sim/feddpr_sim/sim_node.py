@@ -8,10 +8,10 @@ Topics (relative names; the node lives in the ``/feddpr`` namespace by default):
              (fleet_state, odom, aoi and markers are built and published only while they
              have a subscriber: building them costs more than a training step)
              episode_metrics        feddpr_msgs/EpisodeMetrics reliable, transient-local, 100
-             uav_<j>/state          feddpr_msgs/UavState     reliable, transient-local, depth 1:
-                                     every step while it has a subscriber (a new subscriber
-                                     gets the current step first), else at the
-                                     fleet_state cadence
+             uav_<j>/state          feddpr_msgs/UavState     reliable, volatile, depth 1: every
+                                     step while it has a subscriber (a new subscriber gets
+                                     the current step within LOCKSTEP_TIMER_S, or at the
+                                     next real-time step), else at the fleet_state cadence
              uav_<j>/odom           nav_msgs/Odometry        sensor data (best effort)
              uav_<j>/aoi            feddpr_msgs/AoiReport    sensor data
              uav_<j>/markers        visualization_msgs/MarkerArray  sensor data
@@ -68,7 +68,7 @@ from feddpr_msgs.msg import (AoiReport, EpisodeMetrics, FleetAction, FleetObserv
                              FleetState, RoundStatus, UavAction, UavState)
 from feddpr_msgs.srv import ResetEpisode
 
-from .ros_params import (PUMP_SLICE_S, PUMP_WAIT_S, NodeParameters, SubscriptionWaiter,
+from .ros_params import (PUMP_SLICE_S, NodeParameters, SubscriptionWaiter,
                          at_least, declare_experiment_parameters, declare_lockstep_spin,
                          end_run, float_array, one_of, run_node, without_qos_events)
 from .world import FleetWorld, episode_seed
@@ -79,9 +79,10 @@ MODES = ("lockstep", "realtime")
 LOCKSTEP_STATE_QOS = QoSProfile(depth=4, reliability=ReliabilityPolicy.RELIABLE,
                                 durability=DurabilityPolicy.TRANSIENT_LOCAL,
                                 history=HistoryPolicy.KEEP_LAST)
-# A late joiner of a UAV's state gets the current one, not a replay of older steps.
+# Volatile: a UAV's state is not published every step while nobody listens, so a cached
+# sample would be stale; a new listener gets the current step instead (refresh_listeners).
 UAV_STATE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                           durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                           durability=DurabilityPolicy.VOLATILE,
                            history=HistoryPolicy.KEEP_LAST)
 # The server's round status (feddpr_server): the sim ends when training is complete.
 ROUND_STATUS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -203,7 +204,8 @@ class SimNode(Node):
         self.colocated_wake = self.create_guard_condition(self.pump)
         self._driving = False
         self.state_listeners = np.zeros(len(self.uav_ids), dtype=int)
-        self.step_latency_s: list[float] = []   # publish of a step -> its last action, this episode
+        # publish of a step -> its last action, this episode
+        self.step_latency_s: list[float] = []
         self.step_period_s: list[float] = []    # publish of step k -> publish of step k+1 (k >= 1)
         self.create_service(ResetEpisode, "reset_episode", self.on_reset)
 
@@ -245,15 +247,17 @@ class SimNode(Node):
         self.publish_state()
 
     def set_rate(self, rate_hz: float) -> None:
-        """A live ``rate_hz``: realtime steps at the new rate from now on."""
+        """Apply a live ``rate_hz``: realtime steps at the new rate from now on."""
         self.rate_hz = float(rate_hz)
         if self.mode == "realtime":
             self.destroy_timer(self.step_timer)
             self.step_timer = self.create_timer(1.0 / self.rate_hz, self.on_realtime_timer)
 
     def on_round_status(self, msg: RoundStatus) -> None:
-        """Lockstep: once the server says training is complete, nothing will step the world
-        again (the agents exit too): the sim exits 0."""
+        """Lockstep: end the run once the server says training is complete.
+
+        Nothing will step the world again (the agents exit too): the sim exits 0.
+        """
         if msg.finished:
             end_run(self, f"training complete ({msg.method}, {msg.round} rounds): "
                           "the simulation ends")
@@ -278,7 +282,7 @@ class SimNode(Node):
                 self.try_advance()
 
     def on_fleet_action(self, msg: FleetAction) -> None:
-        """The actions of one agent process for one step (the lockstep training channel)."""
+        """Take the actions of one agent process for one step (the lockstep training channel)."""
         if tuple(msg.uav_ids) in self.colocated_ids:
             return  # the DDS copy of an answer handed over directly (accept_colocated)
         self.handle_fleet_action(msg)
@@ -286,19 +290,23 @@ class SimNode(Node):
             self.pump()
 
     def add_colocated(self, group) -> None:
-        """Compose an agent group (feddpr_agents ClientGroup) onto this node's thread: it gets
-        each step directly (accept_observation), answers when the drive loop asks (process)
-        and hands its answers back (accept_colocated)."""
+        """Compose an agent group (feddpr_agents ClientGroup) onto this node's thread.
+
+        It gets each step directly (accept_observation), answers when the drive loop asks
+        (process) and hands its answers back (accept_colocated).
+        """
         self.colocated_groups.append(group)
         self.colocated_ids.add(tuple(group.uav_ids))
         group.colocated_sim = self
 
     def accept_colocated(self, msg: FleetAction) -> None:
-        """An agent group on this thread hands its answer over directly (as rclcpp's
-        intra-process delivery does for composed nodes); it publishes it on fleet_action too
-        while anyone else listens there. Handled by the drive loop, started here if the
-        answer came from an executor callback (a server reply, say): through a guard
-        condition, never from inside the agents' own call."""
+        """Take the answer an agent group on this thread hands over directly.
+
+        This is as rclcpp's intra-process delivery does for composed nodes; the group publishes
+        it on fleet_action too while anyone else listens there. Handled by the drive loop,
+        started here if the answer came from an executor callback (a server reply, say):
+        through a guard condition, never from inside the agents' own call.
+        """
         self.colocated_answers.append(msg)
         if not self._driving:
             self.colocated_wake.trigger()
@@ -351,8 +359,10 @@ class SimNode(Node):
         return True
 
     def pump(self) -> None:
-        """After a step, take the answers on ``fleet_action`` directly (SubscriptionWaiter.pump)
-        until the episode ends, then hand back to the executor."""
+        """After a step, take the answers on ``fleet_action`` directly until the episode ends.
+
+        Uses SubscriptionWaiter.pump; then hands back to the executor.
+        """
         if self.colocated_groups:
             self.drive_colocated()
             return
@@ -360,16 +370,18 @@ class SimNode(Node):
                                lambda: not self.finished and not self.world.done)
 
     def drive_colocated(self) -> None:
-        """Lockstep with agent groups in this process and on this thread (sim_with_agents),
-        as rclcpp's intra-process delivery works for composed nodes: each step is handed to
-        the groups directly (publish_state -> ClientGroup.accept_observation), they answer
-        (``process``) and hand their answers back (accept_colocated), and so on, without
-        waits, thread switches or DDS. The topics carry the same messages whenever anyone
-        else listens (and every episode start), so what a ROS user sees and the numbers are
-        those of any other layout. Hands back to the executor when nobody can answer (an
+        """Lockstep with agent groups in this process and on this thread (sim_with_agents).
+
+        This works as rclcpp's intra-process delivery works for composed nodes: each step is
+        handed to the groups directly (publish_state -> ClientGroup.accept_observation), they
+        answer (``process``) and hand their answers back (accept_colocated), and so on,
+        without waits, thread switches or DDS. The topics carry the same messages whenever
+        anyone else listens (and every episode start), so what a ROS user sees and the numbers
+        are those of any other layout. Hands back to the executor when nobody can answer (an
         agent waiting on the server, a remote agent), and after PUMP_SLICE_S at the latest so
         timers and services run; the executor's callbacks (or a guard condition) start it
-        again."""
+        again.
+        """
         if self._driving:
             return
         self._driving = True
@@ -393,8 +405,11 @@ class SimNode(Node):
             self.colocated_wake.trigger()
 
     def refresh_agents(self) -> np.ndarray:
-        """Which agents are on the graph (a publisher on their action topic). Queried from the
-        timer, not per action: ten graph queries per incoming action cost milliseconds."""
+        """Return which agents are on the graph (a publisher on their action topic).
+
+        Queried from the timer, not per action: ten graph queries per incoming action cost
+        milliseconds.
+        """
         alive = np.array([self.count_publishers(t) > 0 for t in self.action_topics])
         if self.started:
             for row in np.flatnonzero(alive != self.agents_seen):
@@ -408,8 +423,11 @@ class SimNode(Node):
         return alive
 
     def refresh_listeners(self) -> None:
-        """uav_<j>/state is published every step only while someone listens (counted here,
-        from the timer, not per step): a new listener gets the current step at once."""
+        """Give each new listener of uav_<j>/state the current step at once.
+
+        uav_<j>/state is published every step only while someone listens (counted here, from
+        the timer, not per step).
+        """
         listeners = np.array([p.get_subscription_count() for p in self.state_pubs])
         new = np.flatnonzero(listeners > self.state_listeners)
         self.state_listeners = listeners
@@ -456,9 +474,11 @@ class SimNode(Node):
         self.warn_if_stalled()
 
     def warn_if_stalled(self) -> None:
-        """Say whom the lockstep waits for once it has waited stall_warning_s (and every
-        stall_warning_s after): a step without a deadline (step 0, or before the start) can
-        wait for ever, and the log is where a user looks."""
+        """Say whom the lockstep waits for once it has waited stall_warning_s.
+
+        And again every stall_warning_s after: a step without a deadline (step 0, or before
+        the start) can wait for ever, and the log is where a user looks.
+        """
         now = time.monotonic()
         waited = now - self.step_published_at
         if self.finished or self.world.done or waited < self.stall_warning_s:
@@ -510,10 +530,12 @@ class SimNode(Node):
                 self.next_episode()   # the next episode starts at once, not on the next timer
 
     def log_step_latency(self) -> None:
-        """Sim-side lockstep timing of the episode, in the log (the bench reads these lines):
+        """Log the sim-side lockstep timing of the episode (the bench reads these lines).
+
         latency = from publishing step k's observations to having every action for it
         (k >= 1: step 0 waits for downloads and updates); period = from publishing step k to
-        publishing step k + 1 (k >= 1), i.e. latency + the world step + publishing."""
+        publishing step k + 1 (k >= 1), i.e. latency + the world step + publishing.
+        """
         lat, self.step_latency_s = self.step_latency_s, []
         period, self.step_period_s = self.step_period_s, []
         if self.mode != "lockstep" or not lat or not period:
@@ -641,8 +663,10 @@ class SimNode(Node):
         return state
 
     def publish_monitoring(self, states: dict) -> None:
-        """Odometry, AoI report and markers of the UAV rows in ``states`` (row -> UavState),
-        each topic only if it has a subscriber."""
+        """Publish odometry, AoI report and markers of the UAV rows in ``states``.
+
+        ``states`` maps row -> UavState; each topic is published only if it has a subscriber.
+        """
         world = self.world
         ue_positions, aoi = world.ue_positions_m, world.ue_aoi_s
         served_now = (self.last_info.served_ue_mask if self.last_info is not None
