@@ -41,10 +41,10 @@ SIZES = {
                    repro_rounds=3),
     "medium": dict(reps=5, sim_episodes=6, fwd_calls=1000, sb3_iters=8, rtt_reps=50,
                    inproc_rounds=8, graph_rounds=4, graph_b_rounds=8, target_pairs=3,
-                   repro_rounds=12),
+                   repro_rounds=12, service_pairs=2),
     "full":   dict(reps=7, sim_episodes=10, fwd_calls=2000, sb3_iters=12, rtt_reps=100,
                    inproc_rounds=300, graph_rounds=4, graph_b_rounds=300, target_pairs=0,
-                   repro_rounds=40),
+                   repro_rounds=40, service_pairs=2),
 }
 # The graph's process layouts, and the one the <= 2x target is read on (the main job's).
 LAYOUTS = (("graph_a", "(a) separate agent processes"), ("graph_b", "(b) agents in one process"),
@@ -564,7 +564,7 @@ def sim_step_timing(log_path: Path) -> dict:
 
 
 def graph_run(cfg, out_dir: Path, agents_per_process: int, say,
-              sim_with_agents: bool = False) -> dict:
+              sim_with_agents: bool = False, extra_env: dict | None = None) -> dict:
     from feddpr_graph import GraphOptions, run_graph
 
     domain = 1 + (os.getpid() + agents_per_process * 37 + sim_with_agents * 11) % 100
@@ -575,7 +575,8 @@ def graph_run(cfg, out_dir: Path, agents_per_process: int, say,
             summary = run_graph(cfg, out_dir, GraphOptions(agents_per_process=agents_per_process,
                                                            sim_with_agents=sim_with_agents,
                                                            domain_id=domain,
-                                                           monitoring_every_steps=0),
+                                                           monitoring_every_steps=0,
+                                                           extra_env=extra_env or {}),
                                 say=lambda m: say(f"    graph: {m}"))
             mem.sample()
     finally:
@@ -663,6 +664,26 @@ def target_pair(rounds: int, out_dir: Path, say) -> dict:
         summarize(graph_plain_round_s(g)))
     return {"inprocess_round_s": ip_s, "graph_round_s": g_s, "ratio": ratio(g_s, ip_s),
             "same_model": ip["final_model_sha256"] == g["final_model_sha256"]}
+
+
+def service_pair(rounds: int, out_dir: Path, say) -> dict:
+    """Run the target layout without, then with, the agents' parameter services.
+
+    With them the services spin on a thread of their own (feddpr_agents.agent_node); the
+    ratio says what answering ``ros2 param`` costs the lockstep.
+    """
+    from feddpr_agents.agent_node import PARAMETER_SERVICES_ENV
+    from feddpr_sim.config import load_config
+
+    gcfg = load_config(overrides={"fl.rounds": rounds})
+    runs = {}
+    for services in ("off", "on"):
+        say(f"  parameter services {services}")
+        g = graph_run(gcfg, out_dir / services, gcfg.env.num_uavs, say, True,
+                      extra_env={PARAMETER_SERVICES_ENV: services})
+        runs[services] = med(summarize(graph_plain_round_s(g)))
+    return {"off_round_s": runs["off"], "on_round_s": runs["on"],
+            "ratio": ratio(runs["on"], runs["off"])}
 
 
 def bench_reproduction(rounds: int, out_dir: Path, say) -> dict:
@@ -801,6 +822,14 @@ def build_rows(res: dict) -> list[dict]:
             "pairs", statistics.median(p["graph_round_s"] for p in pairs),
             statistics.median(p["inprocess_round_s"] for p in pairs), "s", "in-process round",
             "<= 2", 2.0, f"pair ratios {ratios}; same model hash in every pair: {same}")
+    services = [p for p in tr.get("service_pairs", []) if p.get("ratio") is not None]
+    if services:
+        ratios = ", ".join(f"{p['ratio']:.2f}" for p in services)
+        row(f"round with the agents' parameter services vs without, {target_label}, "
+            f"{len(services)} back-to-back pairs",
+            statistics.median(p["on_round_s"] for p in services),
+            statistics.median(p["off_round_s"] for p in services), "s",
+            "round without them", "<= 1.05", 1.05, f"pair ratios {ratios}")
     for key, label in LAYOUTS[::-1]:
         # the target is read on the pairs where there are any, else on the single run
         target, limit = ("<= 2", 2.0) if key == TARGET_LAYOUT and not pairs else (None, None)
@@ -969,6 +998,17 @@ def main(argv=None) -> int:
                     except Exception as exc:
                         pairs.append({"skipped": f"failed: {exc!r}"})
             tr["target_pairs"] = pairs
+            services = []
+            if TARGET_LAYOUT in layouts:
+                for k in range(size.get("service_pairs", 0)):
+                    say(f"parameter-services pair {k + 1}/{size['service_pairs']}: "
+                        f"{TARGET_LAYOUT}, {size['graph_b_rounds']} rounds each")
+                    try:
+                        services.append(service_pair(size["graph_b_rounds"],
+                                                     tmp / f"services{k}", say))
+                    except Exception as exc:
+                        services.append({"skipped": f"failed: {exc!r}"})
+            tr["service_pairs"] = services
         else:
             why = "skipped (--no-graph)"
             for key, _ in LAYOUTS:

@@ -171,17 +171,23 @@ def test_realtime_state_echo_pub_and_reset(cli_env, tmp_path):
 
 
 # ---------------------------------------------------------------- launch
-@pytest.mark.parametrize("layout", ["sim_with_agents", "agents", "per_uav"])
-def test_launch_train_ends_by_itself(cli_env, tmp_path, layout):
+@pytest.mark.parametrize("layout, namespace", [("sim_with_agents", "feddpr"),
+                                               ("agents", "swarm"), ("per_uav", "feddpr")])
+def test_launch_train_ends_by_itself(cli_env, tmp_path, layout, namespace):
     """``ros2 launch feddpr_server train.launch.py`` trains in each process layout.
 
-    It ends with exit 0 when training is complete, the run written.
+    It ends with exit 0 when training is complete, the run written; with another
+    namespace the whole graph (server, sim, every agent) moves there.
     """
     out_dir = tmp_path / "run"
     with started(["ros2", "launch", "feddpr_server", "train.launch.py",
                   f"params_file:={params_file(tmp_path)}", f"layout:={layout}",
-                  "num_uavs:=2", f"out_dir:={out_dir}"], tmp_path / "launch.log") as launch:
+                  "num_uavs:=2", f"out_dir:={out_dir}", f"namespace:={namespace}"],
+                 tmp_path / "launch.log") as launch:
         assert_clean_exit(launch, 0, timeout_s=240)
+    if namespace != "feddpr":
+        assert f"[{namespace}.uav_1.agent]" in launch.output()
+        assert f"[{namespace}.uav_mec_sim]" in launch.output()
     summary = yaml.safe_load((out_dir / "summary.json").read_text())
     assert summary["complete"] and summary["rounds_completed"] == 2
     assert "training complete" in launch.output()

@@ -28,6 +28,7 @@ what it would alone.
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from dataclasses import dataclass
@@ -40,6 +41,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from feddpr_msgs.msg import FleetAction, FleetObservation, UavAction
 from feddpr_msgs.srv import GetGlobalModel, UploadUpdate
+from feddpr_sim.config import ConfigError
 from feddpr_sim.hashing import param_checksum
 from feddpr_sim.observation import ObservationLayout
 from feddpr_sim.ros_params import (NodeParameters, SubscriptionWaiter, at_least,
@@ -52,6 +54,9 @@ from .model_transfer import DEFAULT_CHUNK_SIZE, ChunkAssembler, chunk_message
 from .networks import build_layout
 
 DEFAULT_NAMESPACE = "feddpr"
+# "off": agent nodes without parameter services (ros2 param cannot reach them); the
+# benchmark's anchor for what the services cost (scripts/bench.py).
+PARAMETER_SERVICES_ENV = "FEDDPR_AGENT_PARAMETER_SERVICES"
 STATE_QOS = QoSProfile(depth=4, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 ACTION_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -71,7 +76,11 @@ class AgentNode(Node):
         uav_id = uav_id or _uav_id_from_args()
         kwargs.setdefault("namespace", f"{DEFAULT_NAMESPACE}/uav_{uav_id}" if uav_id
                           else DEFAULT_NAMESPACE)
-        super().__init__("agent", parameter_overrides=overrides, **kwargs)
+        services = os.environ.get(PARAMETER_SERVICES_ENV, "on")
+        if services not in ("on", "off"):
+            raise ConfigError(f"{PARAMETER_SERVICES_ENV}={services!r}: must be on or off")
+        super().__init__("agent", parameter_overrides=overrides,
+                         start_parameter_services=services == "on", **kwargs)
         self.cfg = declare_experiment_parameters(self, sections=("env", "ppo", "fl", "method"))
         params = NodeParameters(self)
         j = self.cfg.env.num_uavs
