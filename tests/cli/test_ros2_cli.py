@@ -100,6 +100,10 @@ def test_param_describe_set_and_refusals(cli_env, tmp_path):
                          *NO_DAEMON).stdout
         assert "Description: K_max" in described and "Read only: true" in described
         assert "Additional constraints: > 0 s" in described
+        ranged = ros2("param", "describe", SIM, "lockstep_spin_s", *NO_DAEMON).stdout
+        assert "Min value: 0.0" in ranged and "Max value: 0.01" in ranged, ranged
+        refused = ros2("param", "set", SIM, "monitoring_every_steps", "-2", *NO_DAEMON).stdout
+        assert "Setting parameter failed" in refused and "out of range" in refused, refused
 
         refused = ros2("param", "set", SIM, "env.k_max", "5", *NO_DAEMON).stdout
         assert "Setting parameter failed" in refused and "read-only" in refused

@@ -19,6 +19,7 @@ import time
 from typing import Any, Callable, Iterable
 
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.exceptions import InvalidParameterValueException
 
 from .config import (ConfigError, ExperimentConfig, key_descriptions, load_config,
                      to_flat_dict)
@@ -89,7 +90,12 @@ class NodeParameters:
         """
         descriptor = ParameterDescriptor(description=description, read_only=not live,
                                          additional_constraints=constraint)
-        value = self.node.declare_parameter(name, default, descriptor).value
+        _add_range(descriptor, default, getattr(check, "bounds", None))
+        try:
+            value = self.node.declare_parameter(name, default, descriptor).value
+        except InvalidParameterValueException:   # outside the range: say why, as below
+            descriptor.integer_range, descriptor.floating_point_range = [], []
+            value = self.node.declare_parameter(name, default, descriptor).value
         if check is not None:
             reason = check(value)
             if reason:
@@ -116,12 +122,30 @@ class NodeParameters:
         return SetParametersResult(successful=True)
 
 
+def _add_range(descriptor, default, bounds) -> None:
+    """Show a check's inclusive bounds as the descriptor's range (ros2 param describe)."""
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange
+
+    if bounds is None or isinstance(default, bool):
+        return
+    low, high = bounds
+    if isinstance(default, int):
+        descriptor.integer_range = [IntegerRange(
+            from_value=int(low), to_value=int(high) if math.isfinite(high) else 2 ** 63 - 1,
+            step=1)]
+    elif isinstance(default, float):
+        descriptor.floating_point_range = [FloatingPointRange(
+            from_value=float(low), to_value=float(high), step=0.0)]
+
+
 def at_least(low: float, unit: str = "", strict: bool = False) -> Callable[[Any], str | None]:
     """Return a check: the value is a number >= low (> low when strict)."""
     def check(value):
         ok = isinstance(value, (int, float)) and not isinstance(value, bool) and \
             math.isfinite(value) and (value > low if strict else value >= low)
         return None if ok else f"must be {'>' if strict else '>='} {low}{unit}, got {value!r}"
+    if not strict:                 # a range is inclusive: a strict bound stays in words
+        check.bounds = (low, math.inf)
     return check
 
 
@@ -131,6 +155,7 @@ def within(low: float, high: float, unit: str = "") -> Callable[[Any], str | Non
         ok = isinstance(value, (int, float)) and not isinstance(value, bool) and \
             low <= value <= high
         return None if ok else f"must be in [{low}, {high}]{unit}, got {value!r}"
+    check.bounds = (low, high)
     return check
 
 
