@@ -28,7 +28,8 @@ from typing import Iterator
 
 REPO = Path(__file__).resolve().parents[2]
 INSTALL = REPO / "ros2_ws" / "install"
-KIT = REPO.parent / "shared" / "ros2cli"
+# The kit beside the project, or wherever FEDDPR_ROS2CLI_KIT says (a clone elsewhere).
+KIT = Path(os.environ.get("FEDDPR_ROS2CLI_KIT", REPO.parent / "shared" / "ros2cli"))
 CACHE = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "feddpr"
 # Global ros2 options: no daemon (it would outlive the test), time for Fast DDS discovery
 # (~2.7 s here).

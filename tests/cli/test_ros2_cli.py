@@ -175,8 +175,10 @@ def test_realtime_state_echo_pub_and_reset(cli_env, tmp_path):
 
 
 # ---------------------------------------------------------------- launch
-@pytest.mark.parametrize("layout, namespace", [("sim_with_agents", "feddpr"),
-                                               ("agents", "swarm"), ("per_uav", "feddpr")])
+# (the agents-only layout runs the same multi-node executable code as sim_with_agents,
+# and scripts/feddpr_graph's tests run every layout; two launches keep the suite short)
+@pytest.mark.parametrize("layout, namespace", [("sim_with_agents", "swarm"),
+                                               ("per_uav", "feddpr")])
 def test_launch_train_ends_by_itself(cli_env, tmp_path, layout, namespace):
     """``ros2 launch feddpr_server train.launch.py`` trains in each process layout.
 

@@ -253,7 +253,9 @@ def test_server_killed_and_restarted_resumes_with_no_lost_round(tmp_path, agents
             wait_until(lambda: any(s.finished for s in statuses), GRAPH_S, node.spin_once,
                        "training to finish after the restart")
         for name, proc in graph.nodes.items():
-            assert proc.alive() or name == "fl_server", f"{name} died: {proc.tail()}"
+            # (the sim and the agents exit 0 once training is complete)
+            assert proc.alive() or name == "fl_server" or proc.proc.returncode == 0, \
+                f"{name} died: {proc.tail()}"
     finally:
         graph.stop_all()
     from feddpr_server.metrics import read_summary
