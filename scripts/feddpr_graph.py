@@ -15,6 +15,7 @@ import os
 import random
 import signal
 import subprocess
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -104,8 +105,14 @@ def lockstep_spin_s(num_uavs: int, options: GraphOptions) -> float:
     return LOCKSTEP_SPIN_S if processes <= len(os.sched_getaffinity(0)) else 0.0
 
 
+# Tells a node process started here to die with the launcher (ros_params.run_node: Linux's
+# parent-death signal), so a launcher killed outright leaves no node training on its own.
+DIE_WITH_PARENT_ENV = "FEDDPR_DIE_WITH_PARENT"
+
+
 def graph_environment(options: GraphOptions) -> dict:
     env = dict(os.environ)
+    env[DIE_WITH_PARENT_ENV] = str(os.getpid())
     env["ROS_DOMAIN_ID"] = str(options.domain_id if options.domain_id is not None
                                else random.SystemRandom().randint(1, 101))
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = options.discovery_range
@@ -168,6 +175,10 @@ def expected_node_names(cfg) -> set[tuple[str, str]]:
     return names
 
 
+def _terminated(signum, frame):
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def format_progress(status, started_at: float, rounds_at_start: int) -> str:
     done = status.round - rounds_at_start
     elapsed = time.monotonic() - started_at
@@ -189,6 +200,12 @@ def run_graph(cfg, out_dir: Path, options: GraphOptions | None = None,
 
     options = options or GraphOptions()
     out_dir = Path(out_dir).resolve()
+    # SIGTERM (timeout, a supervisor) is handled like Ctrl-C: the finally below stops every
+    # node this launcher started.
+    if threading.current_thread() is threading.main_thread():
+        previous_sigterm = signal.signal(signal.SIGTERM, _terminated)
+    else:
+        previous_sigterm = None
     out_dir.mkdir(parents=True, exist_ok=True)
     env = graph_environment(options)
     params = write_params_file(cfg, out_dir)
@@ -281,6 +298,8 @@ def run_graph(cfg, out_dir: Path, options: GraphOptions | None = None,
     finally:
         for node in reversed(nodes):
             node.stop()
+        if previous_sigterm is not None:
+            signal.signal(signal.SIGTERM, previous_sigterm)
         executor.shutdown()
         watcher.destroy_node()
         context.try_shutdown()

@@ -371,6 +371,29 @@ def spin_nodes(nodes) -> int:
     return code
 
 
+def _die_with_launcher() -> None:
+    """Ask Linux for SIGTERM when the launcher that started this process dies.
+
+    Only where scripts/feddpr_graph.py said so (FEDDPR_DIE_WITH_PARENT = its pid): a node
+    started by hand or by ros2 launch keeps the usual life of a process.
+    """
+    import ctypes
+    import os
+    import signal
+    import sys
+
+    launcher = os.environ.get("FEDDPR_DIE_WITH_PARENT")
+    if not launcher or not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)    # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != int(launcher):               # it died before we asked
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
 def run_node(make_nodes, label: str, args=None, errors=(ConfigError,)) -> int:
     """Act as main() of a feddpr node: init, build, spin until the run ends, Ctrl-C or SIGTERM.
 
@@ -381,6 +404,7 @@ def run_node(make_nodes, label: str, args=None, errors=(ConfigError,)) -> int:
 
     import rclpy
 
+    _die_with_launcher()
     rclpy.init(args=args)
     try:
         nodes = make_nodes()
