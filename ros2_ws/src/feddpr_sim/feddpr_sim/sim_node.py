@@ -71,6 +71,7 @@ from feddpr_msgs.srv import ResetEpisode
 from .ros_params import (PUMP_SLICE_S, NodeParameters, SubscriptionWaiter,
                          at_least, declare_experiment_parameters, declare_lockstep_spin,
                          end_run, float_array, one_of, run_node, without_qos_events)
+from .lockstep import LockstepBarrier
 from .world import FleetWorld, episode_seed
 
 DEFAULT_NAMESPACE = "feddpr"
@@ -210,18 +211,14 @@ class SimNode(Node):
         self.create_service(ResetEpisode, "reset_episode", self.on_reset)
 
         j = env.num_uavs
-        self.pending = np.zeros((j, 2), dtype=np.float32)   # actions for the current step
-        self.has_action = np.zeros(j, dtype=bool)
+        # When to step: the actions of the open step and who is live (ROS-free, tested alone)
+        self.barrier = LockstepBarrier(j, lockstep=self.mode == "lockstep", now=time.monotonic())
         self.active = np.ones(j, dtype=bool)
-        self.agents_seen = np.zeros(j, dtype=bool)
         self.last_reward = np.zeros(j)
         self.last_info = None
         self.episode = 0
         self.episodes_started = 0
         self.finished = False
-        self.started = self.mode == "realtime"
-        self.step_published_at = time.monotonic()
-        self.stall_warned_at = -math.inf
         self.reset_episode(0)
         if self.mode == "lockstep":
             # Liveness, listeners, deadlines: the steps themselves are driven by the actions.
@@ -241,9 +238,7 @@ class SimNode(Node):
         self.obs = self.world.reset(episode_seed(self.cfg.fl.seed, episode))
         self.last_reward[:] = 0.0
         self.last_info = None
-        self.has_action[:] = False
-        if self.mode == "realtime":
-            self.pending[:] = 0.0  # hover-free start: no held action from the last episode
+        self.barrier.reset()   # hover-free start: no held action from the last episode
         self.publish_state()
 
     def set_rate(self, rate_hz: float) -> None:
@@ -338,25 +333,21 @@ class SimNode(Node):
 
     def accept_actions(self, rows: np.ndarray, episode: int, step: int,
                        actions: np.ndarray) -> bool:
-        """Take the actions (n, 2) of UAV rows ``rows`` for (episode, step) if valid."""
-        if self.mode == "lockstep" and (episode != self.episode
-                                        or step != self.world.step_index):
-            self.drops.drop("stale step", f"UAVs {[self.uav_ids[r] for r in rows]} answered "
+        """Hand the actions (n, 2) of UAV rows ``rows`` for (episode, step) to the barrier.
+
+        Realtime: the episode and step fields are not checked; a UAV holds its last command,
+        as an autopilot holds its last setpoint (driven from `ros2 topic pub`).
+        """
+        refused, stale = self.barrier.accept(rows, episode, step, actions)
+        if stale:
+            self.drops.drop(stale, f"UAVs {[self.uav_ids[r] for r in rows]} answered "
                             f"episode {episode} step {step}, current is episode "
                             f"{self.episode} step {self.world.step_index}")
             return False
-        # realtime: the episode and step fields are not checked; a UAV holds its last
-        # command, as an autopilot holds its last setpoint (driven from `ros2 topic pub`).
-        finite = np.isfinite(actions).all(axis=1)
-        if not finite.all():
-            for r, a in zip(rows[~finite], actions[~finite]):
-                self.drops.drop("non-finite", f"UAV {self.uav_ids[r]} sent {a.tolist()}")
-            rows, actions = rows[finite], actions[finite]
-            if not rows.size:
-                return False
-        self.pending[rows] = np.clip(actions, -1.0, 1.0)
-        self.has_action[rows] = True
-        return True
+        for r in refused:
+            self.drops.drop("non-finite", f"UAV {self.uav_ids[r]} sent "
+                            f"{actions[list(rows).index(r)].tolist()}")
+        return len(refused) < len(rows)
 
     def pump(self) -> None:
         """After a step, take the answers on ``fleet_action`` directly until the episode ends.
@@ -411,15 +402,12 @@ class SimNode(Node):
         milliseconds.
         """
         alive = np.array([self.count_publishers(t) > 0 for t in self.action_topics])
-        if self.started:
-            for row in np.flatnonzero(alive != self.agents_seen):
-                uav_id = self.uav_ids[row]
-                if alive[row]:
-                    self.get_logger().info(f"UAV {uav_id}'s agent is back on the graph")
-                else:
-                    self.get_logger().warning(f"UAV {uav_id}'s agent is gone from the graph: "
-                                              "the UAV hovers, reported inactive")
-        self.agents_seen = alive
+        back, gone = self.barrier.set_alive(alive)
+        for row in back:
+            self.get_logger().info(f"UAV {self.uav_ids[row]}'s agent is back on the graph")
+        for row in gone:
+            self.get_logger().warning(f"UAV {self.uav_ids[row]}'s agent is gone from the graph: "
+                                      "the UAV hovers, reported inactive")
         return alive
 
     def refresh_listeners(self) -> None:
@@ -439,24 +427,16 @@ class SimNode(Node):
     def try_advance(self, deadline_passed: bool = False) -> None:
         if self.finished or self.world.done:
             return
-        alive = self.agents_seen
-        if not self.started:
-            # Episode 0 waits for every agent, so no UAV starts the run hovering.
-            if not alive.all():
-                return
-            self.started = True
-        if not alive.any() and not self.has_action.any():
-            return  # nobody is flying: do not race through the episode with an empty fleet
-        waiting = alive & ~self.has_action
-        if waiting.any() and not deadline_passed:
+        decision = self.barrier.decide(deadline_passed)
+        if decision is None:
             return
-        if deadline_passed and waiting.any():
+        if decision.late.size:
             self.get_logger().warning(
-                f"step deadline: UAVs {[self.uav_ids[r] for r in np.flatnonzero(waiting)]} "
+                f"step deadline: UAVs {[self.uav_ids[r] for r in decision.late]} "
                 "hover this step")
         if self.world.step_index > 0:
-            self.step_latency_s.append(time.monotonic() - self.step_published_at)
-        self.advance(active=self.has_action.copy())
+            self.step_latency_s.append(time.monotonic() - self.barrier.opened_at)
+        self.advance(active=decision.active)
 
     def on_lockstep_timer(self) -> None:
         if self.finished:
@@ -468,9 +448,8 @@ class SimNode(Node):
             return
         # At step 0 agents may be training or waiting on the server: only a step in the
         # middle of an episode has a deadline; a lost agent is seen on the graph at once.
-        mid_episode = self.world.step_index > 0
-        waited = time.monotonic() - self.step_published_at
-        self.try_advance(deadline_passed=mid_episode and waited > self.step_deadline_s)
+        self.try_advance(deadline_passed=self.barrier.deadline_passed(
+            self.world.step_index, time.monotonic(), self.step_deadline_s))
         self.warn_if_stalled()
 
     def warn_if_stalled(self) -> None:
@@ -479,26 +458,22 @@ class SimNode(Node):
         And again every stall_warning_s after: a step without a deadline (step 0, or before
         the start) can wait for ever, and the log is where a user looks.
         """
-        now = time.monotonic()
-        waited = now - self.step_published_at
-        if self.finished or self.world.done or waited < self.stall_warning_s:
+        if self.finished or self.world.done:
             return
-        if now - self.stall_warned_at < self.stall_warning_s:
+        stall = self.barrier.stall(time.monotonic(), self.stall_warning_s)
+        if stall is None:
             return
-        self.stall_warned_at = now
-        alive = self.agents_seen
-        if not self.started:
-            missing = [self.uav_ids[r] for r in np.flatnonzero(~alive)]
-            self.get_logger().warning(f"waited {waited:.0f} s for the agents of UAVs {missing} "
-                                      "to appear on the graph (no publisher on their action "
-                                      "topic); the first episode starts with every agent")
-            return
-        silent = [self.uav_ids[r] for r in np.flatnonzero(alive & ~self.has_action)]
-        if silent:
+        uavs = [self.uav_ids[r] for r in stall.rows]
+        if stall.appearing:
+            self.get_logger().warning(f"waited {stall.waited_s:.0f} s for the agents of UAVs "
+                                      f"{uavs} to appear on the graph (no publisher on their "
+                                      "action topic); the first episode starts with every "
+                                      "agent")
+        else:
             self.get_logger().warning(
-                f"episode {self.episode} step {self.world.step_index} has waited {waited:.0f} s "
-                f"for UAVs {silent}: their agents are on the graph but have not answered (at "
-                "an episode start an agent may be waiting on the server)")
+                f"episode {self.episode} step {self.world.step_index} has waited "
+                f"{stall.waited_s:.0f} s for UAVs {uavs}: their agents are on the graph but "
+                "have not answered (at an episode start an agent may be waiting on the server)")
 
     def on_realtime_timer(self) -> None:
         self.refresh_listeners()
@@ -516,12 +491,9 @@ class SimNode(Node):
         self.reset_episode(self.episode + 1)
 
     def advance(self, active: np.ndarray) -> None:
-        result = self.world.step(self.pending, active=active)
+        result = self.world.step(self.barrier.taken(), active=active)
         self.active = active
         self.obs, self.last_reward, self.last_info = result.obs, result.reward, result.info
-        self.has_action[:] = False
-        if self.mode == "lockstep":
-            self.pending[:] = 0.0
         self.publish_state()
         if result.done:
             self.publish_episode_metrics()
@@ -599,8 +571,8 @@ class SimNode(Node):
                 self.colocated_wake.trigger()
         published = time.monotonic()
         if step >= 2 and self.mode == "lockstep":
-            self.step_period_s.append(published - self.step_published_at)
-        self.step_published_at = published
+            self.step_period_s.append(published - self.barrier.opened_at)
+        self.barrier.open(self.episode, step, published)
         # Then the per-UAV states and the monitoring topics: every step for the UAVs someone
         # listens to, at the monitoring cadence (and at reset and end) for whatever has a
         # subscriber. Nothing is built for topics nobody subscribes to: building the Python
