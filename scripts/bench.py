@@ -21,7 +21,6 @@ import platform
 import statistics
 import subprocess
 import sys
-import re
 import tempfile
 import threading
 import time
@@ -540,32 +539,26 @@ class FleetStateClock:
         return out
 
 
-STEP_LOG = re.compile(r"episode (\d+) step latency: median ([0-9.]+) ms, p90 ([0-9.]+) ms, "
-                      r"max ([0-9.]+) ms over (\d+) steps; step period: median ([0-9.]+) ms")
+def sim_step_timing(timing_path: Path) -> dict:
+    """Summarize the sim's own per-episode lockstep timing over the episodes.
 
-
-def sim_step_timing(log_path: Path) -> dict:
-    """Summarize the sim's own per-episode lockstep timing (its log) over the episodes.
-
-    Per episode: median latency (observations published -> every action in) and median
-    period (step k published -> step k+1).
+    Read from the JSON lines the sim node writes (its ``step_timing_file``, set by the
+    launcher). Per episode: median latency (observations published -> every action in)
+    and median period (step k published -> step k+1).
     """
-    latency, period, episodes = [], [], 0
     try:
-        text = log_path.read_text(errors="replace")
+        lines = timing_path.read_text().splitlines()
     except OSError:
-        text = ""
-    for m in STEP_LOG.finditer(text):
-        episodes += 1
-        latency.append(float(m.group(2)))
-        period.append(float(m.group(6)))
-    return {"episodes": episodes, "latency_ms": summarize(latency),
-            "period_ms": summarize(period)}
+        lines = []
+    episodes = [json.loads(line) for line in lines if line.strip()]
+    return {"episodes": len(episodes),
+            "latency_ms": summarize([e["latency_ms"]["median"] for e in episodes]),
+            "period_ms": summarize([e["period_ms"]["median"] for e in episodes])}
 
 
 def graph_run(cfg, out_dir: Path, agents_per_process: int, say,
               sim_with_agents: bool = False, extra_env: dict | None = None) -> dict:
-    from feddpr_graph import GraphOptions, run_graph
+    from feddpr_graph import STEP_TIMING_FILE, GraphOptions, run_graph
 
     domain = 1 + (os.getpid() + agents_per_process * 37 + sim_with_agents * 11) % 100
     clock = FleetStateClock(domain)
@@ -585,8 +578,7 @@ def graph_run(cfg, out_dir: Path, agents_per_process: int, say,
     durations = {r: d for r, d, _ in clock.rounds}
     memory = mem.report()
     logs = out_dir / "logs"
-    timing = sim_step_timing(logs / ("sim_with_agents.log" if sim_with_agents
-                                     else "uav_mec_sim.log"))
+    timing = sim_step_timing(logs / STEP_TIMING_FILE)
     return {"agents_per_process": agents_per_process, "sim_with_agents": sim_with_agents,
             "rounds": cfg.fl.rounds,
             "num_uavs": cfg.env.num_uavs, "wall_s": wall,

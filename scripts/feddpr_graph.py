@@ -27,6 +27,7 @@ REPO = Path(__file__).resolve().parents[1]
 INSTALL = REPO / "ros2_ws" / "install"
 NAMESPACE = "/feddpr"
 DISCOVERY_TIMEOUT_S = 120.0
+STEP_TIMING_FILE = "sim_step_timing.jsonl"   # the sim's per-episode lockstep timing
 
 
 class GraphError(RuntimeError):
@@ -138,7 +139,8 @@ def plan_nodes(cfg, out_dir: Path, params: Path, options: GraphOptions) -> list[
     spin = ["-p", f"lockstep_spin_s:={lockstep_spin_s(cfg.env.num_uavs, options)}"]
     sim_args = [*ros, "-p", "mode:=lockstep",
                 "-p", f"monitoring_every_steps:={options.monitoring_every_steps}",
-                "-p", f"step_deadline_s:={options.step_deadline_s}", *spin]
+                "-p", f"step_deadline_s:={options.step_deadline_s}", *spin,
+                "-p", f"step_timing_file:={logs / STEP_TIMING_FILE}"]
     ids = list(range(1, cfg.env.num_uavs + 1))
     nodes = [NodeProcess("fl_server", [str(executable("feddpr_server", "server_node")), *ros,
                                        "-p", f"out_dir:={out_dir}"], logs / "fl_server.log")]

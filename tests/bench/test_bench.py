@@ -63,6 +63,12 @@ def test_quick_bench_writes_json(tmp_path):
 
     tr = data["transport"]
     assert {"model_rtt", "graph_a", "graph_b"} <= tr.keys()
+    # the sim's own lockstep timing arrives as structured JSON lines, one per episode
+    ga = tr["graph_a"]
+    if "skipped" not in ga:
+        assert ga["timed_episodes"] >= 1
+        assert ga["step_latency_ms"]["n"] == ga["timed_episodes"]
+        assert all(x > 0 for x in ga["step_period_ms"]["raw"])
 
     rows = data["rows"]
     assert rows and all(ROW_KEYS <= r.keys() for r in rows)

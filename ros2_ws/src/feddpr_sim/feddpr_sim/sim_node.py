@@ -50,6 +50,7 @@ stall_warning_s take effect when set (an invalid value is refused with the reaso
 from __future__ import annotations
 
 import collections
+import json
 import math
 import statistics
 import sys
@@ -151,6 +152,9 @@ class SimNode(Node):
             "whom it waits for", at_least(0.0, " s", strict=True), live=True,
             apply=lambda v: setattr(self, "stall_warning_s", float(v)), constraint="> 0 s"))
         self.lockstep_spin_s = declare_lockstep_spin(params)
+        self.step_timing_file = params.declare(
+            "step_timing_file", "", "lockstep: append each episode's step timing to this "
+            "file as a JSON line ('' = the log line only)")
 
         env = self.cfg.env
         self.world = FleetWorld(env)
@@ -502,7 +506,7 @@ class SimNode(Node):
                 self.next_episode()   # the next episode starts at once, not on the next timer
 
     def log_step_latency(self) -> None:
-        """Log the sim-side lockstep timing of the episode (the bench reads these lines).
+        """Log the sim-side lockstep timing of the episode; also a JSON line (the bench's).
 
         latency = from publishing step k's observations to having every action for it
         (k >= 1: step 0 waits for downloads and updates); period = from publishing step k to
@@ -513,10 +517,17 @@ class SimNode(Node):
         if self.mode != "lockstep" or not lat or not period:
             return
         ms = sorted(x * 1e3 for x in lat)
+        timing = {"episode": self.episode, "steps": len(ms),
+                  "latency_ms": {"median": statistics.median(ms),
+                                 "p90": ms[int(0.9 * (len(ms) - 1))], "max": ms[-1]},
+                  "period_ms": {"median": statistics.median(period) * 1e3}}
         self.get_logger().info(
-            f"episode {self.episode} step latency: median {statistics.median(ms):.3f} ms, "
-            f"p90 {ms[int(0.9 * (len(ms) - 1))]:.3f} ms, max {ms[-1]:.3f} ms over "
-            f"{len(ms)} steps; step period: median {statistics.median(period) * 1e3:.3f} ms")
+            f"episode {self.episode} step latency: median {timing['latency_ms']['median']:.3f}"
+            f" ms, p90 {timing['latency_ms']['p90']:.3f} ms, max {ms[-1]:.3f} ms over "
+            f"{len(ms)} steps; step period: median {timing['period_ms']['median']:.3f} ms")
+        if self.step_timing_file:
+            with open(self.step_timing_file, "a", encoding="utf-8") as fh:
+                fh.write(json.dumps(timing) + "\n")
 
     def publish_episode_metrics(self) -> None:
         metrics = self.world.episode_metrics()
