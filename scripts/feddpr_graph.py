@@ -195,7 +195,7 @@ def run_graph(cfg, out_dir: Path, options: GraphOptions | None = None,
               say: Callable[[str], None] = print) -> dict:
     """Train cfg over the node graph into out_dir; returns the server's summary."""
     import rclpy
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from feddpr_sim import qos
 
     from feddpr_msgs.msg import EvaluationMetrics, RoundStatus
     from feddpr_server.metrics import read_summary
@@ -227,15 +227,12 @@ def run_graph(cfg, out_dir: Path, options: GraphOptions | None = None,
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(watcher)
     latest: dict = {"status": None}
-    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
     watcher.create_subscription(RoundStatus, f"{NAMESPACE}/round_status",
-                                lambda m: latest.__setitem__("status", m), latched)
+                                lambda m: latest.__setitem__("status", m), qos.ROUND_STATUS)
     evaluations: list = []
     watcher.create_subscription(
         EvaluationMetrics, f"{NAMESPACE}/evaluation", evaluations.append,
-        QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                   durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        qos.EVALUATION)
 
     def training_finished(wait_s: float = 0.0) -> bool:
         deadline = time.monotonic() + wait_s

@@ -252,10 +252,13 @@ def test_server_killed_and_restarted_resumes_with_no_lost_round(tmp_path, agents
             graph.restart("fl_server")
             wait_until(lambda: any(s.finished for s in statuses), GRAPH_S, node.spin_once,
                        "training to finish after the restart")
+            ended = {name: (proc.alive(), proc.proc.returncode if proc.proc else None)
+                     for name, proc in graph.nodes.items()}
+            graph.stop_all()   # before this node is destroyed (see the agent-fault test)
         for name, proc in graph.nodes.items():
             # (the sim and the agents exit 0 once training is complete)
-            assert proc.alive() or name == "fl_server" or proc.proc.returncode == 0, \
-                f"{name} died: {proc.tail()}"
+            alive, code = ended[name]
+            assert alive or name == "fl_server" or code == 0, f"{name} died: {proc.tail()}"
     finally:
         graph.stop_all()
     from feddpr_server.metrics import read_summary
@@ -298,6 +301,10 @@ def test_killed_agent_hovers_round_closes_at_deadline_and_restarted_agent_rejoin
                        "UAV 2 back among the participants")
             wait_until(lambda: any(s.finished for s in statuses), GRAPH_S, node.spin_once,
                        "training to finish")
+            # The sim and agents exit 0 now: let them go before this node is destroyed (a
+            # participant destroyed while several remote ones leave hung once in rclpy's
+            # destroy_node here).
+            graph.stop_all()
     finally:
         graph.stop_all()
     partial = [s for s in statuses if s.partial]

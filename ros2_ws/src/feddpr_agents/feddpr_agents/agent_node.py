@@ -37,10 +37,10 @@ from typing import Any, Callable
 import numpy as np
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from feddpr_msgs.msg import FleetAction, FleetObservation, UavAction
 from feddpr_msgs.srv import GetGlobalModel, UploadUpdate
+from feddpr_sim import qos
 from feddpr_sim.config import ConfigError
 from feddpr_sim.hashing import param_checksum
 from feddpr_sim.observation import ObservationLayout
@@ -57,9 +57,6 @@ DEFAULT_NAMESPACE = "feddpr"
 # "off": agent nodes without parameter services (ros2 param cannot reach them); the
 # benchmark's anchor for what the services cost (scripts/bench.py).
 PARAMETER_SERVICES_ENV = "FEDDPR_AGENT_PARAMETER_SERVICES"
-STATE_QOS = QoSProfile(depth=4, reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
-ACTION_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 
 class AgentNode(Node):
@@ -100,7 +97,7 @@ class AgentNode(Node):
             at_least(0.0, " s", strict=True), constraint="> 0 s"))
         self.lockstep_spin_s = declare_lockstep_spin(params)
         quiet = without_qos_events()
-        self.action_pub = self.create_publisher(UavAction, "action", ACTION_QOS,
+        self.action_pub = self.create_publisher(UavAction, "action", qos.COMMAND,
                                                 **quiet["publisher"])
         self.group: ClientGroup | None = None
         self.spin_in_background = True   # parameter services only: off the lockstep thread
@@ -145,14 +142,14 @@ class ClientGroup:
         self.upload_client = channel.create_client(UploadUpdate, f"{server_ns}/upload_update")
         quiet = without_qos_events()
         self.action_pub = channel.create_publisher(FleetAction, f"{server_ns}/fleet_action",
-                                                   ACTION_QOS, **quiet["publisher"])
+                                                   qos.COMMAND, **quiet["publisher"])
         # One message object for every step (publish copies it out): only the step's fields
         # change, which halves the Python cost of an answer.
         self.action_msg = FleetAction(uav_ids=list(self.uav_ids))
         self.action_msg.header.frame_id = "map"
         observations = channel.create_subscription(
             FleetObservation, f"{server_ns}/fleet_observation", self.on_fleet_observation,
-            STATE_QOS, **quiet["subscription"])
+            qos.LOCKSTEP_OBSERVATION, **quiet["subscription"])
         self.waiter = SubscriptionWaiter(channel, observations, lead.lockstep_spin_s)
         self.last_handled = (-1, -1)
         self.rows_for: dict[tuple, np.ndarray | None] = {}   # uav_ids of a message -> our rows

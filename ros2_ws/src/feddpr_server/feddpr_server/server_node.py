@@ -28,10 +28,10 @@ from types import SimpleNamespace
 
 import numpy as np
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from feddpr_msgs.msg import EpisodeMetrics, EvaluationMetrics, ModelParameters, RoundStatus
 from feddpr_msgs.srv import GetGlobalModel, UploadUpdate
+from feddpr_sim import qos
 from feddpr_sim.config import ConfigError
 from feddpr_sim.ros_params import (NodeParameters, at_least, declare_experiment_parameters,
                                    run_node)
@@ -42,12 +42,6 @@ from feddpr_agents.model_transfer import (DEFAULT_CHUNK_SIZE, ChunkAssembler, ch
 from .trainer import FederatedRun, TrainingError, default_run_dir
 
 DEFAULT_NAMESPACE = "feddpr"
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
-LATCHED_HISTORY = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
-EPISODE_METRICS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
-                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 class ServerNode(Node):
@@ -78,10 +72,10 @@ class ServerNode(Node):
         self.current_eval = None
         self.round_opened_wall = time.monotonic()
 
-        self.status_pub = self.create_publisher(RoundStatus, "round_status", LATCHED)
-        self.eval_pub = self.create_publisher(EvaluationMetrics, "evaluation", LATCHED_HISTORY)
+        self.status_pub = self.create_publisher(RoundStatus, "round_status", qos.ROUND_STATUS)
+        self.eval_pub = self.create_publisher(EvaluationMetrics, "evaluation", qos.EVALUATION)
         self.create_subscription(EpisodeMetrics, "episode_metrics", self.on_episode_metrics,
-                                 EPISODE_METRICS_QOS)
+                                 qos.EPISODE_METRICS)
         self.create_service(GetGlobalModel, "get_global_model", self.on_get_global_model)
         self.create_service(UploadUpdate, "upload_update", self.on_upload)
 

@@ -60,8 +60,7 @@ import numpy as np
 from geometry_msgs.msg import Point
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.qos import (DurabilityPolicy, QoSProfile, ReliabilityPolicy, HistoryPolicy,
-                       qos_profile_sensor_data)
+from rclpy.qos import qos_profile_sensor_data
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -72,28 +71,12 @@ from feddpr_msgs.srv import ResetEpisode
 from .ros_params import (PUMP_SLICE_S, NodeParameters, SubscriptionWaiter,
                          at_least, declare_experiment_parameters, declare_lockstep_spin,
                          end_run, float_array, one_of, run_node, without_qos_events)
+from . import qos
 from .lockstep import LockstepBarrier
 from .world import FleetWorld, episode_seed
 
 DEFAULT_NAMESPACE = "feddpr"
 MODES = ("lockstep", "realtime")
-
-LOCKSTEP_STATE_QOS = QoSProfile(depth=4, reliability=ReliabilityPolicy.RELIABLE,
-                                durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                                history=HistoryPolicy.KEEP_LAST)
-# Volatile: a UAV's state is not published every step while nobody listens, so a cached
-# sample would be stale; a new listener gets the current step instead (refresh_listeners).
-UAV_STATE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                           durability=DurabilityPolicy.VOLATILE,
-                           history=HistoryPolicy.KEEP_LAST)
-# The server's round status (feddpr_server): the sim ends when training is complete.
-ROUND_STATUS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
-RELIABLE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-# A restarted server must still get the metrics of the episodes of its open round.
-EPISODE_METRICS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
-                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
-
 
 # How often the lockstep timer looks at the graph (agents gone or back, new state listeners)
 # and at the step deadline.
@@ -166,23 +149,23 @@ class SimNode(Node):
                                       for i in range(env.num_uavs)])
         self.drops = DropCounter(self.get_logger())
 
-        self.fleet_pub = self.create_publisher(FleetState, "fleet_state", RELIABLE_QOS)
+        self.fleet_pub = self.create_publisher(FleetState, "fleet_state", qos.COMMAND)
         self.fleet_obs_pub = self.create_publisher(FleetObservation, "fleet_observation",
-                                                   LOCKSTEP_STATE_QOS)
+                                                   qos.LOCKSTEP_OBSERVATION)
         # One message object for every step (publish copies it out): only the step's fields
         # change. Built below, once the world (and so obs_dim) exists.
         self.fleet_obs_msg = None
         self.row_of = {uav_id: row for row, uav_id in enumerate(self.uav_ids)}
         self.rows_for: dict[tuple, np.ndarray] = {}   # uav_ids of a FleetAction -> rows
         self.episode_pub = self.create_publisher(EpisodeMetrics, "episode_metrics",
-                                                 EPISODE_METRICS_QOS)
+                                                 qos.EPISODE_METRICS)
         self.state_pubs, self.odom_pubs, self.aoi_pubs, self.marker_pubs = [], [], [], []
         quiet = without_qos_events()
         pub, sub = quiet["publisher"], quiet["subscription"]
         for row, uav_id in enumerate(self.uav_ids):
             ns = uav_namespace(uav_id)
             self.state_pubs.append(self.create_publisher(UavState, f"{ns}/state",
-                                                         UAV_STATE_QOS, **pub))
+                                                         qos.UAV_STATE, **pub))
             self.odom_pubs.append(self.create_publisher(Odometry, f"{ns}/odom",
                                                         qos_profile_sensor_data, **pub))
             self.aoi_pubs.append(self.create_publisher(AoiReport, f"{ns}/aoi",
@@ -191,13 +174,13 @@ class SimNode(Node):
                                                           qos_profile_sensor_data, **pub))
             self.create_subscription(UavAction, f"{ns}/action",
                                      lambda msg, row=row: self.on_action(row, msg),
-                                     RELIABLE_QOS if self.mode == "lockstep"
+                                     qos.COMMAND if self.mode == "lockstep"
                                      else qos_profile_sensor_data, **sub)
         self.action_topics = [self.resolve_topic_name(f"{uav_namespace(u)}/action")
                               for u in self.uav_ids]
         fleet_action_sub = self.create_subscription(
             FleetAction, "fleet_action", self.on_fleet_action,
-            RELIABLE_QOS if self.mode == "lockstep" else qos_profile_sensor_data, **sub)
+            qos.COMMAND if self.mode == "lockstep" else qos_profile_sensor_data, **sub)
         self.fleet_action_topic = fleet_action_sub.topic_name
         self.fleet_waiter = SubscriptionWaiter(self, fleet_action_sub, self.lockstep_spin_s)
         # sim_with_agents: the agent groups (ClientGroup) sharing this node's thread, their
@@ -228,7 +211,7 @@ class SimNode(Node):
             # Liveness, listeners, deadlines: the steps themselves are driven by the actions.
             self.step_timer = self.create_timer(LOCKSTEP_TIMER_S, self.on_lockstep_timer)
             self.create_subscription(RoundStatus, "round_status", self.on_round_status,
-                                     ROUND_STATUS_QOS)
+                                     qos.ROUND_STATUS)
         else:
             self.step_timer = self.create_timer(1.0 / self.rate_hz, self.on_realtime_timer)
         self.get_logger().info(
