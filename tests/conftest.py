@@ -4,7 +4,7 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-for pkg in ("feddpr_sim", "feddpr_agents", "feddpr_server"):
+for pkg in ("feddpr_sim", "feddpr_agents", "feddpr_server", "feddpr_bridge"):
     path = str(REPO / "ros2_ws" / "src" / pkg)
     if path not in sys.path:
         sys.path.insert(0, path)

@@ -5,12 +5,13 @@ import sys
 from pathlib import Path
 
 SRC = Path(__file__).resolve().parents[2] / "ros2_ws" / "src"
-PACKAGES = ("feddpr_sim", "feddpr_agents", "feddpr_server")
+PACKAGES = ("feddpr_sim", "feddpr_agents", "feddpr_server", "feddpr_bridge")
 # The thin adapters, the ROS helpers they share and the model's message codec: the only
 # modules allowed to use rclpy or the generated interfaces.
 ROS_LAYER = {"feddpr_sim.sim_node", "feddpr_sim.ros_params", "feddpr_sim.qos",
              "feddpr_agents.agent_node", "feddpr_agents.model_transfer",
-             "feddpr_server.server_node"}
+             "feddpr_server.server_node", "feddpr_bridge.bridge_node",
+             "feddpr_bridge.emulator_node"}
 ROS_ROOTS = {"rclpy", "feddpr_msgs", "std_msgs", "geometry_msgs", "nav_msgs", "builtin_interfaces",
              "rcl_interfaces", "std_srvs"}
 

@@ -13,10 +13,13 @@ from catkin_pkg.package import parse_package
 REPO = Path(__file__).resolve().parents[2]
 SRC = REPO / "ros2_ws" / "src"
 INSTALL = REPO / "ros2_ws" / "install"
-PYTHON_PACKAGES = ["feddpr_sim", "feddpr_agents", "feddpr_server"]
+PYTHON_PACKAGES = ["feddpr_sim", "feddpr_agents", "feddpr_server", "feddpr_bridge"]
 ALL_PACKAGES = ["feddpr_msgs", *PYTHON_PACKAGES]
-REQUIRED_DEPENDS = {"rclpy", "feddpr_msgs", "std_msgs", "geometry_msgs", "nav_msgs",
-                    "visualization_msgs"}
+# Python import roots that are ROS packages (a package.xml must name them) or rosdep keys.
+ROS_IMPORTS = {"rclpy", "feddpr_msgs", "std_msgs", "std_srvs", "geometry_msgs", "nav_msgs",
+               "visualization_msgs", "rcl_interfaces", "builtin_interfaces", "feddpr_sim",
+               "feddpr_agents", "feddpr_server", "launch", "launch_ros"}
+ROSDEP_KEYS = {"numpy": "python3-numpy", "yaml": "python3-yaml", "torch": "python3-torch"}
 
 
 def console_scripts(pkg: str) -> dict[str, str]:
@@ -76,6 +79,21 @@ def test_package_xml_is_format_3_with_real_dependencies(pkg):
         assert {"std_msgs", "geometry_msgs", "rosidl_default_runtime"} <= depends
         assert "rosidl_interface_packages" in {g.name for g in package.member_of_groups}
     else:
-        assert REQUIRED_DEPENDS <= depends, REQUIRED_DEPENDS - depends
-        assert {"python3-numpy", "python3-yaml"} <= depends
+        needed = {ROSDEP_KEYS.get(root, root) for root in imported_roots(pkg)
+                  if root in ROS_IMPORTS or root in ROSDEP_KEYS} - {pkg}
+        needed = {{"launch": "ros2launch"}.get(name, name) for name in needed}
+        missing = needed - depends - {"python3-torch", "builtin_interfaces", "rcl_interfaces"}
+        assert not missing, f"{pkg}/package.xml lacks dependencies its code imports: {missing}"
         assert package.get_build_type() == "ament_python"
+
+
+def imported_roots(pkg: str) -> set[str]:
+    """Top-level modules that the package's Python files (launch files included) import."""
+    roots = set()
+    for path in (SRC / pkg).rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Import):
+                roots |= {alias.name.split(".")[0] for alias in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                roots.add(node.module.split(".")[0])
+    return roots

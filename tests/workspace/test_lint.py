@@ -19,6 +19,7 @@ TARGETS = {
     "feddpr_sim": SRC / "feddpr_sim",
     "feddpr_agents": SRC / "feddpr_agents",
     "feddpr_server": SRC / "feddpr_server",
+    "feddpr_bridge": SRC / "feddpr_bridge",
     "scripts": REPO / "scripts",
     "tests": REPO / "tests",
 }

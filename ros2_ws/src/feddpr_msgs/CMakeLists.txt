@@ -17,6 +17,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/RoundStatus.msg"
   "msg/EvaluationMetrics.msg"
   "msg/EpisodeMetrics.msg"
+  "msg/BridgeStatus.msg"
   "srv/GetGlobalModel.srv"
   "srv/UploadUpdate.srv"
   "srv/ResetEpisode.srv"
