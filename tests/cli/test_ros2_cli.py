@@ -55,7 +55,8 @@ def test_ros2_run_every_executable_without_arguments(cli_env, tmp_path):
     listed = ros2("pkg", "executables", env=cli_env).stdout.split("\n")
     executables = sorted(line.strip() for line in listed if line.startswith("feddpr_"))
     assert executables == ["feddpr_agents agent_node", "feddpr_agents agents",
-                           "feddpr_agents sim_with_agents", "feddpr_server server_node",
+                           "feddpr_agents sim_with_agents", "feddpr_bridge bridge_node",
+                           "feddpr_bridge emulator_node", "feddpr_server server_node",
                            "feddpr_sim sim_node"]
     cwd = tmp_path / "cwd"
     cwd.mkdir()
@@ -66,9 +67,11 @@ def test_ros2_run_every_executable_without_arguments(cli_env, tmp_path):
 
     expect = {"sim_node": [SIM], "server_node": ["/feddpr/fl_server"],
               "agents": [f"/feddpr/uav_{j}/agent" for j in (1, 10)],
-              "sim_with_agents": [SIM, "/feddpr/uav_10/agent"]}
+              "sim_with_agents": [SIM, "/feddpr/uav_10/agent"],
+              "bridge_node": ["/bridge"], "emulator_node": ["/vehicle_emulator"]}
     for k, (executable, nodes) in enumerate(expect.items()):
-        package = {"sim_node": "feddpr_sim", "server_node": "feddpr_server"}.get(
+        package = {"sim_node": "feddpr_sim", "server_node": "feddpr_server",
+                   "bridge_node": "feddpr_bridge", "emulator_node": "feddpr_bridge"}.get(
             executable, "feddpr_agents")
         # Ctrl-C reaches `ros2 run` and the node (one process group); SIGTERM is what a
         # supervisor sends the node itself (`ros2 run` would die of it with -15, its own
@@ -228,9 +231,40 @@ def test_launch_sim_stops_cleanly_on_signal(cli_env, tmp_path, sig):
 
 def test_launch_files_are_installed_with_their_params(cli_env):
     for package, launch_file, config in (("feddpr_server", "train.launch.py", "train.yaml"),
-                                         ("feddpr_sim", "sim.launch.py", "realtime.yaml")):
+                                         ("feddpr_sim", "sim.launch.py", "realtime.yaml"),
+                                         ("feddpr_bridge", "bridge.launch.py", "bridge.yaml")):
         share = REPO / "ros2_ws" / "install" / package / "share" / package
         assert (share / "launch" / launch_file).is_file()
         assert (share / "config" / config).is_file()
         shown = ros2("launch", package, launch_file, "--show-args").stdout
         assert "params_file" in shown and "namespace" in shown and "domain_id" in shown
+
+
+def test_launch_bridges_with_emulated_vehicles(cli_env, tmp_path):
+    """``ros2 launch feddpr_bridge bridge.launch.py emulate:=true`` flies what it is told.
+
+    A bridge per vehicle comes up enabled (emulated vehicles only), takes an action sent
+    with ``ros2 topic pub`` and says so on its status; the enable service answers
+    ``ros2 service call``; Ctrl-C ends the launch with exit code 0.
+    """
+    bridge = "/feddpr/uav_2/bridge"
+    with started(["ros2", "launch", "feddpr_bridge", "bridge.launch.py", "emulate:=true",
+                  "num_vehicles:=2"], tmp_path / "launch.log") as launch:
+        wait_for_node(bridge)
+        wait_for_node("/feddpr/vehicle_emulator")
+        described = ros2("param", "describe", bridge, "deadline_s", *NO_DAEMON).stdout
+        assert "Read only: true" in described and "hover hold" in described, described
+        with started(["ros2", "topic", "pub", "-r", "2", "/feddpr/uav_2/action",
+                      "feddpr_msgs/msg/UavAction", "{uav_id: 2, acceleration: [0.5, 0.0]}"],
+                     tmp_path / "pub.log"):
+            deadline = time.monotonic() + 60
+            status = ""
+            while "mode: policy" not in status and time.monotonic() < deadline:
+                status = ros2("topic", "echo", "--once", "/feddpr/uav_2/bridge_status",
+                              *NO_DAEMON, timeout_s=60).stdout
+            assert "mode: policy" in status and "enabled: true" in status, status
+        reply = ros2("service", "call", f"{bridge}/enable", "std_srvs/srv/SetBool",
+                     "{data: false}", timeout_s=60).stdout
+        assert "success=True" in reply and "disabled" in reply, reply
+        launch.signal_group(signal.SIGINT)
+        assert_clean_exit(launch, 0)

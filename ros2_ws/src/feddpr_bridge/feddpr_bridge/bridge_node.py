@@ -77,7 +77,8 @@ class BridgeNode(Node):
                                 "flat [x, y, radius, ...] ([0.0] = none)")
         altitude = params.declare("altitude_m", 100.0, "m, altitude above the vehicle's "
                                   "home held while the policy flies it", at_least(0.0))
-        rate_hz = params.declare("rate_hz", 20.0, "Hz, setpoint rate", at_least(2.0))
+        rate_hz = params.declare("rate_hz", 20.0, "Hz, least setpoint rate (each vehicle state "
+                                 "is also answered at once)", at_least(2.0))
         deadline = params.declare("deadline_s", 0.5, "s, a state older than this (an action "
                                   "older than env.step_s plus this) brings a hover hold",
                                   at_least(0.0, strict=True))
@@ -116,7 +117,10 @@ class BridgeNode(Node):
         self._subscribe_state(vehicle_ns)
         self._setpoint_out = self._make_setpoint_out(vehicle_ns)
         self.last_setpoint, self.last_reasons = (0.0, 0.0, 0.0), ()
-        self.create_timer(1.0 / rate_hz, self.on_tick)
+        # A setpoint answers each state at once (the latency that counts); the timer sends the
+        # holds when states stop, and keeps the rate up for a slow odometry stream.
+        self.period_s, self.last_sent = 1.0 / rate_hz, -1.0
+        self.create_timer(self.period_s / 2, self.on_timer)
         self.create_timer(1.0, self.publish_status)
         self.get_logger().info(
             f"UAV {self.uav_id} on {self.stack.name} ({self.stack.summary}); setpoints "
@@ -164,6 +168,7 @@ class BridgeNode(Node):
         state = self.core.on_state(time.monotonic(), position, velocity)
         if state is None:
             return
+        self.send_setpoint()
         odom = Odometry()
         odom.header.stamp = self.get_clock().now().to_msg()
         odom.header.frame_id = f"uav_{self.uav_id}/area"
@@ -216,11 +221,16 @@ class BridgeNode(Node):
                                        px4.trajectory_setpoint(velocity_local, now_ns)))
         return send_px4
 
-    def on_tick(self) -> None:
+    def on_timer(self) -> None:
+        if time.monotonic() - self.last_sent >= self.period_s:
+            self.send_setpoint()
+
+    def send_setpoint(self) -> None:
         now = time.monotonic()
         setpoint = self.core.tick(now)
         if setpoint is None:
             return
+        self.last_sent = now
         self.last_setpoint, self.last_reasons = setpoint.velocity_area, setpoint.reasons
         self._setpoint_out(setpoint.velocity_local, now)
 
