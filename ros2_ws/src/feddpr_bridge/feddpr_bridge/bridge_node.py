@@ -88,6 +88,9 @@ class BridgeNode(Node):
                                  "assumes (0 = the UAV's a_j)", at_least(0.0))
         self.frame_id = params.declare("command_frame_id", self.stack.command_frame_id,
                                        "frame_id stamped on TwistStamped setpoints")
+        self.answer_each_state = params.declare(
+            "answer_each_state", True, "send a setpoint on each vehicle state (false: on the "
+            "rate_hz timer only, the usual offboard loop)")
         enable = params.declare("enable_on_start", False, "send setpoints from the start "
                                 "(emulated vehicles only; real ones are enabled by service)")
         zones = [float(v) for v in no_fly] if list(no_fly) != [0.0] else []
@@ -120,7 +123,8 @@ class BridgeNode(Node):
         # A setpoint answers each state at once (the latency that counts); the timer sends the
         # holds when states stop, and keeps the rate up for a slow odometry stream.
         self.period_s, self.last_sent = 1.0 / rate_hz, -1.0
-        self.create_timer(self.period_s / 2, self.on_timer)
+        self.create_timer(self.period_s / 2 if self.answer_each_state else self.period_s,
+                          self.on_timer if self.answer_each_state else self.send_setpoint)
         self.create_timer(1.0, self.publish_status)
         self.get_logger().info(
             f"UAV {self.uav_id} on {self.stack.name} ({self.stack.summary}); setpoints "
@@ -168,7 +172,8 @@ class BridgeNode(Node):
         state = self.core.on_state(time.monotonic(), position, velocity)
         if state is None:
             return
-        self.send_setpoint()
+        if self.answer_each_state:
+            self.send_setpoint()
         odom = Odometry()
         odom.header.stamp = self.get_clock().now().to_msg()
         odom.header.frame_id = f"uav_{self.uav_id}/area"
