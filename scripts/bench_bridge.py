@@ -3,11 +3,13 @@
     scripts/feddpr bench_bridge [--vehicles 10] [--seconds 15] [--stack mavros]
 
 Starts an emulator with N vehicles and one bridge process per vehicle (as on N companion
-computers), all enabled, the policy's actions sent at 1 Hz, and a probe subscribed to each
-vehicle's state and setpoint topics. A setpoint's latency is its arrival at the probe minus
-the arrival there of the vehicle's latest state before it. Two bridge loops side by side in
-one run: a setpoint on each state (the default) and on a 20 Hz timer only (a typical offboard
-loop). Target: p99 <= 20 ms for 10 vehicles with the default.
+computers; or all in one ``bridges`` process), all enabled, the policy's actions sent at
+1 Hz, and a probe subscribed to each vehicle's state and setpoint topics. A setpoint's
+latency is its arrival at the probe minus the arrival there of the vehicle's latest state
+before it. Three configurations side by side
+in one run: a setpoint on each state (the default) and on a 20 Hz timer only (a typical
+offboard loop), a process per bridge; and every bridge in one process. Target: p99 <= 20 ms
+for 10 vehicles.
 """
 
 from __future__ import annotations
@@ -47,7 +49,7 @@ def stop(processes: list[subprocess.Popen]) -> None:
 
 
 def measure(stack: str, vehicles: int, seconds: float, answer_each_state: bool,
-            logs: Path) -> dict:
+            one_process: bool, logs: Path) -> dict:
     """Run one configuration; return its latencies [ms] and setpoint rate."""
     import rclpy
     from feddpr_bridge.stacks import stack_profile
@@ -66,13 +68,17 @@ def measure(stack: str, vehicles: int, seconds: float, answer_each_state: bool,
                         "-p", f"stack:={stack}", "-p",
                         f"vehicle_namespaces:={namespaces!r}".replace('"', "")],
                        logs / "emulator.log")]
-    for j, ns in enumerate(namespaces, start=1):
+    common = ["-p", f"stack:={stack}", "-p", "enable_on_start:=true",
+              "-p", f"answer_each_state:={str(answer_each_state).lower()}"]
+    if one_process:
+        processes.append(start([sys.executable, str(LIB / "bridges"), "--count", str(vehicles),
+                                "--vehicle-namespace", "/uav{j}", "--ros-args", *common],
+                               logs / "bridges.log"))
+    for j, ns in enumerate(namespaces if not one_process else [], start=1):
         processes.append(start([
             sys.executable, str(LIB / "bridge_node"), "--ros-args", "-r",
-            f"__ns:=/feddpr/uav_{j}", "-p", f"uav_id:={j}", "-p", f"stack:={stack}",
-            "-p", f"vehicle_namespace:={ns}", "-p", "enable_on_start:=true",
-            "-p", f"answer_each_state:={str(answer_each_state).lower()}"],
-            logs / f"bridge_{j}.log"))
+            f"__ns:=/feddpr/uav_{j}", "-p", f"uav_id:={j}", "-p", f"vehicle_namespace:={ns}",
+            *common], logs / f"bridge_{j}.log"))
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node("bench_bridge_probe", context=context)
@@ -148,19 +154,24 @@ def main() -> int:
     logs = REPO / "logs" / "bench_bridge"
     logs.mkdir(parents=True, exist_ok=True)
     rows = {}
-    for label, each in (("on each state", True), ("20 Hz timer", False)):
+    for label, each, one in (("on each state", True, False), ("20 Hz timer", False, False),
+                             ("on each state, one process", True, True)):
         print(f"[bench_bridge] {args.vehicles} {args.stack} vehicles, setpoint {label}, "
               f"{args.seconds:g} s ...", flush=True)
-        rows[label] = measure(args.stack, args.vehicles, args.seconds, each, logs)
+        rows[label] = measure(args.stack, args.vehicles, args.seconds, each, one, logs)
     print("\n| bridge loop | p50 (ms) | p99 (ms) | max (ms) | setpoints/s |")
     print("|---|---|---|---|---|")
     for label, row in rows.items():
         print(f"| {label} | {row['p50_ms']:.2f} | {row['p99_ms']:.2f} | {row['max_ms']:.1f} "
               f"| {row['setpoints_per_s']:.0f} |")
     event, timer = rows["on each state"], rows["20 Hz timer"]
+    grouped = rows["on each state, one process"]
     print(f"\np99 ratio, on each state / timer: {event['p99_ms'] / timer['p99_ms']:.2f}; "
-          f"target p99 <= {TARGET_P99_MS:g} ms: "
-          f"{'met' if event['p99_ms'] <= TARGET_P99_MS else 'NOT met'}")
+          f"one process / a process each: {grouped['p99_ms'] / event['p99_ms']:.2f}")
+    for label, row in rows.items():
+        if row is not timer:
+            print(f"target p99 <= {TARGET_P99_MS:g} ms, {label}: "
+                  f"{'met' if row['p99_ms'] <= TARGET_P99_MS else 'NOT met'}")
     if args.out:
         args.out.write_text(json.dumps({"vehicles": args.vehicles, "stack": args.stack,
                                         "seconds": args.seconds, "rows": rows}, indent=1))

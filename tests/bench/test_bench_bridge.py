@@ -22,6 +22,10 @@ def test_bench_bridge_reports_its_measurements(tmp_path):
         assert 0 < row["p50_ms"] <= row["p99_ms"] <= row["max_ms"]
     # answering each 40 Hz state doubles the 20 Hz timer's setpoints
     assert rows["on each state"]["setpoints_per_s"] > 1.5 * rows["20 Hz timer"]["setpoints_per_s"]
-    printed = float(re.search(r"p99 ratio, on each state / timer: ([0-9.]+)", proc.stdout)[1])
-    ratio = rows["on each state"]["p99_ms"] / rows["20 Hz timer"]["p99_ms"]
-    assert abs(printed - ratio) < 0.006
+    assert len(rows) == 3
+    printed = re.search(r"p99 ratio, on each state / timer: ([0-9.]+); "
+                        r"one process / a process each: ([0-9.]+)", proc.stdout)
+    each, timer = rows["on each state"], rows["20 Hz timer"]
+    assert abs(float(printed[1]) - each["p99_ms"] / timer["p99_ms"]) < 0.006
+    grouped = rows["on each state, one process"]
+    assert abs(float(printed[2]) - grouped["p99_ms"] / each["p99_ms"]) < 0.006

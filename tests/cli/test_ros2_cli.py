@@ -56,14 +56,16 @@ def test_ros2_run_every_executable_without_arguments(cli_env, tmp_path):
     executables = sorted(line.strip() for line in listed if line.startswith("feddpr_"))
     assert executables == ["feddpr_agents agent_node", "feddpr_agents agents",
                            "feddpr_agents sim_with_agents", "feddpr_bridge bridge_node",
-                           "feddpr_bridge emulator_node", "feddpr_server server_node",
-                           "feddpr_sim sim_node"]
+                           "feddpr_bridge bridges", "feddpr_bridge emulator_node",
+                           "feddpr_server server_node", "feddpr_sim sim_node"]
     cwd = tmp_path / "cwd"
     cwd.mkdir()
     env = {**cli_env, "ROS_HOME": str(tmp_path / "ros_home")}
 
     agent = ros2("run", "feddpr_agents", "agent_node", env=env, timeout_s=120)
     assert agent.returncode == 2 and "-p uav_id:=N" in agent.stdout, agent.stdout
+    bridges = ros2("run", "feddpr_bridge", "bridges", env=env, timeout_s=120)
+    assert bridges.returncode == 2 and "--count N" in bridges.stdout, bridges.stdout
 
     expect = {"sim_node": [SIM], "server_node": ["/feddpr/fl_server"],
               "agents": [f"/feddpr/uav_{j}/agent" for j in (1, 10)],
@@ -249,7 +251,7 @@ def test_launch_bridges_with_emulated_vehicles(cli_env, tmp_path):
     """
     bridge = "/feddpr/uav_2/bridge"
     with started(["ros2", "launch", "feddpr_bridge", "bridge.launch.py", "emulate:=true",
-                  "num_vehicles:=2"], tmp_path / "launch.log") as launch:
+                  "num_vehicles:=2"], tmp_path / "launch.log") as launch:   # one process
         wait_for_node(bridge)
         wait_for_node("/feddpr/vehicle_emulator")
         described = ros2("param", "describe", bridge, "deadline_s", *NO_DAEMON).stdout

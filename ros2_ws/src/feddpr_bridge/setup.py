@@ -24,6 +24,7 @@ setup(
     entry_points={
         "console_scripts": [
             "bridge_node = feddpr_bridge.bridge_node:main",
+            "bridges = feddpr_bridge.bridge_node:main_fleet",
             "emulator_node = feddpr_bridge.emulator_node:main",
         ],
     },

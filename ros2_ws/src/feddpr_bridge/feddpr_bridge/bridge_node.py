@@ -54,8 +54,8 @@ def _join(namespace: str, name: str) -> str:
 
 
 class BridgeNode(Node):
-    def __init__(self):
-        super().__init__("bridge")
+    def __init__(self, **kwargs):
+        super().__init__("bridge", **kwargs)
         cfg = declare_experiment_parameters(self, ["env"]).env
         params = NodeParameters(self)
         self.uav_id = params.declare("uav_id", 1, "1-based feddpr UAV whose policy flies "
@@ -282,6 +282,41 @@ def _fill(msg, fields: dict):
 
 def main(args=None) -> int:
     return run_node(BridgeNode, "bridge_node", args)
+
+
+def main_fleet(args=None) -> int:
+    """``bridges --count N [--vehicle-namespace /uav{j}] [--namespace feddpr] [--ros-args ...]``.
+
+    The bridges of N vehicles in one process on one executor (a ground station flying a
+    fleet): bridge j flies vehicle j's topics under the pattern with {j} replaced and lives at
+    <namespace>/uav_j/bridge; --ros-args parameters apply to every bridge.
+    """
+    import sys
+
+    from rclpy.parameter import Parameter
+
+    argv = list(sys.argv[1:] if args is None else args)
+    options = {"--count": "", "--vehicle-namespace": "/uav{j}", "--namespace": "feddpr"}
+    for name in options:
+        if name in argv:
+            i = argv.index(name)
+            options[name] = argv[i + 1] if i + 1 < len(argv) else ""
+            del argv[i:i + 2]
+    if not options["--count"].isdigit() or int(options["--count"]) < 1:
+        print("[bridges] usage: bridges --count N [--vehicle-namespace /uav{j}] "
+              "[--namespace feddpr] [--ros-args ...]", file=sys.stderr)
+        return 2
+    namespace = options["--namespace"].strip("/") or "feddpr"
+
+    def bridge(j: int) -> BridgeNode:
+        vehicle = options["--vehicle-namespace"].replace("{j}", str(j))
+        return BridgeNode(namespace=f"{namespace}/uav_{j}", parameter_overrides=[
+            Parameter("uav_id", value=j), Parameter("feddpr_namespace", value=f"/{namespace}"),
+            Parameter("vehicle_namespace", value=vehicle)])
+
+    def bridges():
+        return [bridge(j) for j in range(1, int(options["--count"]) + 1)]
+    return run_node(bridges, "bridges", ["bridges", *argv])
 
 
 if __name__ == "__main__":

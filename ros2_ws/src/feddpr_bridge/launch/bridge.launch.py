@@ -11,6 +11,9 @@ Arguments (``--show-args`` lists them):
   vehicle_namespace  prefix of vehicle j's stack topics, {j} = its number (default /uav{j})
   namespace          of the feddpr graph (default feddpr); bridge j is <namespace>/uav_j/bridge
   params_file        bridge parameters (default: this package's config/bridge.yaml)
+  layout             one_process (default: every bridge on one executor, a ground station
+                     flying the fleet; the lower latency tail here) or per_vehicle (a
+                     process each, as on each vehicle's companion computer)
   emulate            true: start emulated vehicles (standard stacks) and enable the bridges
                      at once; false (default): real vehicles, enabled by service only
   domain_id          ROS_DOMAIN_ID ('' = inherit the caller's)
@@ -22,13 +25,16 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
 
-ARGS = ("stack", "num_vehicles", "vehicle_namespace", "namespace", "params_file", "emulate",
-        "domain_id")
+ARGS = ("stack", "num_vehicles", "vehicle_namespace", "namespace", "params_file", "layout",
+        "emulate", "domain_id")
+LAYOUTS = ("one_process", "per_vehicle")
 
 
 def _bridges(context):
     arg = {name: LaunchConfiguration(name).perform(context) for name in ARGS}
     count, emulate = int(arg["num_vehicles"]), arg["emulate"].lower() == "true"
+    if arg["layout"] not in LAYOUTS:
+        raise RuntimeError(f"layout:={arg['layout']} is not one of {list(LAYOUTS)}")
     namespace = arg["namespace"].strip("/") or "feddpr"
     vehicles = [arg["vehicle_namespace"].replace("{j}", str(j)) for j in range(1, count + 1)]
     actions = []
@@ -40,13 +46,21 @@ def _bridges(context):
                             parameters=[{"stack": arg["stack"],
                                          "vehicle_namespaces": vehicles}],
                             output="screen"))
+    common = {"stack": arg["stack"], "feddpr_namespace": f"/{namespace}",
+              "enable_on_start": emulate}
+    if arg["layout"] == "one_process":
+        actions.append(Node(
+            package="feddpr_bridge", executable="bridges",
+            arguments=["--count", str(count), "--vehicle-namespace", arg["vehicle_namespace"],
+                       "--namespace", namespace],
+            parameters=[arg["params_file"], common], output="screen"))
+        return actions
     for j, vehicle in enumerate(vehicles, start=1):
         actions.append(Node(
             package="feddpr_bridge", executable="bridge_node", name="bridge",
             namespace=f"{namespace}/uav_{j}",
             parameters=[arg["params_file"],
-                        {"uav_id": j, "stack": arg["stack"], "vehicle_namespace": vehicle,
-                         "feddpr_namespace": f"/{namespace}", "enable_on_start": emulate}],
+                        {**common, "uav_id": j, "vehicle_namespace": vehicle}],
             output="screen"))
     return actions
 
@@ -65,6 +79,8 @@ def generate_launch_description():
                               default_value=[FindPackageShare("feddpr_bridge"),
                                              "/config/bridge.yaml"],
                               description="bridge parameters"),
+        DeclareLaunchArgument("layout", default_value="one_process",
+                              description="one_process | per_vehicle"),
         DeclareLaunchArgument("emulate", default_value="false",
                               description="start emulated vehicles and enable the bridges"),
         DeclareLaunchArgument("domain_id", default_value="",
