@@ -405,6 +405,32 @@ class FleetWorld:
         return (physics.BLADE_PROFILE_POWER_W + induced_w
                 + speed_sq * (self._blade_coeff + self._parasite_coeff * speed_mps))
 
+    def _segment_hits(self, old_position, new_position) -> np.ndarray:
+        """Return (J,) bool: whether each UAV's move old -> new enters a no-fly zone."""
+        zero, one = self._c_zero, self._c_one
+        # Does the segment old -> new come closer to a centre than its radius?
+        # In the frame where the segment is [0, 1] on the real axis (divide by the move), the
+        # distance to the segment is |z - clip(Re z, 0, 1)| times the move's length. A UAV that
+        # does not move gets a 1e-30 m move, which reduces the test to its position.
+        move = np.subtract(new_position, old_position, out=self._w_move)
+        move += self._c_tiny_move
+        np.abs(move, out=self._w_move_len)   # read below through _w_move_len_col
+        # frame = (centres - old position) / move; the observation of the previous step
+        # computed centres - old position already (same operands, same bits).
+        frame = self._builder.obstacle_offsets_for(old_position)
+        if frame is None:
+            frame = np.subtract(self._obst_c, old_position[:, None], out=self._w_frame)
+        frame /= self._w_move_col
+        frame_real = frame.real
+        along = np.maximum(frame_real, zero, out=self._w_along)
+        np.minimum(along, one, out=along)
+        frame_real -= along
+        frame_dist = np.abs(frame, out=self._w_frame_dist)
+        frame_dist *= self._w_move_len_col
+        collision = np.logical_or.reduce(
+            np.less(frame_dist, self._obst_r, out=self._w_hit), axis=1)
+        return collision
+
     def step(self, actions, active=None) -> StepResult:
         """Advance every UAV by one step; see the module docstring for the order.
 
@@ -473,31 +499,44 @@ class FleetWorld:
             new_velocity.view(np.float64)[outside] = 0.0
             flat_position[:] = clipped
 
-        # 4. No-fly zones: does the segment old -> new come closer to a centre than its radius?
-        # In the frame where the segment is [0, 1] on the real axis (divide by the move), the
-        # distance to the segment is |z - clip(Re z, 0, 1)| times the move's length. A UAV that
-        # does not move gets a 1e-30 m move, which reduces the test to its position.
-        move = np.subtract(new_position, old_position, out=self._w_move)
-        move += self._c_tiny_move
-        np.abs(move, out=self._w_move_len)   # read below through _w_move_len_col
-        # frame = (centres - old position) / move; the observation of the previous step
-        # computed centres - old position already (same operands, same bits).
-        frame = self._builder.obstacle_offsets_for(old_position)
-        if frame is None:
-            frame = np.subtract(self._obst_c, old_position[:, None], out=self._w_frame)
-        frame /= self._w_move_col
-        frame_real = frame.real
-        along = np.maximum(frame_real, zero, out=self._w_along)
-        np.minimum(along, one, out=along)
-        frame_real -= along
-        frame_dist = np.abs(frame, out=self._w_frame_dist)
-        frame_dist *= self._w_move_len_col
-        collision = np.logical_or.reduce(
-            np.less(frame_dist, self._obst_r, out=self._w_hit), axis=1)
+        # 4. No-fly zones (_segment_hits); a move that hits one is undone.
+        collision = self._segment_hits(old_position, new_position)
         if True in collision.tolist():
             new_position[collision] = old_position[collision]
             new_velocity[collision] = 0.0
 
+        return self._serve(new_position, new_velocity, collision, active_mask)
+
+    def step_measured(self, position_m, velocity_mps, active=None) -> StepResult:
+        """Advance one step with measured positions and velocities: the digital twin.
+
+        Real vehicles flew the step; their measured state (J, 2) [m, m/s, task-area ENU]
+        replaces steps 1-3, clipped to the area. A move that crossed a no-fly zone counts a
+        collision, but is not undone: the vehicle is where it was measured. Energy, service,
+        AoI and reward (steps 5-7) are the model's, from the measured speed. ``active`` only
+        labels the UAVs in the step's info; a measured vehicle is never braked by the model.
+        """
+        self._require_episode()
+        if self._step_index >= self._episode_steps:
+            raise RuntimeError(f"episode is done after {self._episode_steps} steps; "
+                               f"call reset(seed) before stepping again")
+        j = self.num_uavs
+        position = np.array(position_m, dtype=np.float64, order="C")
+        velocity = np.array(velocity_mps, dtype=np.float64, order="C")
+        for name, arr in (("position_m", position), ("velocity_mps", velocity)):
+            if arr.shape != (j, 2) or not np.isfinite(arr).all():
+                raise ValueError(f"{name} must be finite with shape ({j}, 2), got {arr.shape}")
+        np.clip(position, 0.0, self.cfg.map_size_m, out=position)
+        new_position = position.view(np.complex128)[:, 0].copy()
+        new_velocity = velocity.view(np.complex128)[:, 0].copy()
+        collision = self._segment_hits(self._pos_c, new_position).copy()
+        active_mask = np.ones(j, dtype=bool) if active is None else np.array(active, dtype=bool)
+        return self._serve(new_position, new_velocity, collision, active_mask)
+
+    def _serve(self, new_position, new_velocity, collision, active_mask) -> StepResult:
+        """Run steps 5-7 of a step whose new positions and velocities are known."""
+        j = self.num_uavs
+        one = self._c_one
         # Per-UAV outputs of the step, one row each, so the episode sums take one addition.
         rows = np.empty((5, j))
         energy_j, data_kb, aoi_served_mean, aoi_all_mean, reward = rows

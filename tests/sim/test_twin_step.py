@@ -1,0 +1,64 @@
+"""FleetWorld.step_measured: the digital twin's step, from measured positions and velocities."""
+import numpy as np
+import pytest
+
+from feddpr_sim.config import load_config
+from feddpr_sim.world import FleetWorld
+
+J = 3
+
+
+@pytest.fixture
+def worlds():
+    cfg = load_config(overrides={"env.num_uavs": J, "fl.min_clients": J})
+    model, twin = FleetWorld(cfg.env), FleetWorld(cfg.env)
+    model.reset(5)
+    twin.reset(5)
+    return model, twin
+
+
+def test_twin_fed_the_models_flight_reproduces_its_episode(worlds):
+    """The same flight measured gives the same observations, service, AoI and energy.
+
+    The one difference is the model's own: a move into a no-fly zone is undone there and
+    costs the collision weight, while the measured vehicle simply did not move.
+    """
+    model, twin = worlds
+    rng = np.random.default_rng(0)
+    collisions = 0
+    for _ in range(model.cfg.episode_steps):
+        ran = model.step(rng.uniform(-1, 1, (J, 2)))
+        measured = twin.step_measured(model.position_m, model.velocity_mps)
+        np.testing.assert_array_equal(measured.obs, ran.obs)
+        hit = ran.info.collision
+        collisions += int(hit.sum())
+        np.testing.assert_array_equal(measured.reward - 100.0 * hit, ran.reward)
+        np.testing.assert_array_equal(measured.info.energy_j, ran.info.energy_j)
+    assert collisions > 0                      # the difference above was exercised
+    assert model.done and twin.done
+    assert twin.episode_metrics().fleet.collisions == 0
+
+
+def test_a_measured_move_through_a_no_fly_zone_counts_but_stays(worlds):
+    _, twin = worlds
+    centres, radii = twin.obstacles(0)
+    here = twin.position_m.copy()
+    target = here.copy()
+    target[0] = 2 * centres[0] - here[0]       # the far side of zone 0, through its centre
+    target = np.clip(target, 0.0, twin.cfg.map_size_m)
+    result = twin.step_measured(target, np.zeros((J, 2)))
+    assert result.info.collision[0]
+    np.testing.assert_allclose(twin.position_m[0], target[0])   # not undone
+    assert result.reward[0] < 0
+
+
+def test_measured_state_is_checked_and_clipped(worlds):
+    _, twin = worlds
+    with pytest.raises(ValueError, match="finite"):
+        twin.step_measured(np.full((J, 2), np.nan), np.zeros((J, 2)))
+    with pytest.raises(ValueError, match="shape"):
+        twin.step_measured(np.zeros((J + 1, 2)), np.zeros((J + 1, 2)))
+    outside = twin.position_m.copy()
+    outside[1] = (-50.0, 1e4)
+    twin.step_measured(outside, np.zeros((J, 2)))
+    assert tuple(twin.position_m[1]) == (0.0, twin.cfg.map_size_m)
