@@ -57,6 +57,7 @@ def test_ros2_run_every_executable_without_arguments(cli_env, tmp_path):
     assert executables == ["feddpr_agents agent_node", "feddpr_agents agents",
                            "feddpr_agents sim_with_agents", "feddpr_bridge bridge_node",
                            "feddpr_bridge bridges", "feddpr_bridge emulator_node",
+                           "feddpr_bridge pilot_node",
                            "feddpr_server server_node", "feddpr_sim sim_node"]
     cwd = tmp_path / "cwd"
     cwd.mkdir()
@@ -66,6 +67,8 @@ def test_ros2_run_every_executable_without_arguments(cli_env, tmp_path):
     assert agent.returncode == 2 and "-p uav_id:=N" in agent.stdout, agent.stdout
     bridges = ros2("run", "feddpr_bridge", "bridges", env=env, timeout_s=120)
     assert bridges.returncode == 2 and "--count N" in bridges.stdout, bridges.stdout
+    pilot = ros2("run", "feddpr_bridge", "pilot_node", env=env, timeout_s=120)
+    assert pilot.returncode == 2 and "-p model:=PATH" in pilot.stdout, pilot.stdout
 
     expect = {"sim_node": [SIM], "server_node": ["/feddpr/fl_server"],
               "agents": [f"/feddpr/uav_{j}/agent" for j in (1, 10)],

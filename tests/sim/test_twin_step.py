@@ -62,3 +62,21 @@ def test_measured_state_is_checked_and_clipped(worlds):
     outside[1] = (-50.0, 1e4)
     twin.step_measured(outside, np.zeros((J, 2)))
     assert tuple(twin.position_m[1]) == (0.0, twin.cfg.map_size_m)
+
+
+def test_measured_fleet_takes_fresh_reports_and_holds_silent_vehicles():
+    from feddpr_sim.twin import MeasuredFleet
+
+    fleet = MeasuredFleet(2, deadline_s=1.0)
+    world_position = np.array([[10.0, 20.0], [30.0, 40.0]])
+    assert fleet.update(0, 5.0, 1.0, 2.0, 3.0, 4.0)
+    assert not fleet.update(1, 5.0, np.nan, 0.0, 0.0, 0.0)       # refused, counted
+    assert fleet.refused == 1
+    position, velocity, fresh = fleet.for_step(world_position, 5.5)
+    assert fresh.tolist() == [True, False]
+    np.testing.assert_array_equal(position, [[1.0, 2.0], [30.0, 40.0]])   # silent: stays
+    np.testing.assert_array_equal(velocity, [[3.0, 4.0], [0.0, 0.0]])
+    _, _, fresh = fleet.for_step(world_position, 6.01)               # past the deadline
+    assert not fresh.any()
+    with pytest.raises(ValueError):
+        MeasuredFleet(2, deadline_s=0.0)

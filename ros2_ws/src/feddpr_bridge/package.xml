@@ -10,11 +10,14 @@
   <depend>rclpy</depend>
   <depend>feddpr_msgs</depend>
   <depend>feddpr_sim</depend>
+  <depend>feddpr_agents</depend>              <!-- pilot_node: the policy -->
+  <depend>feddpr_server</depend>              <!-- pilot_node: the model file -->
   <depend>std_msgs</depend>
   <depend>std_srvs</depend>
   <depend>geometry_msgs</depend>
   <depend>nav_msgs</depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-torch</exec_depend>
   <!-- px4_msgs is needed only for stack:=px4; it is imported where it is installed -->
   <exec_depend>launch_ros</exec_depend>      <!-- the launch files only -->
   <exec_depend>ros2launch</exec_depend>

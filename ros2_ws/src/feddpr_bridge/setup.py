@@ -26,6 +26,7 @@ setup(
             "bridge_node = feddpr_bridge.bridge_node:main",
             "bridges = feddpr_bridge.bridge_node:main_fleet",
             "emulator_node = feddpr_bridge.emulator_node:main",
+            "pilot_node = feddpr_bridge.pilot_node:main",
         ],
     },
 )

@@ -40,6 +40,53 @@ def _mean_tree(trees: list) -> Any:
 EVAL_NOISE_STREAM = 0xE7A1    # spawn key of the evaluation noise: SeedSequence([seed, this])
 
 
+class Pilot:
+    """A trained model flying J UAVs: observation rows in, world actions out.
+
+    ``params`` (P,) flies every UAV, (J, P) one model each; ``action`` ("sample" | "mean",
+    default ``ppo.eval_action``). Sampled actions draw their noise from the generator that
+    ``reset(seed)`` seeds, so a flight is a pure function of model, seed and observations.
+    The policy's output goes through the configured ``ActionAdapter`` (velocity commands,
+    the obstacle shield) as in training.
+    """
+
+    def __init__(self, cfg: ExperimentConfig, layout: ModelLayout, params: np.ndarray,
+                 num_uavs: int, action: str | None = None):
+        self.action_mode = cfg.ppo.eval_action if action is None else action
+        if self.action_mode not in ("sample", "mean"):
+            raise ValueError(f"unknown evaluation action {self.action_mode!r}")
+        params = np.asarray(params, dtype=np.float32)
+        j = num_uavs
+        if params.shape == (layout.total_size,):
+            params = np.broadcast_to(params, (j, layout.total_size))
+        if params.shape != (j, layout.total_size):
+            raise ValueError(f"params must be ({layout.total_size},) or ({j}, "
+                             f"{layout.total_size}), got {params.shape}")
+        self.adapter = ActionAdapter.for_config(cfg)
+        self.model = BatchedModel(layout)
+        tensors = self.model.split(torch.from_numpy(np.ascontiguousarray(params)))
+        self.policy = self.model.layers(tensors, "policy")
+        self.std = torch.exp(self.model.log_std(tensors)[:, 0]).numpy()          # (J, 2)
+        self.obs_t = torch.zeros(j, 1, layout.obs_dim)
+        self.rng = None
+
+    def reset(self, seed: int) -> None:
+        """Seed the action noise for an episode (``SeedSequence([seed, 0xE7A1])``)."""
+        self.rng = np.random.default_rng(np.random.SeedSequence([int(seed), EVAL_NOISE_STREAM]))
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Return the world actions (J, 2) for the observations (J, obs_dim)."""
+        with torch.inference_mode():
+            self.obs_t.copy_(torch.from_numpy(np.asarray(obs, dtype=np.float32)).unsqueeze(1))
+            action = self.model.mlp(self.obs_t, self.policy)[:, 0].numpy()
+        if self.action_mode == "sample":
+            if self.rng is None:
+                raise RuntimeError("Pilot.reset(seed) seeds the sampled actions; call it first")
+            action = action + self.std * self.rng.standard_normal(action.shape,
+                                                                  dtype=np.float32)
+        return self.adapter(np.clip(action, -1.0, 1.0), obs)
+
+
 def evaluate(cfg: ExperimentConfig, layout: ModelLayout, params: np.ndarray,
              seeds: Sequence[int], world=None, action: str | None = None) -> dict[str, Any]:
     """Evaluate ``params`` on the world's episodes of ``seeds``.
@@ -50,43 +97,21 @@ def evaluate(cfg: ExperimentConfig, layout: ModelLayout, params: np.ndarray,
     ...) plus ``num_episodes``. ``world`` defaults to a fresh ``FleetWorld(cfg.env)``;
     ``action`` ("sample" | "mean") overrides ``cfg.ppo.eval_action``.
     """
-    action_mode = cfg.ppo.eval_action if action is None else action
-    if action_mode not in ("sample", "mean"):
-        raise ValueError(f"unknown evaluation action {action_mode!r}")
     if world is None:
         from feddpr_sim.world import FleetWorld
         world = FleetWorld(cfg.env)
     if len(seeds) == 0:
         raise ValueError("evaluate needs at least one seed")
-    params = np.asarray(params, dtype=np.float32)
-    j = world.num_uavs
-    if params.shape == (layout.total_size,):
-        params = np.broadcast_to(params, (j, layout.total_size))
-    if params.shape != (j, layout.total_size):
-        raise ValueError(f"params must be ({layout.total_size},) or ({j}, {layout.total_size}), "
-                         f"got {params.shape}")
-    adapter = ActionAdapter.for_config(cfg)
-    model = BatchedModel(layout)
-    theta = torch.from_numpy(np.ascontiguousarray(params))
-    tensors = model.split(theta)
-    policy = model.layers(tensors, "policy")
-    std = torch.exp(model.log_std(tensors)[:, 0]).numpy()          # (J, 2)
-    obs_t = torch.zeros(j, 1, layout.obs_dim)
+    pilot = Pilot(cfg, layout, params, world.num_uavs, action)
     results = []
-    with torch.inference_mode():
-        for seed in seeds:
-            obs = world.reset(int(seed))
-            rng = np.random.default_rng(np.random.SeedSequence([int(seed), EVAL_NOISE_STREAM]))
-            done = False
-            while not done:
-                obs_t.copy_(torch.from_numpy(np.asarray(obs, dtype=np.float32)).unsqueeze(1))
-                action = model.mlp(obs_t, policy)[:, 0].numpy()
-                if action_mode == "sample":
-                    action = action + std * rng.standard_normal(action.shape, dtype=np.float32)
-                action = adapter(np.clip(action, -1.0, 1.0), obs)
-                result = world.step(action)
-                obs, done = result.obs, bool(result.done)
-            results.append(_as_tree(world.episode_metrics()))
+    for seed in seeds:
+        obs = world.reset(int(seed))
+        pilot.reset(int(seed))
+        done = False
+        while not done:
+            result = world.step(pilot.act(obs))
+            obs, done = result.obs, bool(result.done)
+        results.append(_as_tree(world.episode_metrics()))
     summary = _mean_tree(results)
     summary["num_episodes"] = len(results)
     return summary

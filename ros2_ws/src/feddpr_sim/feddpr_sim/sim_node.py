@@ -39,6 +39,12 @@ Modes:
             whatever episode and step it names, so a shell can fly one:
               ros2 topic pub -r 2 /feddpr/uav_1/action feddpr_msgs/msg/UavAction \
                 "{uav_id: 1, acceleration: [0.5, 0.0]}"
+  twin      the digital twin: as realtime, but real or emulated vehicles fly (through
+            feddpr_bridge, which takes the actions) and each step takes their measured
+            state from ``uav_<j>/measured_odom`` (task-area frame) instead of the world's
+            kinematics; UEs, AoI, coverage, energy and rewards are the model's (twin.py).
+            A vehicle not heard from within ``measured_deadline_s`` stays put and is
+            reported inactive.
 
 End of a run: in lockstep mode the node exits 0 once the server's round_status says
 training is complete (the agents exit too); with ``max_episodes`` it exits 0 after that many.
@@ -73,10 +79,11 @@ from .ros_params import (PUMP_SLICE_S, NodeParameters, SubscriptionWaiter,
                          end_run, float_array, one_of, run_node, without_qos_events)
 from . import qos
 from .lockstep import LockstepBarrier
+from .twin import MeasuredFleet
 from .world import FleetWorld, episode_seed
 
 DEFAULT_NAMESPACE = "feddpr"
-MODES = ("lockstep", "realtime")
+MODES = ("lockstep", "realtime", "twin")
 
 # How often the lockstep timer looks at the graph (agents gone or back, new state listeners)
 # and at the step deadline.
@@ -109,7 +116,8 @@ class SimNode(Node):
         self.cfg = declare_experiment_parameters(self, sections=("env", "fl"))
         params = NodeParameters(self)
         self.mode = params.declare("mode", "lockstep", "lockstep (training: a step per answer "
-                                   "of every agent) | realtime (a step per 1/rate_hz s)",
+                                   "of every agent) | realtime (a step per 1/rate_hz s) | "
+                                   "twin (realtime, positions measured by feddpr_bridge)",
                                    one_of(MODES), constraint=" | ".join(MODES))
         self.rate_hz = float(params.declare(
             "rate_hz", 1.0, "Hz, realtime steps per second", at_least(0.0, " Hz", strict=True),
@@ -135,6 +143,10 @@ class SimNode(Node):
             "whom it waits for", at_least(0.0, " s", strict=True), live=True,
             apply=lambda v: setattr(self, "stall_warning_s", float(v)), constraint="> 0 s"))
         self.lockstep_spin_s = declare_lockstep_spin(params)
+        measured_deadline_s = params.declare(
+            "measured_deadline_s", 1.0, "s, twin: a vehicle's measured state older than "
+            "this leaves it in place, inactive", at_least(0.0, " s", strict=True),
+            constraint="> 0 s")
         self.step_timing_file = params.declare(
             "step_timing_file", "", "lockstep: append each episode's step timing to this "
             "file as a JSON line ('' = the log line only)")
@@ -196,6 +208,13 @@ class SimNode(Node):
         self.step_latency_s: list[float] = []
         self.step_period_s: list[float] = []    # publish of step k -> publish of step k+1 (k >= 1)
         self.create_service(ResetEpisode, "reset_episode", self.on_reset)
+        self.measured = None
+        if self.mode == "twin":
+            self.measured = MeasuredFleet(env.num_uavs, measured_deadline_s)
+            for row, uav_id in enumerate(self.uav_ids):
+                self.create_subscription(
+                    Odometry, f"{uav_namespace(uav_id)}/measured_odom",
+                    lambda msg, row=row: self.on_measured(row, msg), qos_profile_sensor_data)
 
         j = env.num_uavs
         # When to step: the actions of the open step and who is live (ROS-free, tested alone)
@@ -223,15 +242,38 @@ class SimNode(Node):
         self.episode = episode
         self.episodes_started += 1
         self.obs = self.world.reset(episode_seed(self.cfg.fl.seed, episode))
+        if self.measured is not None:
+            self.place_measured_vehicles()
         self.last_reward[:] = 0.0
         self.last_info = None
         self.barrier.reset()   # hover-free start: no held action from the last episode
         self.publish_state()
 
+    def on_measured(self, row: int, msg: Odometry) -> None:
+        p, v = msg.pose.pose.position, msg.twist.twist.linear
+        if not self.measured.update(row, time.monotonic(), p.x, p.y, v.x, v.y):
+            self.drops.drop("non-finite measured state", f"UAV {self.uav_ids[row]}")
+
+    def place_measured_vehicles(self) -> None:
+        """Twin: start the episode where the vehicles are (the world drew its own starts)."""
+        position, velocity, fresh = self.measured.for_step(self.world.position_m,
+                                                           time.monotonic())
+        if not fresh.any():
+            return
+        speed = np.hypot(velocity[:, 0], velocity[:, 1])
+        velocity *= np.minimum(1.0, self.cfg.env.max_speed_mps / np.maximum(speed, 1e-12))[:, None]
+        try:
+            self.obs = self.world.set_state(
+                position_m=np.clip(position, 0.0, self.cfg.env.map_size_m),
+                velocity_mps=velocity)
+        except ValueError as exc:   # a vehicle inside one of this episode's no-fly zones
+            self.get_logger().warning(f"twin: episode {self.episode} keeps its drawn starts "
+                                      f"({exc})")
+
     def set_rate(self, rate_hz: float) -> None:
         """Apply a live ``rate_hz``: realtime steps at the new rate from now on."""
         self.rate_hz = float(rate_hz)
-        if self.mode == "realtime":
+        if self.mode != "lockstep":
             self.destroy_timer(self.step_timer)
             self.step_timer = self.create_timer(1.0 / self.rate_hz, self.on_realtime_timer)
 
@@ -478,7 +520,12 @@ class SimNode(Node):
         self.reset_episode(self.episode + 1)
 
     def advance(self, active: np.ndarray) -> None:
-        result = self.world.step(self.barrier.taken(), active=active)
+        if self.measured is not None:
+            position, velocity, active = self.measured.for_step(self.world.position_m,
+                                                                time.monotonic())
+            result = self.world.step_measured(position, velocity, active=active)
+        else:
+            result = self.world.step(self.barrier.taken(), active=active)
         self.active = active
         self.obs, self.last_reward, self.last_info = result.obs, result.reward, result.info
         self.publish_state()
