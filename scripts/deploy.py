@@ -116,12 +116,21 @@ class Monitor:
         self.starts: dict[int, np.ndarray] = {}
         self.last_state = None
         self.node.create_subscription(FleetState, "fleet_state", self.on_fleet, qos.COMMAND)
-        self.node.create_subscription(EpisodeMetrics, "episode_metrics", self.episodes.append,
+        self.node.create_subscription(EpisodeMetrics, "episode_metrics", self.on_episode,
                                       qos.EPISODE_METRICS)
+        self.interventions_at_end: dict[int, int] = {}
         for uav in range(1, num_uavs + 1):
             self.node.create_subscription(
                 BridgeStatus, f"uav_{uav}/bridge_status",
                 lambda msg, uav=uav: self.status.__setitem__(uav, msg), 10)
+
+    def interventions(self) -> int:
+        return sum(s.interventions for s in self.status.values())
+
+    def on_episode(self, msg) -> None:
+        # counted when the episode ends: after the last one the bridges hold (no actions)
+        self.episodes.append(msg)
+        self.interventions_at_end[msg.episode] = self.interventions()
 
     def on_fleet(self, msg) -> None:
         self.last_state = msg
@@ -137,7 +146,7 @@ class Monitor:
         served = np.mean([u.num_served for u in msg.uavs]) if msg.uavs else 0.0
         aoi = np.mean([u.mean_aoi_served for u in msg.uavs]) if msg.uavs else 0.0
         modes = [s.mode for s in self.status.values()]
-        interventions = sum(s.interventions for s in self.status.values())
+        interventions = self.interventions()
         refused = sum(s.refused for s in self.status.values())
         counts = ", ".join(f"{modes.count(m)} {m}" for m in ("policy", "hold", "disabled")
                            if modes.count(m))
@@ -167,18 +176,14 @@ def sim_only(cfg, args, episode: int, starts: np.ndarray | None) -> dict:
     params, _ = load_model(args.model)
     pilot = Pilot(cfg, build_layout(world.obs_dim, cfg.ppo), params, world.num_uavs,
                   args.action)
-    obs = world.reset(episode_seed(cfg.fl.seed, episode))
-    if starts is not None:
-        try:
-            obs = world.set_state(position_m=starts, velocity_mps=np.zeros_like(starts))
-        except ValueError:
-            pass                      # the twin kept its drawn starts too (it logged why)
+    obs = world.reset(episode_seed(cfg.fl.seed, episode), start_m=starts)
     pilot.reset(episode)
     while not world.done:
         obs = world.step(pilot.act(obs)).obs
     fleet = world.episode_metrics().fleet
     return {"ee": fleet.energy_efficiency_kbits_per_j, "aoi": fleet.avg_aoi_s,
-            "reward": fleet.cumulative_reward, "collisions": fleet.collisions}
+            "reward": fleet.cumulative_reward, "collisions": fleet.collisions,
+            "same_starts": starts is not None}
 
 
 def _terminated(signum, frame):
@@ -211,7 +216,16 @@ def main(argv=None) -> int:
               "/feddpr/uav_<j>/bridge/enable std_srvs/srv/SetBool \"{data: true}\"",
               flush=True)
     try:
-        for node in nodes:
+        # The sim first: its step 0 (where the vehicles start, which the comparison reuses)
+        # waits for every vehicle, and by then it must know this monitor is listening.
+        sim.start(env)
+        deadline = time.monotonic() + 60.0
+        while not monitor.node.count_publishers("/feddpr/fleet_state"):
+            if not sim.alive() or time.monotonic() > deadline:
+                raise GraphError(f"the sim did not come up; its log {sim.log_path}:\n"
+                                 f"{sim.tail()}")
+            monitor.spin(0.1)
+        for node in nodes[:-1]:
             node.start(env)
         last_print = 0.0
         while sim.alive():
@@ -243,6 +257,7 @@ def main(argv=None) -> int:
     for metrics in monitor.episodes:
         alone = sim_only(cfg, args, metrics.episode, monitor.starts.get(metrics.episode))
         rows.append({"episode": metrics.episode,
+                     "bridge_interventions": monitor.interventions_at_end[metrics.episode],
                      "twin": {"ee": metrics.energy_efficiency, "aoi": metrics.average_aoi,
                               "reward": metrics.cumulative_reward},
                      "sim_only": alone})
@@ -252,12 +267,13 @@ def main(argv=None) -> int:
         t, s = row["twin"], row["sim_only"]
         print(f"| {row['episode']} | {t['ee']:.2f} / {s['ee']:.2f} | {t['aoi']:.1f} / "
               f"{s['aoi']:.1f} | {t['reward']:.0f} / {s['reward']:.0f} |")
-    interventions = sum(s.interventions for s in monitor.status.values())
+    interventions = max(monitor.interventions_at_end.values(), default=0)
     (args.out / "deploy.json").write_text(json.dumps({
         "model": str(args.model), "stack": args.stack, "emulate": args.emulate,
         "steps": cfg.env.episode_steps, "action": args.action, "episodes": rows,
         "bridge_interventions": interventions}, indent=1))
-    print(f"[deploy] done: {len(rows)} episode(s), {interventions} safety interventions; "
+    print(f"[deploy] done: {len(rows)} episode(s), {interventions} setpoints held or capped "
+          "by the bridges' safety layer while the model flew; "
           f"{args.out / 'deploy.json'}")
     return 0 if rows else 1
 

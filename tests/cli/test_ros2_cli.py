@@ -237,12 +237,15 @@ def test_launch_sim_stops_cleanly_on_signal(cli_env, tmp_path, sig):
 def test_launch_files_are_installed_with_their_params(cli_env):
     for package, launch_file, config in (("feddpr_server", "train.launch.py", "train.yaml"),
                                          ("feddpr_sim", "sim.launch.py", "realtime.yaml"),
-                                         ("feddpr_bridge", "bridge.launch.py", "bridge.yaml")):
+                                         ("feddpr_bridge", "bridge.launch.py", "bridge.yaml"),
+                                         ("feddpr_bridge", "deploy.launch.py", "bridge.yaml")):
         share = REPO / "ros2_ws" / "install" / package / "share" / package
         assert (share / "launch" / launch_file).is_file()
         assert (share / "config" / config).is_file()
         shown = ros2("launch", package, launch_file, "--show-args").stdout
-        assert "params_file" in shown and "namespace" in shown and "domain_id" in shown
+        assert "domain_id" in shown
+        assert ("model" in shown) if launch_file == "deploy.launch.py" else \
+            ("params_file" in shown and "namespace" in shown)
 
 
 def test_launch_bridges_with_emulated_vehicles(cli_env, tmp_path):
@@ -273,3 +276,18 @@ def test_launch_bridges_with_emulated_vehicles(cli_env, tmp_path):
         assert "success=True" in reply and "disabled" in reply, reply
         launch.signal_group(signal.SIGINT)
         assert_clean_exit(launch, 0)
+
+
+def test_launch_deploy_flies_a_model_and_ends(cli_env, tmp_path):
+    """``ros2 launch feddpr_bridge deploy.launch.py`` flies a committed model, then ends.
+
+    The twin sim, the pilot, the bridges and emulated vehicles; the launch ends with exit 0
+    when the sim has flown its episode.
+    """
+    model = (REPO / "results" / "runs" / "feddpr-learner-k10-L300-a0.03-s0-6b40a754"
+             / "models" / "global.npz")
+    with started(["ros2", "launch", "feddpr_bridge", "deploy.launch.py", f"model:={model}",
+                  "emulate:=true", "steps:=5"], tmp_path / "launch.log") as launch:
+        assert_clean_exit(launch, 0, timeout_s=180)
+    assert "1 episodes done" in launch.output()
+    assert "flying 10 UAVs" in launch.output()

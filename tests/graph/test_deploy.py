@@ -25,6 +25,7 @@ def test_deploy_emulated_fleet_end_to_end(tmp_path):
     assert report["emulate"] and report["steps"] == 12
     (episode,) = report["episodes"]
     twin, alone = episode["twin"], episode["sim_only"]
+    assert alone["same_starts"]                             # the twin's own starts
     # the emulated vehicles lag and are noisy, so close to the sim, not equal
     assert abs(twin["ee"] - alone["ee"]) < 0.2 * alone["ee"], episode
     assert twin["ee"] > 5.0

@@ -80,3 +80,18 @@ def test_measured_fleet_takes_fresh_reports_and_holds_silent_vehicles():
     assert not fresh.any()
     with pytest.raises(ValueError):
         MeasuredFleet(2, deadline_s=0.0)
+
+
+def test_reset_at_given_starts_keeps_the_draw_and_clears_the_zones():
+    cfg = load_config(overrides={"env.num_uavs": J, "fl.min_clients": J})
+    world, drawn = FleetWorld(cfg.env), FleetWorld(cfg.env)
+    drawn.reset(9)
+    starts = np.full((J, 2), cfg.env.map_size_m / 2)
+    world.reset(9, start_m=starts)
+    np.testing.assert_array_equal(world.position_m, starts)
+    np.testing.assert_array_equal(world.ue_positions_m, drawn.ue_positions_m)
+    for row in range(J):
+        centres, radii = world.obstacles(row)
+        assert (np.hypot(*(centres - starts[row]).T) > radii).all()    # clear of the vehicle
+    again = FleetWorld(cfg.env)                                          # without starts:
+    np.testing.assert_array_equal(again.reset(9), drawn.observe())      # the same draw as ever

@@ -208,7 +208,7 @@ class SimNode(Node):
         self.step_latency_s: list[float] = []
         self.step_period_s: list[float] = []    # publish of step k -> publish of step k+1 (k >= 1)
         self.create_service(ResetEpisode, "reset_episode", self.on_reset)
-        self.measured = None
+        self.measured, self.awaiting_vehicles = None, False
         if self.mode == "twin":
             self.measured = MeasuredFleet(env.num_uavs, measured_deadline_s)
             for row, uav_id in enumerate(self.uav_ids):
@@ -242,11 +242,12 @@ class SimNode(Node):
         self.episode = episode
         self.episodes_started += 1
         self.obs = self.world.reset(episode_seed(self.cfg.fl.seed, episode))
-        if self.measured is not None:
-            self.place_measured_vehicles()
         self.last_reward[:] = 0.0
         self.last_info = None
         self.barrier.reset()   # hover-free start: no held action from the last episode
+        if self.measured is not None:
+            self.awaiting_vehicles = True   # twin: step 0 is where every vehicle is heard
+            return
         self.publish_state()
 
     def on_measured(self, row: int, msg: Odometry) -> None:
@@ -254,21 +255,21 @@ class SimNode(Node):
         if not self.measured.update(row, time.monotonic(), p.x, p.y, v.x, v.y):
             self.drops.drop("non-finite measured state", f"UAV {self.uav_ids[row]}")
 
-    def place_measured_vehicles(self) -> None:
-        """Twin: start the episode where the vehicles are (the world drew its own starts)."""
+    def place_measured_vehicles(self) -> bool:
+        """Twin: start the episode where the vehicles are, once each is heard from.
+
+        The episode's no-fly zones are drawn clear of them. Returns False while some vehicle
+        has not reported yet (the episode waits).
+        """
         position, velocity, fresh = self.measured.for_step(self.world.position_m,
                                                            time.monotonic())
-        if not fresh.any():
-            return
-        speed = np.hypot(velocity[:, 0], velocity[:, 1])
-        velocity *= np.minimum(1.0, self.cfg.env.max_speed_mps / np.maximum(speed, 1e-12))[:, None]
-        try:
-            self.obs = self.world.set_state(
-                position_m=np.clip(position, 0.0, self.cfg.env.map_size_m),
-                velocity_mps=velocity)
-        except ValueError as exc:   # a vehicle inside one of this episode's no-fly zones
-            self.get_logger().warning(f"twin: episode {self.episode} keeps its drawn starts "
-                                      f"({exc})")
+        if not fresh.all():
+            return False
+        self.world.reset(episode_seed(self.cfg.fl.seed, self.episode), start_m=position)
+        speed = np.maximum(np.hypot(velocity[:, 0], velocity[:, 1]), 1e-12)
+        velocity *= np.minimum(1.0, self.cfg.env.max_speed_mps / speed)[:, None]
+        self.obs = self.world.set_state(velocity_mps=velocity)
+        return True
 
     def set_rate(self, rate_hz: float) -> None:
         """Apply a live ``rate_hz``: realtime steps at the new rate from now on."""
@@ -506,6 +507,16 @@ class SimNode(Node):
 
     def on_realtime_timer(self) -> None:
         self.refresh_listeners()
+        if self.awaiting_vehicles:
+            if self.place_measured_vehicles():
+                self.awaiting_vehicles = False
+                self.publish_state()
+            else:
+                silent = [u for u, ok in zip(self.uav_ids, self.measured.fresh(time.monotonic()))
+                          if not ok]
+                self.get_logger().info(f"twin: episode {self.episode} waits for the measured "
+                                       f"state of UAVs {silent}", throttle_duration_sec=10.0)
+            return
         if self.world.done:
             self.next_episode()
             return

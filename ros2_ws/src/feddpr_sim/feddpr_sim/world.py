@@ -298,20 +298,28 @@ class FleetWorld:
         return self.obstacle_centers_m[row, :count], self.obstacle_radii_m[row, :count]
 
     # ----------------------------------------------------------------- episode
-    def reset(self, seed: int) -> np.ndarray:
+    def reset(self, seed: int, start_m=None) -> np.ndarray:
         """Start an episode from ``seed``; returns obs.
 
         UAV starts and no-fly zones (and, with env.ue_layout "per_episode", the UE layout) are
-        drawn from ``seed``.
+        drawn from ``seed``. ``start_m`` (J, 2) [m], where the UAVs are (the digital twin's
+        vehicles), replaces the drawn starts; the no-fly zones then keep clear of it.
         """
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
         cfg, j, n = self.cfg, self.num_uavs, self.cfg.num_ues
+        if start_m is not None:
+            start_m = np.array(start_m, dtype=np.float64)
+            if start_m.shape != (j, 2) or not np.isfinite(start_m).all():
+                raise ValueError(f"start_m must be finite with shape ({j}, 2)")
+            start_m = np.clip(start_m, 0.0, cfg.map_size_m)
         starts = np.empty((j, 2))
         centers_per_uav, radii_per_uav = [], []
         for row, uav_id in enumerate(self.uav_ids):  # reset only, not the step's hot path
             rng = _stream(int(seed), _EPISODE_STREAM, uav_id)
-            starts[row] = rng.uniform(0.0, cfg.map_size_m, size=2)
+            starts[row] = rng.uniform(0.0, cfg.map_size_m, size=2)   # drawn either way
+            if start_m is not None:
+                starts[row] = start_m[row]
             centers, radii = self._draw_obstacles(rng, starts[row], uav_id)
             centers_per_uav.append(centers)
             radii_per_uav.append(radii)

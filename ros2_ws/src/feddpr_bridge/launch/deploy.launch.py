@@ -1,0 +1,93 @@
+"""Fly a trained model: the twin sim, the pilot, a bridge per vehicle, optionally emulated ones.
+
+    ros2 launch feddpr_bridge deploy.launch.py model:=RUN_DIR/models/global.npz emulate:=true
+    ros2 launch feddpr_bridge deploy.launch.py model:=RUN_DIR/models/global.npz \
+        stack:=mavros vehicle_namespace:=/uav{j}/mavros
+
+The same graph as ``scripts/feddpr deploy`` (which also reports progress and the sim-only
+comparison), for system-ROS users. Arguments (``--show-args``):
+  model              trained model (.npz); its run's config.yaml configures every node
+  stack              mavros | ardupilot | as2 | px4
+  vehicle_namespace  prefix of vehicle j's stack topics, {j} = 1..J (default /uav{j})
+  emulate            true: emulated vehicles, bridges enabled at once; false (default): real
+                     vehicles, each bridge enabled by its service only
+  action             mean (default) | sample
+  episodes           episodes before the launch ends (0 = until stopped; default 1)
+  steps              steps per episode ('' = the model's env.episode_steps)
+  domain_id          ROS_DOMAIN_ID ('' = inherit the caller's)
+The launch ends when the sim has flown its episodes.
+"""
+
+from pathlib import Path
+
+from launch import LaunchDescription
+from launch.actions import (DeclareLaunchArgument, EmitEvent, OpaqueFunction,
+                            RegisterEventHandler, SetEnvironmentVariable)
+from launch.event_handlers import OnProcessExit
+from launch.events import Shutdown
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+ARGS = ("model", "stack", "vehicle_namespace", "emulate", "action", "episodes", "steps",
+        "domain_id")
+
+
+def _deploy(context):
+    from feddpr_sim.config import load_config
+
+    arg = {name: LaunchConfiguration(name).perform(context) for name in ARGS}
+    model = Path(arg["model"]).expanduser().resolve()
+    if not model.is_file():
+        raise RuntimeError(f"model:={arg['model']} is not a file")
+    config = model.parent.parent / "config.yaml"
+    cfg = load_config(config if config.is_file() else None)
+    j, emulate = cfg.env.num_uavs, arg["emulate"].lower() == "true"
+    common = {"config_file": str(config) if config.is_file() else ""}
+    actions = []
+    if arg["domain_id"]:
+        actions.append(SetEnvironmentVariable("ROS_DOMAIN_ID", arg["domain_id"]))
+    if emulate:
+        vehicles = [arg["vehicle_namespace"].replace("{j}", str(k)) for k in range(1, j + 1)]
+        actions.append(Node(package="feddpr_bridge", executable="emulator_node",
+                            namespace="feddpr",
+                            parameters=[{"stack": arg["stack"], "vehicle_namespaces": vehicles,
+                                         "heterogeneity_alpha":
+                                             cfg.env.heterogeneity_alpha}],
+                            output="screen"))
+    actions.append(Node(package="feddpr_bridge", executable="bridges",
+                        arguments=["--count", str(j), "--vehicle-namespace",
+                                   arg["vehicle_namespace"]],
+                        parameters=[{**common, "stack": arg["stack"],
+                                     "enable_on_start": emulate}], output="screen"))
+    actions.append(Node(package="feddpr_bridge", executable="pilot_node", namespace="feddpr",
+                        parameters=[{**common, "model": str(model), "action": arg["action"]}],
+                        output="screen"))
+    sim_params = {**common, "mode": "twin", "rate_hz": 1.0 / cfg.env.step_s,
+                  "max_episodes": int(arg["episodes"])}
+    if arg["steps"]:
+        sim_params["env.episode_steps"] = int(arg["steps"])
+    sim = Node(package="feddpr_sim", executable="sim_node", namespace="feddpr",
+               parameters=[sim_params], output="screen")
+    actions += [sim, RegisterEventHandler(OnProcessExit(
+        target_action=sim, on_exit=[EmitEvent(event=Shutdown(reason="the twin is done"))]))]
+    return actions
+
+
+def generate_launch_description():
+    return LaunchDescription([
+        DeclareLaunchArgument("model", description="trained model (.npz)"),
+        DeclareLaunchArgument("stack", default_value="mavros",
+                              description="mavros | ardupilot | as2 | px4"),
+        DeclareLaunchArgument("vehicle_namespace", default_value="/uav{j}",
+                              description="prefix of vehicle j's stack topics"),
+        DeclareLaunchArgument("emulate", default_value="false",
+                              description="emulated vehicles, bridges enabled at once"),
+        DeclareLaunchArgument("action", default_value="mean", description="mean | sample"),
+        DeclareLaunchArgument("episodes", default_value="1",
+                              description="episodes before the launch ends (0 = unlimited)"),
+        DeclareLaunchArgument("steps", default_value="",
+                              description="steps per episode ('' = the model's)"),
+        DeclareLaunchArgument("domain_id", default_value="",
+                              description="ROS_DOMAIN_ID ('' = inherit)"),
+        OpaqueFunction(function=_deploy),
+    ])
