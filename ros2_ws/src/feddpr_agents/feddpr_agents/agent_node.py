@@ -38,14 +38,15 @@ import numpy as np
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from feddpr_msgs.msg import FleetAction, FleetObservation, UavAction
+from feddpr_msgs.msg import FleetAction, FleetObservation, RoundStatus, UavAction
 from feddpr_msgs.srv import GetGlobalModel, UploadUpdate
 from feddpr_sim import qos
 from feddpr_sim.config import ConfigError
-from feddpr_sim.hashing import param_checksum
+from feddpr_sim.hashing import config_hash, param_checksum
 from feddpr_sim.observation import ObservationLayout
 from feddpr_sim.ros_params import (NodeParameters, SubscriptionWaiter, at_least,
-                                   declare_experiment_parameters, declare_lockstep_spin,
+                                   check_server_config, declare_experiment_parameters,
+                                   declare_lockstep_spin,
                                    end_run, float_array, run_node,
                                    without_qos_events)
 
@@ -54,6 +55,8 @@ from .model_transfer import DEFAULT_CHUNK_SIZE, ChunkAssembler, chunk_message
 from .networks import build_layout
 
 DEFAULT_NAMESPACE = "feddpr"
+# The configuration sections an agent uses (all of them), checked against the server's.
+SECTIONS = ("env", "ppo", "fl", "method")
 # "off": agent nodes without parameter services (ros2 param cannot reach them); the
 # benchmark's anchor for what the services cost (scripts/bench.py).
 PARAMETER_SERVICES_ENV = "FEDDPR_AGENT_PARAMETER_SERVICES"
@@ -78,7 +81,7 @@ class AgentNode(Node):
             raise ConfigError(f"{PARAMETER_SERVICES_ENV}={services!r}: must be on or off")
         super().__init__("agent", parameter_overrides=overrides,
                          start_parameter_services=services == "on", **kwargs)
-        self.cfg = declare_experiment_parameters(self, sections=("env", "ppo", "fl", "method"))
+        self.cfg = declare_experiment_parameters(self, sections=SECTIONS)
         params = NodeParameters(self)
         j = self.cfg.env.num_uavs
         self.uav_id = int(params.declare(
@@ -140,6 +143,12 @@ class ClientGroup:
         channel.group = self
         self.model_client = channel.create_client(GetGlobalModel, f"{server_ns}/get_global_model")
         self.upload_client = channel.create_client(UploadUpdate, f"{server_ns}/upload_update")
+        # One run, one configuration: the server refuses a model to a client configured
+        # otherwise, and its round_status names the keys that differ.
+        self.config_hash = config_hash(self.cfg)
+        self.server_status = None
+        channel.create_subscription(RoundStatus, f"{server_ns}/round_status",
+                                    self.on_round_status, qos.ROUND_STATUS)
         quiet = without_qos_events()
         self.action_pub = channel.create_publisher(FleetAction, f"{server_ns}/fleet_action",
                                                    qos.COMMAND, **quiet["publisher"])
@@ -322,6 +331,20 @@ class ClientGroup:
             self.send_uploads()
 
     # ------------------------------------------------------------------ server calls
+    def on_round_status(self, msg) -> None:
+        self.server_status = msg
+        if not self.finished and not check_server_config(self.lead, self.cfg, msg, SECTIONS):
+            self.finished = True
+            self.drop_calls("download")
+
+    def refuse_configuration(self, reason: str) -> None:
+        """Stop: the server refused our configuration; name the keys its round_status gives."""
+        self.finished = True
+        self.drop_calls("download")
+        status = self.server_status
+        if status is None or check_server_config(self.lead, self.cfg, status, SECTIONS):
+            end_run(self.lead, f"UAVs {self.uav_ids}: {reason}", code=2)
+
     def start_download(self, target_round: int) -> None:
         self.drop_calls("download")
         self.download.reset()
@@ -335,13 +358,15 @@ class ClientGroup:
         """Request the first member's download, one chunk at a time."""
         request = GetGlobalModel.Request(uav_id=self.uav_ids[0],
                                          chunk_index=self.wanted["chunk"],
-                                         min_round=self.wanted["round"], shared_copy=False)
+                                         min_round=self.wanted["round"], shared_copy=False,
+                                         config_hash=self.config_hash)
         self.issue(self.model_client, request, self.on_model_chunk, "download", delay_s)
 
     def request_shared_copy(self, uav_id: int, delay_s: float = 0.0) -> None:
         """Another member's copy: the server counts it and sends its checksum, no data."""
         request = GetGlobalModel.Request(uav_id=uav_id, chunk_index=0,
-                                         min_round=self.wanted["round"], shared_copy=True)
+                                         min_round=self.wanted["round"], shared_copy=True,
+                                         config_hash=self.config_hash)
         self.issue(self.model_client, request,
                    lambda response, uav_id=uav_id: self.on_shared_copy(uav_id, response),
                    "download", delay_s)
@@ -351,7 +376,9 @@ class ClientGroup:
         if response.available:
             return False
         lost = self.last_uploads.get(uav_id)
-        if response.reason.startswith("finished"):
+        if response.reason.startswith("config_mismatch"):
+            self.refuse_configuration(response.reason)
+        elif response.reason.startswith("finished"):
             self.finished = True
             self.drop_calls("download")
             end_run(self.lead, f"UAVs {self.uav_ids}: the server says training is over")

@@ -17,3 +17,5 @@ float64 train_average_aoi           # s, same episodes
 float64 train_cumulative_reward     # dimensionless, same episodes
 bool finished                       # true once round == total_rounds and the run is written
 string global_model_checksum        # SHA-256 hex of the new global model
+string config                       # the server's configuration as JSON, flat dotted keys
+                                    # ({"env.k_max": 10, ...}): every node checks its own against it

@@ -32,7 +32,8 @@ from rclpy.node import Node
 from feddpr_msgs.msg import EpisodeMetrics, EvaluationMetrics, ModelParameters, RoundStatus
 from feddpr_msgs.srv import GetGlobalModel, UploadUpdate
 from feddpr_sim import qos
-from feddpr_sim.config import ConfigError
+from feddpr_sim.config import ConfigError, config_json
+from feddpr_sim.hashing import config_hash
 from feddpr_sim.ros_params import (NodeParameters, at_least, declare_experiment_parameters,
                                    run_node)
 
@@ -72,6 +73,8 @@ class ServerNode(Node):
         self.current_eval = None
         self.round_opened_wall = time.monotonic()
 
+        self.config_json = config_json(self.cfg)
+        self.config_hash = config_hash(self.cfg)
         self.status_pub = self.create_publisher(RoundStatus, "round_status", qos.ROUND_STATUS)
         self.eval_pub = self.create_publisher(EvaluationMetrics, "evaluation", qos.EVALUATION)
         self.create_subscription(EpisodeMetrics, "episode_metrics", self.on_episode_metrics,
@@ -91,6 +94,7 @@ class ServerNode(Node):
             if self.run.next_round:
                 self.get_logger().info(f"resumed {out_dir} at round {self.run.next_round}")
             self.open_round()
+            self.publish_status(None)   # every node checks its configuration against this
         self.create_timer(0.1, self.on_timer)   # deadlines; complete rounds close at once
         self.get_logger().info(
             f"{self.cfg.method.name}: {self.num_uavs} clients, {self.cfg.fl.rounds} rounds, "
@@ -177,6 +181,13 @@ class ServerNode(Node):
         if uav is None:
             response.available, response.reason = False, self.unknown_uav(request.uav_id)
             return response
+        if request.config_hash and request.config_hash != self.config_hash:
+            response.available = False
+            response.reason = (f"config_mismatch: the server runs configuration "
+                               f"{self.config_hash[:12]}, UAV {request.uav_id} "
+                               f"{request.config_hash[:12]} (round_status.config has the "
+                               "server's)")
+            return response
         if self.finished:
             response.available = False
             response.reason = "finished: training is over"
@@ -259,7 +270,8 @@ class ServerNode(Node):
                           num_expected=self.num_uavs, finished=finished,
                           bytes_total=int(rounds.total_bytes_down + rounds.total_bytes_up),
                           round_duration=float(duration),
-                          global_model_checksum=rounds.global_checksum)
+                          global_model_checksum=rounds.global_checksum,
+                          config=self.config_json)
         msg.header.stamp = self.get_clock().now().to_msg()
         if result is not None:
             msg.participants = [u + 1 for u in result.participants]

@@ -379,6 +379,29 @@ def to_nested_dict(cfg: ExperimentConfig) -> dict[str, dict[str, Any]]:
     return out
 
 
+def config_json(cfg: ExperimentConfig) -> str:
+    """Return the configuration as JSON with flat dotted keys (round_status.config)."""
+    import json
+
+    return json.dumps({k: list(v) if isinstance(v, tuple) else v
+                       for k, v in to_flat_dict(cfg).items()}, sort_keys=True)
+
+
+def config_differences(cfg: ExperimentConfig, other: Mapping[str, Any],
+                       sections: Iterable[str], other_name: str = "the server") -> list[str]:
+    """Return the keys of ``sections`` whose values differ between ``cfg`` and ``other``.
+
+    Each entry says both values: "env.k_max: 2 here, 10 at the server".
+    """
+    wanted = tuple(sections)
+    mine = {k: list(v) if isinstance(v, tuple) else v for k, v in to_flat_dict(cfg).items()
+            if k.split(".")[0] in wanted}
+    theirs = {k: v for k, v in other.items() if k.split(".")[0] in wanted}
+    return [f"{key}: {mine.get(key, '(none)')!r} here, {theirs.get(key, '(none)')!r} at "
+            f"{other_name}" for key in sorted(set(mine) | set(theirs))
+            if mine.get(key) != theirs.get(key)]
+
+
 def to_flat_dict(cfg: ExperimentConfig) -> dict[str, Any]:
     """Dotted keys (``env.k_max``), the names the ROS nodes declare as parameters."""
     return {f"{s}.{k}": v for s, section in to_nested_dict(cfg).items()

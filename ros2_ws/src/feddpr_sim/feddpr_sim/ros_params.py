@@ -267,6 +267,26 @@ def float_array(values, typecode: str = "f"):
     return array.array(typecode, np.ascontiguousarray(values, dtype=dtype).tobytes())
 
 
+def check_server_config(node, cfg, msg, sections) -> bool:
+    """Compare this node's configuration with the server's (round_status.config).
+
+    On a difference, end the run with exit code 2 naming every differing key; return False.
+    """
+    import json
+
+    from .config import config_differences
+
+    if not msg.config:
+        return True                         # a server that does not say (a hand-made status)
+    differences = config_differences(cfg, json.loads(msg.config), sections)
+    if differences:
+        end_run(node, "this node was started with another configuration than the server's: "
+                + "; ".join(differences) + " (start every node with the same parameters)",
+                code=2)
+        return False
+    return True
+
+
 def require(condition: bool, name: str, message: str) -> None:
     """Fail fast on a node-specific parameter."""
     if not condition:
@@ -284,12 +304,12 @@ def declare_lockstep_spin(params: NodeParameters) -> float:
         within(0.0, 0.01, " s"), constraint="0 <= value <= 0.01 s"))
 
 
-def end_run(node, message: str) -> None:
-    """Say why and end the process's spin with exit code 0 (the node's work is done)."""
-    node.get_logger().info(message)
+def end_run(node, message: str, code: int = 0) -> None:
+    """Say why and end the process's spin with exit ``code`` (0: the node's work is done)."""
+    (node.get_logger().info if code == 0 else node.get_logger().error)(message)
     future = getattr(node, "run_complete", None)
     if future is not None and not future.done():
-        future.set_result(0)
+        future.set_result(code)
 
 
 def _spin_quietly(executor) -> None:
@@ -348,6 +368,8 @@ def spin_nodes(nodes) -> int:
     code = 0
     try:
         executor.spin_until_future_complete(run_complete)
+        if run_complete.done() and isinstance(run_complete.result(), int):
+            code = run_complete.result()      # end_run's code: 2 for a refused configuration
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except BaseException:

@@ -75,7 +75,8 @@ from feddpr_msgs.msg import (AoiReport, EpisodeMetrics, FleetAction, FleetObserv
 from feddpr_msgs.srv import ResetEpisode
 
 from .ros_params import (PUMP_SLICE_S, NodeParameters, SubscriptionWaiter,
-                         at_least, declare_experiment_parameters, declare_lockstep_spin,
+                         at_least, check_server_config, declare_experiment_parameters,
+                         declare_lockstep_spin,
                          end_run, float_array, one_of, run_node, without_qos_events)
 from . import qos
 from .lockstep import LockstepBarrier
@@ -283,6 +284,9 @@ class SimNode(Node):
 
         Nothing will step the world again (the agents exit too): the sim exits 0.
         """
+        if not check_server_config(self, self.cfg, msg, ("env", "fl")):
+            self.finished = True
+            return
         if msg.finished:
             end_run(self, f"training complete ({msg.method}, {msg.round} rounds): "
                           "the simulation ends")
