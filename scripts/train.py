@@ -124,8 +124,13 @@ def main(argv=None) -> int:
     start = time.monotonic()
     try:
         if args.in_process:
-            from feddpr_server.trainer import run_training
-            summary = run_training(cfg, out_dir, resume=not args.fresh, progress=print_progress)
+            from feddpr_server.trainer import TrainingError, run_training
+            try:
+                summary = run_training(cfg, out_dir, resume=not args.fresh,
+                                       progress=print_progress)
+            except TrainingError as exc:
+                print(f"feddpr train: {exc}", file=sys.stderr)
+                return 2
         else:
             from feddpr_graph import GraphError, GraphOptions, run_graph
             if args.fresh and (out_dir / "checkpoint.npz").exists():

@@ -91,6 +91,38 @@ def default_run_dir(environ: Mapping[str, str] | None = None) -> Path:
     return Path(ros_home).expanduser() / "feddpr" / "runs" / "graph"
 
 
+_LOCKED_RUNS: dict[str, int] = {}      # run directory -> this process's locked descriptor
+
+
+def lock_run_directory(root: Path) -> None:
+    """Lock the run directory itself (flock): one run per directory at a time.
+
+    A run of another process in the same directory (a second server, a second ``train``)
+    is refused; the lock goes with the process, however it ends, and leaves no file behind.
+    The same process may open the directory again (an in-process resume).
+    """
+    import fcntl
+
+    key = str(root.resolve())
+    if key in _LOCKED_RUNS:
+        return
+    fd = os.open(root, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise TrainingError(f"{root} is in use by another run (another process holds its "
+                            "lock): one server per run directory; stop it, or use another "
+                            "--out") from None
+    _LOCKED_RUNS[key] = fd
+
+
+def unlock_run_directory(root: Path) -> None:
+    fd = _LOCKED_RUNS.pop(str(root.resolve()), None)
+    if fd is not None:
+        os.close(fd)             # closing the descriptor releases the flock
+
+
 @dataclass(frozen=True)
 class RunPaths:
     root: Path
@@ -339,7 +371,12 @@ class FederatedRun:
         ``next_round`` is where to go on.
         """
         paths = self.paths
-        paths.root.mkdir(parents=True, exist_ok=True)
+        try:
+            paths.root.mkdir(parents=True, exist_ok=True)
+            lock_run_directory(paths.root)
+        except OSError as exc:
+            raise TrainingError(f"cannot write the run directory {paths.root}: "
+                                f"{exc.strerror or exc}") from exc
         if resume and paths.summary.exists() and not paths.checkpoint.exists():
             previous = read_summary(paths.summary)
             if previous.get("complete"):
@@ -475,6 +512,7 @@ def run_training(cfg: ExperimentConfig, out_dir: str | Path, resume: bool = True
     try:
         return FederatedRun(cfg, Path(out_dir), progress, checkpoint_interval_s).execute(resume)
     finally:
+        unlock_run_directory(Path(out_dir))
         torch.set_num_threads(previous_threads)
 
 
