@@ -107,6 +107,9 @@ def test_param_describe_set_and_refusals(cli_env, tmp_path):
         described = ros2("param", "describe", SIM, "env.k_max", "stall_warning_s",
                          *NO_DAEMON).stdout
         assert "Description: K_max" in described and "Read only: true" in described
+        # the rule config validation states, and its range, for every configuration key
+        assert "Additional constraints: must be >= 1; validated at start-up" in described
+        assert "Min value: 1" in described, described
         assert "Additional constraints: > 0 s" in described
         ranged = ros2("param", "describe", SIM, "lockstep_spin_s", *NO_DAEMON).stdout
         assert "Min value: 0.0" in ranged and "Max value: 0.01" in ranged, ranged

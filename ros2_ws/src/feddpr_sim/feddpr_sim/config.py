@@ -30,7 +30,13 @@ class ConfigError(ValueError):
     """A configuration value is unknown, of the wrong type or out of range."""
 
 
+# key -> the first rule its validation states ("must be >= 1"), recorded as validation runs:
+# the one home of each key's constraint, which ROS parameter descriptors show (key_constraints)
+_CONSTRAINTS: dict[str, str] = {}
+
+
 def _require(condition: bool, key: str, message: str) -> None:
+    _CONSTRAINTS.setdefault(key, message)
     if not condition:
         raise ConfigError(f"invalid config value for '{key}': {message}")
 
@@ -479,6 +485,31 @@ def key_descriptions() -> dict[str, str]:
                 continue
             key = body.split(":", 1)[0].strip()
             out[f"{section}.{key}"] = comment.strip()
+    return out
+
+
+_NUMBER = r"(-?[0-9.]+(?:e-?[0-9]+)?)"
+
+
+def key_constraints() -> dict[str, tuple[str, tuple[float, float] | None]]:
+    """Return each key's rule as validation states it, with its inclusive numeric bounds.
+
+    {"env.k_max": ("must be >= 1", (1, inf)), "ppo.gamma": ("must be in (0, 1]", None), ...}:
+    the bounds are given only where the rule is an inclusive range of numbers (a strict or
+    relative rule stays in words).
+    """
+    import re
+
+    _CONSTRAINTS.clear()
+    load_config()                      # validating the defaults states every rule once
+    out = {}
+    for key, rule in _CONSTRAINTS.items():
+        bounds = None
+        if m := re.fullmatch(rf"must be >= {_NUMBER}(?: \S+)?", rule):
+            bounds = (float(m[1]), math.inf)
+        elif m := re.fullmatch(rf"must be in \[{_NUMBER}, {_NUMBER}\](?: \S+)?", rule):
+            bounds = (float(m[1]), float(m[2]))
+        out[key] = (rule, bounds)
     return out
 
 

@@ -21,8 +21,8 @@ from typing import Any, Callable, Iterable
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import InvalidParameterValueException
 
-from .config import (ConfigError, ExperimentConfig, key_descriptions, load_config,
-                     to_flat_dict)
+from .config import (ConfigError, ExperimentConfig, key_constraints, key_descriptions,
+                     load_config, to_flat_dict)
 
 
 def _ros_value(value):
@@ -41,16 +41,23 @@ def declare_experiment_parameters(node, sections: Iterable[str]) -> ExperimentCo
                                         "('' = the paper's Table 2)", read_only=True)).value
     base = load_config(config_file or None)
     wanted = tuple(sections)
-    described = key_descriptions()
+    described, constrained = key_descriptions(), key_constraints()
     overrides = {}
     for key, default in to_flat_dict(base).items():
         if key.split(".")[0] not in wanted:
             continue
+        rule, bounds = constrained.get(key, ("", None))
         descriptor = ParameterDescriptor(
             description=described.get(key) or "feddpr configuration key (paper.yaml)",
-            additional_constraints="validated at start-up; read-only while running",
+            additional_constraints=(f"{rule}; " if rule else "")
+            + "validated at start-up; read-only while running",
             read_only=True)
-        value = node.declare_parameter(key, _ros_value(default), descriptor).value
+        _add_range(descriptor, _ros_value(default), bounds)
+        try:
+            value = node.declare_parameter(key, _ros_value(default), descriptor).value
+        except InvalidParameterValueException:  # outside the range: validation says why
+            descriptor.integer_range, descriptor.floating_point_range = [], []
+            value = node.declare_parameter(key, _ros_value(default), descriptor).value
         if isinstance(value, (list, tuple)) or hasattr(value, "tolist"):
             value = list(value)
         if value != _ros_value(default):

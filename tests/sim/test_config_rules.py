@@ -1,0 +1,22 @@
+"""What ROS parameter descriptors show about the configuration keys comes from config.py."""
+import math
+
+import pytest
+
+from feddpr_sim.config import ConfigError, key_constraints, key_descriptions, load_config
+
+
+def test_every_key_has_its_description_and_the_rule_validation_enforces():
+    rules, described = key_constraints(), key_descriptions()
+    assert described["env.k_max"] == "K_max"
+    assert rules["env.k_max"] == ("must be >= 1", (1.0, math.inf))
+    assert rules["ppo.gae_lambda"] == ("must be in [0, 1]", (0.0, 1.0))
+    assert rules["ppo.gamma"][1] is None            # (0, 1] is not an inclusive range
+    for key, (rule, bounds) in rules.items():
+        if bounds is None:
+            continue
+        low, high = bounds
+        if low > -math.inf:                          # the bound is the one enforced
+            value = low - 1 if float(low).is_integer() else low - 0.5
+            with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+                load_config(overrides={key: int(value) if float(low).is_integer() else value})
