@@ -53,6 +53,7 @@ from feddpr_sim.ros_params import (NodeParameters, SubscriptionWaiter, at_least,
 from .client import LocalTrainer
 from .model_transfer import DEFAULT_CHUNK_SIZE, ChunkAssembler, chunk_message
 from .networks import build_layout
+from .retry import reply_deadline_s
 
 DEFAULT_NAMESPACE = "feddpr"
 # The configuration sections an agent uses (all of them), checked against the server's.
@@ -96,7 +97,8 @@ class AgentNode(Node):
             "server_retry_s", 0.05, "s between retries while the server is unreachable",
             at_least(0.0, " s", strict=True), constraint="> 0 s"))
         self.call_timeout_s = float(params.declare(
-            "server_timeout_s", 10.0, "s a service call may take before it is sent again",
+            "server_timeout_s", 10.0, "s a service call may take before it is sent again "
+            "(each resend of it waits twice as long, up to 8 times this)",
             at_least(0.0, " s", strict=True), constraint="> 0 s"))
         self.lockstep_spin_s = declare_lockstep_spin(params)
         quiet = without_qos_events()
@@ -517,10 +519,16 @@ class ClientGroup:
             if call.future is None:
                 if now >= call.retry_at:
                     self.send_call(call)
-            elif not call.future.done() and now - call.sent_at > self.call_timeout_s:
-                # The server vanished mid-call: forget the reply and ask again.
-                self.logger.warning(f"{call.what}: no reply in {self.call_timeout_s} s, "
-                                    "retrying")
+            elif not call.future.done() and \
+                    now - call.sent_at > reply_deadline_s(self.call_timeout_s, call.attempts):
+                # The server vanished mid-call, or its reply is slow: ask again, and give the
+                # next reply more time (retry.py).
+                waited = reply_deadline_s(self.call_timeout_s, call.attempts)
+                call.attempts += 1
+                self.logger.warning(
+                    f"{call.what}: no reply in {waited:g} s; sending it again (attempt "
+                    f"{call.attempts + 1}, waiting up to "
+                    f"{reply_deadline_s(self.call_timeout_s, call.attempts):g} s)")
                 call.forget_reply()
                 self.send_call(call)
 
@@ -534,6 +542,7 @@ class ServiceCall:
     future: Any = None
     sent_at: float = 0.0
     retry_at: float = 0.0
+    attempts: int = 0              # resends after a reply did not come in time
 
     def forget_reply(self) -> None:
         if self.future is not None and not self.future.done():
