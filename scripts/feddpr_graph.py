@@ -28,6 +28,8 @@ INSTALL = REPO / "ros2_ws" / "install"
 NAMESPACE = "/feddpr"
 DISCOVERY_TIMEOUT_S = 120.0
 STEP_TIMING_FILE = "sim_step_timing.jsonl"   # the sim's per-episode lockstep timing
+LOSSY_LINK_PROFILE = REPO / "ros2_ws" / "src" / "feddpr_server" / "config" / \
+    "fastdds_lossy_link.xml"
 
 
 class GraphError(RuntimeError):
@@ -82,6 +84,8 @@ class GraphOptions:
     sim_with_agents: bool = False              # the sim and every agent node in one process
     domain_id: int | None = None               # default: a random one of 1..101
     discovery_range: str = "LOCALHOST"          # SUBNET to run the same graph across hosts
+    static_peers: str = ""                     # ROS_STATIC_PEERS: "10.0.0.2;10.0.0.3" (unicast)
+    lossy_link: bool = False                   # 1,400-byte datagrams (LOSSY_LINK_PROFILE)
     monitoring_every_steps: int = 10           # odom/AoI/markers cadence (0 = off)
     step_deadline_s: float = 5.0
     lockstep_spin_s: float | None = None       # None: LOCKSTEP_SPIN_S if the cores allow
@@ -117,6 +121,11 @@ def graph_environment(options: GraphOptions) -> dict:
     env["ROS_DOMAIN_ID"] = str(options.domain_id if options.domain_id is not None
                                else random.SystemRandom().randint(1, 101))
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = options.discovery_range
+    if options.static_peers:
+        env["ROS_STATIC_PEERS"] = options.static_peers
+    if options.lossy_link:
+        env["FASTDDS_DEFAULT_PROFILES_FILE"] = str(LOSSY_LINK_PROFILE)
+        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(LOSSY_LINK_PROFILE)   # Fast DDS 2.x name
     env["OMP_NUM_THREADS"] = "1"
     env["PYTHONUNBUFFERED"] = "1"
     env.update(options.extra_env)

@@ -46,6 +46,12 @@ def parse_args(argv):
     parser.add_argument("--discovery-range", default="LOCALHOST",
                         choices=["LOCALHOST", "SUBNET", "SYSTEM_DEFAULT"],
                         help="graph mode: ROS_AUTOMATIC_DISCOVERY_RANGE (default LOCALHOST)")
+    parser.add_argument("--static-peers", default="",
+                        help="graph mode: ROS_STATIC_PEERS, the other hosts' addresses "
+                             "(\"10.0.0.2;10.0.0.3\") for unicast discovery across hosts")
+    parser.add_argument("--lossy-link", action="store_true",
+                        help="graph mode: Fast DDS with 1,400-byte datagrams (ros2_ws/src/"
+                             "feddpr_server/config/fastdds_lossy_link.xml), for lossy links")
     parser.add_argument("--fresh", action="store_true",
                         help="start over even if --out holds a run")
     return parser.parse_args(argv)
@@ -140,7 +146,9 @@ def main(argv=None) -> int:
                                    sim_with_agents=(per_process >= cfg.env.num_uavs
                                                     and not args.separate_sim),
                                    domain_id=args.domain_id,
-                                   discovery_range=args.discovery_range)
+                                   discovery_range=args.discovery_range,
+                                   static_peers=args.static_peers,
+                                   lossy_link=args.lossy_link)
             try:
                 summary = run_graph(cfg, out_dir, options, say=lambda m: print(m, flush=True))
             except GraphError as exc:

@@ -1,0 +1,53 @@
+"""The graph across two hosts (network namespaces), over a link that loses packets.
+
+The server runs on host a, the sim and the agents on host b, discovering each other by
+unicast (ROS_STATIC_PEERS), over UDP only (shared memory would bypass the link), with
+the lossy-link Fast DDS profile (1,400-byte datagrams). With 20 % of the packets lost each
+way, training completes on the loopback run's model hash. Issue 21 measured that without
+the profile no round completed at 5 % loss.
+"""
+import json
+import os
+import time
+
+import pytest
+
+import feddpr_graph
+import feddpr_netns
+from feddpr_graph import GraphOptions, graph_environment, plan_nodes
+
+from test_graph_training import in_process_hash, small_config
+
+REASON = feddpr_netns.unavailable()
+
+
+@pytest.mark.skipif(REASON is not None, reason=f"no namespaced hosts here: {REASON}")
+def test_training_across_hosts_at_20_percent_loss_ends_on_the_loopback_hash(tmp_path):
+    cfg = small_config(**{"env.num_uavs": 2, "fl.min_clients": 2, "fl.rounds": 3,
+                          "fl.eval_interval": 100})
+    expected = in_process_hash(cfg, tmp_path / "in_process")
+    out = tmp_path / "graph"
+    out.mkdir()
+    with feddpr_netns.HostPair(loss=0.2) as hosts:
+        options = GraphOptions(domain_id=int(os.environ["ROS_DOMAIN_ID"]),
+                               sim_with_agents=True, discovery_range="SUBNET",
+                               static_peers=hosts.static_peers(), lossy_link=True)
+        env = graph_environment(options)
+        env.pop(feddpr_graph.DIE_WITH_PARENT_ENV)     # ip netns exec sits between us
+        params = feddpr_graph.write_params_file(cfg, out)
+        nodes = plan_nodes(cfg, out, params, options)
+        for node, host in zip(nodes, ("a", "b")):     # fl_server on a, sim_with_agents on b
+            node.cmd = hosts.exec_prefix(host) + node.cmd
+        try:
+            for node in nodes:
+                node.start(env)
+            deadline = time.monotonic() + 180
+            summary = out / "summary.json"
+            while not (summary.exists() and json.loads(summary.read_text())["complete"]):
+                assert time.monotonic() < deadline, "\n".join(n.tail(15) for n in nodes)
+                assert all(n.alive() for n in nodes), "\n".join(n.tail(15) for n in nodes)
+                time.sleep(0.5)
+        finally:
+            for node in reversed(nodes):
+                node.stop()
+    assert json.loads(summary.read_text())["final_model_sha256"] == expected
