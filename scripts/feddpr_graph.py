@@ -86,6 +86,7 @@ class GraphOptions:
     discovery_range: str = "LOCALHOST"          # SUBNET to run the same graph across hosts
     static_peers: str = ""                     # ROS_STATIC_PEERS: "10.0.0.2;10.0.0.3" (unicast)
     lossy_link: bool = False                   # 1,400-byte datagrams (LOSSY_LINK_PROFILE)
+    watchdog_s: float | None = None            # no round closed this long: fail (watchdog_limit)
     monitoring_every_steps: int = 10           # odom/AoI/markers cadence (0 = off)
     step_deadline_s: float = 5.0
     lockstep_spin_s: float | None = None       # None: LOCKSTEP_SPIN_S if the cores allow
@@ -200,6 +201,19 @@ def format_progress(status, started_at: float, rounds_at_start: int) -> str:
             f"{elapsed:.0f} s, ETA {eta:.0f} s")
 
 
+def watchdog_limit(cfg, options: GraphOptions, longest_round_s: float) -> float:
+    """Seconds without a closed round after which the launcher fails the run.
+
+    The server closes a round at ``fl.round_deadline_s`` with the uploads it has (or stops
+    the run below ``fl.min_clients``), so a graph that goes longer than that, with margin,
+    without a round is stuck: a frozen node, a partitioned host. The limit also grows with
+    the slowest round seen, so slow rounds are not mistaken for a stall.
+    """
+    if options.watchdog_s is not None:
+        return options.watchdog_s
+    return max(1.5 * cfg.fl.round_deadline_s + DISCOVERY_TIMEOUT_S, 10.0 * longest_round_s)
+
+
 def run_graph(cfg, out_dir: Path, options: GraphOptions | None = None,
               say: Callable[[str], None] = print) -> dict:
     """Train cfg over the node graph into out_dir; returns the server's summary."""
@@ -282,12 +296,23 @@ def run_graph(cfg, out_dir: Path, options: GraphOptions | None = None,
         say(f"graph up: {len(expected)} nodes discovered")
         started_at, shown, first_round = time.monotonic(), -1, None
         shown_evals = 0
+        last_round_at, longest_round_s, last_round = time.monotonic(), 0.0, None
         while True:
             check_alive()
             executor.spin_once(timeout_sec=0.1)
             status = latest["status"]
             if status is not None and first_round is None:
                 first_round = status.round
+            now = time.monotonic()
+            if status is not None and status.round != last_round:
+                longest_round_s = max(longest_round_s, now - last_round_at)
+                last_round_at, last_round = now, status.round
+            limit = watchdog_limit(cfg, options, longest_round_s)
+            if now - last_round_at > limit:
+                raise GraphError(
+                    f"no round closed for {limit:.0f} s (round {last_round or 0} is open): the "
+                    f"graph is stuck. The last words of each node:\n" + "\n".join(
+                        f"-- {node.name} ({node.log_path}):\n{node.tail(4)}" for node in nodes))
             if status is not None and status.round != shown and status.round > 0:
                 shown = status.round
                 say(format_progress(status, started_at, first_round or 0))
