@@ -84,3 +84,47 @@ def test_bridge_flies_an_emulated_vehicle_and_stops_it_at_the_fence(stack, tmp_p
         wait_until(lambda: status[-1].mode == "hold", 5.0, node.spin_once, "a hold")
         assert "stale_action" in status[-1].reasons
         assert abs(status[-1].velocity_setpoint.x) < 1e-9
+
+
+def test_px4_bridge_sends_velocity_setpoints_and_the_offboard_heartbeat(tmp_path):
+    """stack:=px4 against a PX4 stand-in: VehicleOdometry in, setpoints and heartbeat out.
+
+    Needs px4_msgs (github.com/PX4/px4_msgs built in the workspace); it is not on PyPI, so
+    here the conversions and the heartbeat are tested without it (tests/bridge).
+    """
+    messages = pytest.importorskip(
+        "px4_msgs.msg", reason="px4_msgs is not installed (not on PyPI): the PX4 adapter's "
+        "conversions and heartbeat are unit-tested in tests/bridge without it")
+    from feddpr_bridge.bridge_node import PX4_QOS
+    from feddpr_msgs.msg import UavAction
+
+    bridge = [sys.executable, str(LIB / "bridge_node"), "--ros-args", "-r",
+              "__ns:=/feddpr/uav_1", "-p", "uav_id:=1", "-p", "stack:=px4",
+              "-p", "vehicle_namespace:=/px4_1", "-p", "enable_on_start:=true"]
+    with started_process(bridge, tmp_path / "bridge.log"), ros_node("px4_stand_in") as node:
+        setpoints, heartbeats = [], []
+        node.create_subscription(messages.TrajectorySetpoint, "/px4_1/fmu/in/trajectory_setpoint",
+                                 setpoints.append, PX4_QOS)
+        node.create_subscription(messages.OffboardControlMode,
+                                 "/px4_1/fmu/in/offboard_control_mode", heartbeats.append,
+                                 PX4_QOS)
+        odometry = node.create_publisher(messages.VehicleOdometry,
+                                         "/px4_1/fmu/out/vehicle_odometry", PX4_QOS)
+        actions = node.create_publisher(UavAction, "/feddpr/uav_1/action", 10)
+
+        def publish_state():
+            msg = messages.VehicleOdometry()
+            msg.pose_frame, msg.velocity_frame = 1, 1            # NED
+            msg.position, msg.velocity = [0.0, 0.0, -100.0], [0.0, 0.0, 0.0]
+            msg.q = [1.0, 0.0, 0.0, 0.0]
+            odometry.publish(msg)
+            action = UavAction()
+            action.uav_id, action.acceleration = 1, [1.0, 0.0]  # east
+            actions.publish(action)
+
+        wait_until(lambda: setpoints and heartbeats, DISCOVERY_S,
+                   lambda: (publish_state(), node.spin_once()), "PX4 setpoints and heartbeat")
+        velocity = list(setpoints[-1].velocity)
+        assert velocity[1] > 0 and abs(velocity[0]) < 1e-6      # east in NED is +y
+        assert all(math.isnan(v) for v in setpoints[-1].position)
+        assert heartbeats[-1].velocity and not heartbeats[-1].position
