@@ -58,6 +58,9 @@ from .retry import reply_deadline_s
 DEFAULT_NAMESPACE = "feddpr"
 # The configuration sections an agent uses (all of them), checked against the server's.
 SECTIONS = ("env", "ppo", "fl", "method")
+# How long a client refused for its configuration waits for the server's round_status, which
+# names the keys that differ, before it exits with the bare refusal.
+REFUSAL_WAIT_S = 5.0
 # "off": agent nodes without parameter services (ros2 param cannot reach them); the
 # benchmark's anchor for what the services cost (scripts/bench.py).
 PARAMETER_SERVICES_ENV = "FEDDPR_AGENT_PARAMETER_SERVICES"
@@ -149,6 +152,7 @@ class ClientGroup:
         # otherwise, and its round_status names the keys that differ.
         self.config_hash = config_hash(self.cfg)
         self.server_status = None
+        self.refused = None        # (reason, when): refused for our configuration, not yet said
         channel.create_subscription(RoundStatus, f"{server_ns}/round_status",
                                     self.on_round_status, qos.ROUND_STATUS)
         quiet = without_qos_events()
@@ -335,17 +339,30 @@ class ClientGroup:
     # ------------------------------------------------------------------ server calls
     def on_round_status(self, msg) -> None:
         self.server_status = msg
-        if not self.finished and not check_server_config(self.lead, self.cfg, msg, SECTIONS):
-            self.finished = True
+        if self.finished and self.refused is None:
+            return
+        if not check_server_config(self.lead, self.cfg, msg, SECTIONS):   # names the keys
+            self.finished, self.refused = True, None
             self.drop_calls("download")
+        elif self.refused is not None:
+            self.say_refusal()
 
     def refuse_configuration(self, reason: str) -> None:
-        """Stop: the server refused our configuration; name the keys its round_status gives."""
+        """Stop: the server refused our configuration; name the keys its round_status gives.
+
+        The refusal can arrive before the server's round_status (which has the keys): it is
+        then said when the status comes, or after REFUSAL_WAIT_S without it.
+        """
         self.finished = True
         self.drop_calls("download")
-        status = self.server_status
-        if status is None or check_server_config(self.lead, self.cfg, status, SECTIONS):
-            end_run(self.lead, f"UAVs {self.uav_ids}: {reason}", code=2)
+        self.refused = (reason, time.monotonic())
+        if self.server_status is not None:
+            self.on_round_status(self.server_status)
+
+    def say_refusal(self) -> None:
+        reason, _ = self.refused
+        self.refused = None
+        end_run(self.lead, f"UAVs {self.uav_ids}: {reason}", code=2)
 
     def start_download(self, target_round: int) -> None:
         self.drop_calls("download")
@@ -515,6 +532,8 @@ class ClientGroup:
     def on_timer(self) -> None:
         self.send_held_answer()
         now = time.monotonic()
+        if self.refused is not None and now - self.refused[1] > REFUSAL_WAIT_S:
+            self.say_refusal()          # no round_status came to name the keys
         for call in list(self.calls):
             if call.future is None:
                 if now >= call.retry_at:
