@@ -90,12 +90,14 @@ def test_lockstep_graph_matches_core_and_survives_bad_actions(tmp_path):
             wait_until(lambda: all((episode, STEPS, j) in states for j in pubs), DISCOVERY_S,
                        node.spin_once, f"the end of episode {episode}")
 
+        # Node names travel on their own discovery topic and can lag the endpoints that
+        # carried the episodes above: wait for the name rather than take one snapshot.
+        wait_until(lambda: ("uav_mec_sim", "/feddpr") in node.get_node_names_and_namespaces(),
+                   DISCOVERY_S, node.spin_once, "the sim node's name on the graph")
         topics = dict(node.get_topic_names_and_types())
         services = dict(node.get_service_names_and_types())
-        nodes = node.get_node_names_and_namespaces()
         assert sim.poll() is None, (tmp_path / "sim.log").read_text()
 
-    assert ("uav_mec_sim", "/feddpr") in nodes
     assert topics["/feddpr/fleet_state"] == ["feddpr_msgs/msg/FleetState"]
     for j in range(1, NUM_UAVS + 1):
         assert topics[f"/feddpr/uav_{j}/state"] == ["feddpr_msgs/msg/UavState"]
