@@ -8,6 +8,7 @@ path runs on any x86-64 machine). Under each, the tests that promise bits on one
 numpy step, the graph's process-per-agent layout == in process) must pass again in a
 subprocess, and the fingerprint must tell the paths apart.
 """
+import itertools
 import json
 import os
 import subprocess
@@ -36,8 +37,13 @@ SAME_MACHINE_TESTS = [
 ]
 
 
+# What forces a kernel path. "This machine's" run clears them, so it takes the CPU's own path
+# even where the suite itself runs under a forced one (as a CI job for another CPU does).
+KERNEL_VARIABLES = {name for variables in PATHS.values() for name in variables}
+
+
 def run_in(env_extra: dict, args: list[str], timeout: float = 600) -> subprocess.CompletedProcess:
-    env = {**os.environ, **env_extra}
+    env = {**{k: v for k, v in os.environ.items() if k not in KERNEL_VARIABLES}, **env_extra}
     return subprocess.run([sys.executable, *args], cwd=REPO, env=env, capture_output=True,
                           text=True, timeout=timeout)
 
@@ -68,4 +74,10 @@ def test_fingerprint_tells_the_kernel_paths_apart():
     assert classes["this machine's"] != classes["scalar ATen, SSE4.2 MKL (a CPU without AVX)"]
     assert len(set(classes.values())) >= 2
     bits = {name: got[2] for name, got in seen.items()}
-    assert bits["this machine's"] != bits["scalar ATen, SSE4.2 MKL (a CPU without AVX)"]
+    for a, b in itertools.combinations(seen, 2):
+        if bits[a] != bits[b]:              # other bits are always another class
+            assert classes[a] != classes[b], (a, b)
+    if seen["this machine's"][1]["aten_cpu_capability"] != "DEFAULT":
+        # a CPU with vector kernels of its own: the scalar path computes other bits, so
+        # forcing it tests something new (on a CPU without AVX it is this machine's path)
+        assert bits["this machine's"] != bits["scalar ATen, SSE4.2 MKL (a CPU without AVX)"]
