@@ -54,15 +54,13 @@ def measure(stack: str, vehicles: int, seconds: float, answer_each_state: bool,
     import rclpy
     from feddpr_bridge.stacks import stack_profile
     from feddpr_msgs.msg import UavAction
-    from geometry_msgs.msg import TwistStamped
+    from geometry_msgs.msg import PoseStamped, TwistStamped
+    from nav_msgs.msg import Odometry
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import qos_profile_sensor_data
 
     profile = stack_profile(stack)
-    state_type = {"odometry": "nav_msgs.msg:Odometry",
-                  "pose_twist": "geometry_msgs.msg:PoseStamped"}[profile.state]
-    module, name = state_type.split(":")
-    state_msg = getattr(__import__(module, fromlist=[name]), name)
+    state_msg = Odometry if profile.state == "odometry" else PoseStamped   # the first topic
     namespaces = [f"/uav{j}" for j in range(1, vehicles + 1)]
     processes = [start([sys.executable, str(LIB / "emulator_node"), "--ros-args",
                         "-p", f"stack:={stack}", "-p",

@@ -60,9 +60,10 @@ def parse_args(argv=None):
 
 
 def model_config(args):
+    from feddpr_server.checkpoint import RunPaths
     from feddpr_sim.config import load_config
 
-    config = args.model.parent.parent / "config.yaml"
+    config = RunPaths.of_model(args.model).config
     if not args.model.is_file():
         raise SystemExit(f"[deploy] no model file {args.model}")
     overrides = {} if args.steps is None else {"env.episode_steps": args.steps}

@@ -33,7 +33,7 @@ from feddpr_sim.ros_params import (NodeParameters, at_least, declare_experiment_
 from .bridge import BridgeCore
 from .frames import AreaFrame
 from .safety import SafetyLimits
-from .stacks import STACKS, rotate_by_quaternion, stack_profile
+from .stacks import STACKS, rotate_by_quaternion, stack_profile, topic_name
 from . import px4
 
 # Autopilots take setpoints over a reliable link; a best-effort reader of their state
@@ -47,10 +47,6 @@ PX4_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
 
 def _vec(v) -> tuple[float, float, float]:
     return float(v.x), float(v.y), float(v.z)
-
-
-def _join(namespace: str, name: str) -> str:
-    return f"{namespace.rstrip('/')}/{name}" if namespace else name
 
 
 class BridgeNode(Node):
@@ -132,7 +128,7 @@ class BridgeNode(Node):
 
     # --- vehicle state in ---------------------------------------------------------------
     def _subscribe_state(self, ns: str) -> None:
-        topics = [_join(ns, t) for t in self.stack.state_topics]
+        topics = [topic_name(ns, t) for t in self.stack.state_topics]
         qos = qos_profile_sensor_data
         if self.stack.state == "odometry":
             self.create_subscription(Odometry, topics[0], self.on_odometry, qos)
@@ -199,7 +195,7 @@ class BridgeNode(Node):
     # --- setpoints out ------------------------------------------------------------------
     def _make_setpoint_out(self, ns: str):
         if self.stack.name != "px4":
-            pub = self.create_publisher(TwistStamped, _join(ns, self.stack.command_topic),
+            pub = self.create_publisher(TwistStamped, topic_name(ns, self.stack.command_topic),
                                         SETPOINT_QOS)
 
             def send(velocity_local, now_s):
@@ -212,9 +208,9 @@ class BridgeNode(Node):
 
         messages = _px4_messages()
         setpoint_pub = self.create_publisher(messages.TrajectorySetpoint,
-                                             _join(ns, self.stack.command_topic), PX4_QOS)
+                                             topic_name(ns, self.stack.command_topic), PX4_QOS)
         mode_pub = self.create_publisher(messages.OffboardControlMode,
-                                         _join(ns, "fmu/in/offboard_control_mode"), PX4_QOS)
+                                         topic_name(ns, "fmu/in/offboard_control_mode"), PX4_QOS)
         heartbeat = px4.Heartbeat(rate_hz=10.0)
 
         def send_px4(velocity_local, now_s):

@@ -23,11 +23,7 @@ from feddpr_sim.physics import hardware_profile
 from feddpr_sim.ros_params import NodeParameters, at_least, one_of, run_node, within
 
 from .emulator import VehicleEmulator
-from .stacks import stack_profile
-
-
-def _join(namespace: str, name: str) -> str:
-    return f"{namespace.rstrip('/')}/{name}" if namespace else name
+from .stacks import stack_profile, topic_name
 
 
 class EmulatedVehicle:
@@ -35,14 +31,14 @@ class EmulatedVehicle:
 
     def __init__(self, node: Node, profile, namespace: str, emulator: VehicleEmulator):
         self.node, self.profile, self.emulator = node, profile, emulator
-        topics = [_join(namespace, t) for t in profile.state_topics]
+        topics = [topic_name(namespace, t) for t in profile.state_topics]
         qos = qos_profile_sensor_data
         if profile.state == "odometry":
             self.odom_pub = node.create_publisher(Odometry, topics[0], qos)
         else:
             self.pose_pub = node.create_publisher(PoseStamped, topics[0], qos)
             self.twist_pub = node.create_publisher(TwistStamped, topics[1], qos)
-        node.create_subscription(TwistStamped, _join(namespace, profile.command_topic),
+        node.create_subscription(TwistStamped, topic_name(namespace, profile.command_topic),
                                  self.on_setpoint, 10)
         self.namespace = namespace
 

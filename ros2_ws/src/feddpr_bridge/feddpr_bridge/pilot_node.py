@@ -20,11 +20,11 @@ from rclpy.node import Node
 
 from feddpr_agents.evaluation import Pilot
 from feddpr_agents.networks import build_layout
-from feddpr_server.checkpoint import CheckpointError, load_model
+from feddpr_server.checkpoint import CheckpointError, RunPaths, load_model
 from feddpr_sim.config import ConfigError, load_config
+from feddpr_sim.observation import ObservationLayout
 from feddpr_sim.qos import COMMAND, LOCKSTEP_OBSERVATION
 from feddpr_sim.ros_params import NodeParameters, one_of, run_node
-from feddpr_sim.world import FleetWorld
 
 
 class PilotNode(Node):
@@ -41,7 +41,7 @@ class PilotNode(Node):
                                 "sample (the stochastic policy, as evaluated in training)",
                                 one_of(["mean", "sample"]), constraint="mean | sample")
         path = Path(model)
-        config = Path(config_file) if config_file else path.parent.parent / "config.yaml"
+        config = Path(config_file) if config_file else RunPaths.of_model(path).config
         try:
             self.cfg = load_config(config if config.exists() else None)
             params_vec, _ = load_model(path)
@@ -50,7 +50,7 @@ class PilotNode(Node):
         except OSError as exc:
             raise ConfigError(f"pilot: cannot read model {path}: {exc}") from exc
         j = self.cfg.env.num_uavs
-        layout = build_layout(FleetWorld(self.cfg.env).obs_dim, self.cfg.ppo)
+        layout = build_layout(ObservationLayout(self.cfg.env).obs_dim, self.cfg.ppo)
         if params_vec.shape != (layout.total_size,):
             raise ConfigError(f"pilot: model {path} has {params_vec.size} parameters, the "
                               f"configuration {config} needs {layout.total_size}")

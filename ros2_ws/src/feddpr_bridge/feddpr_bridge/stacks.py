@@ -50,6 +50,11 @@ STACKS = {
 }
 
 
+def topic_name(namespace: str, name: str) -> str:
+    """Return a stack topic under a vehicle's namespace ('' keeps it relative)."""
+    return f"{namespace.rstrip('/')}/{name}" if namespace else name
+
+
 def stack_profile(name: str) -> StackProfile:
     """Return the profile of a stack by name; a clear error for an unknown one."""
     try:

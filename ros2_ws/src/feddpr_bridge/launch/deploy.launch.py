@@ -33,13 +33,14 @@ ARGS = ("model", "stack", "vehicle_namespace", "emulate", "action", "episodes", 
 
 
 def _deploy(context):
+    from feddpr_server.checkpoint import RunPaths
     from feddpr_sim.config import load_config
 
     arg = {name: LaunchConfiguration(name).perform(context) for name in ARGS}
     model = Path(arg["model"]).expanduser().resolve()
     if not model.is_file():
         raise RuntimeError(f"model:={arg['model']} is not a file")
-    config = model.parent.parent / "config.yaml"
+    config = RunPaths.of_model(model).config
     cfg = load_config(config if config.is_file() else None)
     j, emulate = cfg.env.num_uavs, arg["emulate"].lower() == "true"
     common = {"config_file": str(config) if config.is_file() else ""}

@@ -25,6 +25,7 @@ import json
 import os
 import tempfile
 import zipfile
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -217,3 +218,41 @@ def load_model(path: str | Path) -> tuple[np.ndarray, dict[str, Any]]:
     if model_hash(params) != info.get("sha256"):
         raise CheckpointError(f"model file {path} failed its SHA-256 check")
     return params, info
+
+
+@dataclass(frozen=True)
+class RunPaths:
+    """The files of one run directory (numpy only: launch files and tools read it too)."""
+
+    root: Path
+
+    @property
+    def config(self) -> Path:
+        return self.root / "config.yaml"
+
+    @property
+    def metrics(self) -> Path:
+        return self.root / "metrics.csv"
+
+    @property
+    def summary(self) -> Path:
+        return self.root / "summary.json"
+
+    @property
+    def checkpoint(self) -> Path:
+        return self.root / "checkpoint.npz"
+
+    @property
+    def models(self) -> Path:
+        return self.root / "models"
+
+    def global_model(self) -> Path:
+        return self.models / "global.npz"
+
+    def uav_model(self, uav: int) -> Path:
+        return self.models / f"uav{uav}.npz"
+
+    @classmethod
+    def of_model(cls, model: str | Path) -> "RunPaths":
+        """Return the paths of the run a model file (``<run>/models/*.npz``) belongs to."""
+        return cls(Path(model).parent.parent)

@@ -46,7 +46,7 @@ from feddpr_agents.client import LocalTrainer, episode_seeds_for
 from feddpr_agents.imitation import initial_parameters
 from feddpr_agents.networks import build_layout
 
-from .checkpoint import load_checkpoint, save_checkpoint, save_model
+from .checkpoint import RunPaths, load_checkpoint, save_checkpoint, save_model
 from .metrics import MetricsLog, eval_row, read_summary, write_summary
 from .rounds import RoundState
 from .schedules import make_schedule
@@ -121,37 +121,6 @@ def unlock_run_directory(root: Path) -> None:
     fd = _LOCKED_RUNS.pop(str(root.resolve()), None)
     if fd is not None:
         os.close(fd)             # closing the descriptor releases the flock
-
-
-@dataclass(frozen=True)
-class RunPaths:
-    root: Path
-
-    @property
-    def config(self) -> Path:
-        return self.root / "config.yaml"
-
-    @property
-    def metrics(self) -> Path:
-        return self.root / "metrics.csv"
-
-    @property
-    def summary(self) -> Path:
-        return self.root / "summary.json"
-
-    @property
-    def checkpoint(self) -> Path:
-        return self.root / "checkpoint.npz"
-
-    @property
-    def models(self) -> Path:
-        return self.root / "models"
-
-    def global_model(self) -> Path:
-        return self.models / "global.npz"
-
-    def uav_model(self, uav: int) -> Path:
-        return self.models / f"uav{uav}.npz"
 
 
 def eval_seeds(cfg: ExperimentConfig) -> list[int]:
