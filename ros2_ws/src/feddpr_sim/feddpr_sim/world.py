@@ -392,6 +392,13 @@ class FleetWorld:
             raise RuntimeError("no episode: call reset(seed) first")
         return self
 
+    def _require_open_step(self) -> None:
+        """Raise unless the episode can take another step (step and step_measured)."""
+        self._require_episode()
+        if self._step_index >= self._episode_steps:
+            raise RuntimeError(f"episode is done after {self._episode_steps} steps; "
+                               f"call reset(seed) before stepping again")
+
     def observe(self) -> np.ndarray:
         """Observation (J, obs_dim) float32 of the current state (what reset/step return)."""
         self._require_episode()
@@ -446,11 +453,7 @@ class FleetWorld:
         buffers (``out=``); every operation, operand and order is the reference one, so the
         numbers are bit-for-bit those of the plain expressions in the comments.
         """
-        if not self._has_episode:
-            raise RuntimeError("no episode: call reset(seed) first")
-        if self._step_index >= self._episode_steps:
-            raise RuntimeError(f"episode is done after {self._episode_steps} steps; "
-                               f"call reset(seed) before stepping again")
+        self._require_open_step()
         j = self.num_uavs
         one, zero = self._c_one, self._c_zero
 
@@ -524,10 +527,7 @@ class FleetWorld:
         AoI and reward (steps 5-7) are the model's, from the measured speed. ``active`` only
         labels the UAVs in the step's info; a measured vehicle is never braked by the model.
         """
-        self._require_episode()
-        if self._step_index >= self._episode_steps:
-            raise RuntimeError(f"episode is done after {self._episode_steps} steps; "
-                               f"call reset(seed) before stepping again")
+        self._require_open_step()
         j = self.num_uavs
         position = np.array(position_m, dtype=np.float64, order="C")
         velocity = np.array(velocity_mps, dtype=np.float64, order="C")
