@@ -14,6 +14,8 @@ Arguments (``--show-args`` lists them):
   layout             one_process (default: every bridge on one executor, a ground station
                      flying the fleet; the lower latency tail here) or per_vehicle (a
                      process each, as on each vehicle's companion computer)
+  config_file        the policy's training configuration (a run's config.yaml; '' = none):
+                     its env keys (area, V_max, step, alpha) override params_file's
   emulate            true: start emulated vehicles (standard stacks) and enable the bridges
                      at once; false (default): real vehicles, enabled by service only
   domain_id          ROS_DOMAIN_ID ('' = inherit the caller's)
@@ -26,7 +28,7 @@ from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
 
 ARGS = ("stack", "num_vehicles", "vehicle_namespace", "namespace", "params_file", "layout",
-        "emulate", "domain_id")
+        "config_file", "emulate", "domain_id")
 LAYOUTS = ("one_process", "per_vehicle")
 
 
@@ -40,14 +42,19 @@ def _bridges(context):
     actions = []
     if arg["domain_id"]:
         actions.append(SetEnvironmentVariable("ROS_DOMAIN_ID", arg["domain_id"]))
-    if emulate:
-        actions.append(Node(package="feddpr_bridge", executable="emulator_node",
-                            namespace=namespace,
-                            parameters=[{"stack": arg["stack"],
-                                         "vehicle_namespaces": vehicles}],
-                            output="screen"))
     common = {"stack": arg["stack"], "feddpr_namespace": f"/{namespace}",
               "enable_on_start": emulate}
+    emulated = {"stack": arg["stack"], "vehicle_namespaces": vehicles}
+    if arg["config_file"]:
+        from feddpr_sim.config import load_config, to_flat_dict
+
+        trained = to_flat_dict(load_config(arg["config_file"]))
+        common.update({k: list(v) if isinstance(v, tuple) else v for k, v in trained.items()
+                       if k.startswith("env.")})
+        emulated["heterogeneity_alpha"] = trained["env.heterogeneity_alpha"]
+    if emulate:
+        actions.append(Node(package="feddpr_bridge", executable="emulator_node",
+                            namespace=namespace, parameters=[emulated], output="screen"))
     if arg["layout"] == "one_process":
         actions.append(Node(
             package="feddpr_bridge", executable="bridges",
@@ -81,6 +88,8 @@ def generate_launch_description():
                               description="bridge parameters"),
         DeclareLaunchArgument("layout", default_value="one_process",
                               description="one_process | per_vehicle"),
+        DeclareLaunchArgument("config_file", default_value="",
+                              description="the policy's config.yaml: its env keys win"),
         DeclareLaunchArgument("emulate", default_value="false",
                               description="start emulated vehicles and enable the bridges"),
         DeclareLaunchArgument("domain_id", default_value="",

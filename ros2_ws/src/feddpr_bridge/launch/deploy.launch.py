@@ -21,8 +21,9 @@ The launch ends when the sim has flown its episodes.
 from pathlib import Path
 
 from launch import LaunchDescription
-from launch.actions import (DeclareLaunchArgument, EmitEvent, OpaqueFunction,
-                            RegisterEventHandler, SetEnvironmentVariable)
+from launch.actions import (DeclareLaunchArgument, EmitEvent, IncludeLaunchDescription,
+                            OpaqueFunction, RegisterEventHandler, SetEnvironmentVariable)
+from launch.launch_description_sources import PythonLaunchDescriptionSource
 from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
@@ -47,19 +48,13 @@ def _deploy(context):
     actions = []
     if arg["domain_id"]:
         actions.append(SetEnvironmentVariable("ROS_DOMAIN_ID", arg["domain_id"]))
-    if emulate:
-        vehicles = [arg["vehicle_namespace"].replace("{j}", str(k)) for k in range(1, j + 1)]
-        actions.append(Node(package="feddpr_bridge", executable="emulator_node",
-                            namespace="feddpr",
-                            parameters=[{"stack": arg["stack"], "vehicle_namespaces": vehicles,
-                                         "heterogeneity_alpha":
-                                             cfg.env.heterogeneity_alpha}],
-                            output="screen"))
-    actions.append(Node(package="feddpr_bridge", executable="bridges",
-                        arguments=["--count", str(j), "--vehicle-namespace",
-                                   arg["vehicle_namespace"]],
-                        parameters=[{**common, "stack": arg["stack"],
-                                     "enable_on_start": emulate}], output="screen"))
+    # the vehicles' bridges (and emulated vehicles) as bridge.launch.py starts them
+    actions.append(IncludeLaunchDescription(
+        PythonLaunchDescriptionSource(str(Path(__file__).with_name("bridge.launch.py"))),
+        launch_arguments={"stack": arg["stack"], "num_vehicles": str(j),
+                          "vehicle_namespace": arg["vehicle_namespace"], "namespace": "feddpr",
+                          "layout": "one_process", "config_file": common["config_file"],
+                          "emulate": str(emulate).lower()}.items()))
     actions.append(Node(package="feddpr_bridge", executable="pilot_node", namespace="feddpr",
                         parameters=[{**common, "model": str(model), "action": arg["action"]}],
                         output="screen"))
