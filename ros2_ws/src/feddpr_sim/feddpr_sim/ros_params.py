@@ -52,12 +52,7 @@ def declare_experiment_parameters(node, sections: Iterable[str]) -> ExperimentCo
             additional_constraints=(f"{rule}; " if rule else "")
             + "validated at start-up; read-only while running",
             read_only=True)
-        _add_range(descriptor, _ros_value(default), bounds)
-        try:
-            value = node.declare_parameter(key, _ros_value(default), descriptor).value
-        except InvalidParameterValueException:  # outside the range: validation says why
-            descriptor.integer_range, descriptor.floating_point_range = [], []
-            value = node.declare_parameter(key, _ros_value(default), descriptor).value
+        value = _declare_in_range(node, key, _ros_value(default), descriptor, bounds)
         if isinstance(value, (list, tuple)) or hasattr(value, "tolist"):
             value = list(value)
         if value != _ros_value(default):
@@ -97,12 +92,8 @@ class NodeParameters:
         """
         descriptor = ParameterDescriptor(description=description, read_only=not live,
                                          additional_constraints=constraint)
-        _add_range(descriptor, default, getattr(check, "bounds", None))
-        try:
-            value = self.node.declare_parameter(name, default, descriptor).value
-        except InvalidParameterValueException:   # outside the range: say why, as below
-            descriptor.integer_range, descriptor.floating_point_range = [], []
-            value = self.node.declare_parameter(name, default, descriptor).value
+        value = _declare_in_range(self.node, name, default, descriptor,
+                                  getattr(check, "bounds", None))
         if check is not None:
             reason = check(value)
             if reason:
@@ -127,6 +118,20 @@ class NodeParameters:
                 apply(parameter.value)
                 self.node.get_logger().info(f"{parameter.name} set to {parameter.value!r}")
         return SetParametersResult(successful=True)
+
+
+def _declare_in_range(node, name: str, default, descriptor, bounds):
+    """Declare a parameter with its bounds as the descriptor's range; return its value.
+
+    A value given outside the range is declared without it, so that the caller's own check
+    refuses it with its reason (rclpy's refusal would be a bare exception).
+    """
+    _add_range(descriptor, default, bounds)
+    try:
+        return node.declare_parameter(name, default, descriptor).value
+    except InvalidParameterValueException:
+        descriptor.integer_range, descriptor.floating_point_range = [], []
+        return node.declare_parameter(name, default, descriptor).value
 
 
 def _add_range(descriptor, default, bounds) -> None:
