@@ -16,7 +16,9 @@ from test_graph_training import small_config
 
 
 def test_a_frozen_server_fails_the_run_after_the_watchdog_naming_the_nodes(tmp_path):
-    cfg = small_config(**{"env.num_uavs": 2, "fl.min_clients": 2, "fl.rounds": 50})
+    # So many rounds that the run cannot end before the launcher sees its first one, however
+    # late the launcher discovers the server (CI once saw only the finished status).
+    cfg = small_config(**{"env.num_uavs": 2, "fl.min_clients": 2, "fl.rounds": 100_000})
     options = GraphOptions(domain_id=int(os.environ["ROS_DOMAIN_ID"]), sim_with_agents=True,
                            watchdog_s=8.0)
     out = tmp_path / "run"
