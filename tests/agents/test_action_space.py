@@ -137,3 +137,34 @@ def test_a_script_without_waypoints_cannot_be_cloned_under_position():
         demonstrations(cfg, "lawnmower", seed=0, episodes=1)
     obs, outputs = demonstrations(cfg, "densest_dash", seed=0, episodes=1)
     assert outputs.shape == (5 * 4, 2) and np.all(np.abs(outputs) <= 1)
+
+
+def test_a_zero_residual_flies_the_densest_dash_script_from_the_observation_alone():
+    from feddpr_sim.scripted import DensestDash, densest_points
+
+    cfg = load_config(overrides={**SMALL, "env.num_ues": 50})
+    adapter = ActionAdapter(cfg.env, "dash_residual", "obstacles")
+    script_world, residual_world = FleetWorld(cfg.env), FleetWorld(cfg.env)
+    script = DensestDash(cfg.env, 0)
+    for seed in (11, 12):
+        script_world.reset(seed)
+        script.reset(script_world)
+        obs = residual_world.reset(seed)
+        zero = np.zeros((4, 2), dtype=np.float32)
+        adapter(zero, obs)
+        # the target it computes from the observation is the script's, wherever the discs
+        # that decide it are among the observed ones
+        targets = np.stack([adapter._targets.real, adapter._targets.imag], -1)
+        agree = np.linalg.norm(targets - densest_points(script_world), axis=1) < 1e-6
+        assert agree.sum() >= 3
+        for _ in range(cfg.env.episode_steps - 1):
+            script_world.step(script.act(script_world))
+            obs = residual_world.step(adapter(zero, obs)).obs
+        assert residual_world.episode_metrics().fleet.collisions == 0
+        # where the targets agree, both fly to the same point and hover on it
+        np.testing.assert_allclose(residual_world.position_m[agree],
+                                   script_world.position_m[agree], atol=0.5)
+    # a residual output moves the UAV off the script's point
+    script_world.step(script.act(script_world))
+    residual_world.step(adapter(np.full((4, 2), 0.5, dtype=np.float32), obs))
+    assert np.linalg.norm(residual_world.position_m - script_world.position_m, axis=1).min() > 1

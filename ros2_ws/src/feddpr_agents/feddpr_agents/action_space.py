@@ -8,6 +8,12 @@ step, a = clip((v* − v) / (a_j Δt), −1, 1), the way an autopilot's offboard
 does. A zero output then holds a hover, and the policy chooses where to be rather than how
 hard to push. ``position`` reads u as a waypoint (u + 1)/2 · L and flies there at up to V_max,
 braking into it, as the ``densest_dash`` floor flies (``scripted.approach_velocity``).
+``dash_residual`` (residual policy learning) adds u·V_max to the velocity the densest_dash
+script would command: a zero output flies the script, and the policy learns corrections to
+it. The script's target is computed from the observation alone (the UEs' positions, the
+coverage radius, the no-fly discs seen so far), so that output too needs nothing a vehicle
+does not observe; this is the one adapter that keeps state within an episode (the target,
+and the discs seen), reset by an observation whose time field is 0.
 
 ``shield: obstacles`` (ours) replaces an action whose move would end in, or could no longer
 brake before, one of the no-fly discs the UAV observes by the nearest action that is clear
@@ -25,9 +31,9 @@ import numpy as np
 
 from feddpr_sim.config import EnvConfig, ExperimentConfig, PPOConfig
 from feddpr_sim.observation import ObservationLayout
-from feddpr_sim.physics import BASE_MAX_ACCEL_MPS2
-from feddpr_sim.scripted import (BRAKE_CLEARANCE_M, CANDIDATE_ACTIONS, WAYPOINT_TIME_S,
-                                 approach_velocity)
+from feddpr_sim.physics import BASE_COVERAGE_RADIUS_M, BASE_MAX_ACCEL_MPS2
+from feddpr_sim.scripted import (BRAKE_CLEARANCE_M, CANDIDATE_ACTIONS, OBSTACLE_MARGIN_M,
+                                 WAYPOINT_TIME_S, approach_velocity, densest_point)
 
 
 class ActionAdapter:
@@ -47,6 +53,11 @@ class ActionAdapter:
         self._velocity = layout["velocity"].slice
         self._hardware = layout["hardware"].slice
         self._obstacles = layout["obstacles"].slice
+        self._time = layout["time"].slice
+        self._ues = layout["ue_relative_position"].slice
+        # dash_residual: per row, the script's target (complex [m]) and the discs seen
+        self._targets: np.ndarray | None = None
+        self._seen_discs: list[dict] = []
 
     @classmethod
     def for_config(cls, cfg: ExperimentConfig) -> "ActionAdapter":
@@ -91,6 +102,9 @@ class ActionAdapter:
         else:                      # a wanted velocity, reached in one step where a_j allows
             if self.action_space == "position":
                 want = self._towards_waypoint(output, here, amax)
+            elif self.action_space == "dash_residual":
+                want = (self.dash_velocity(obs, here, amax)
+                        + (output[:, 0] + 1j * output[:, 1]) * self.cfg.max_speed_mps)
             else:
                 want = (output[:, 0] + 1j * output[:, 1]) * self.cfg.max_speed_mps
             ideal = (want - vel) / (dt * amax)
@@ -115,6 +129,48 @@ class ActionAdapter:
         """Return the output (J, 2) float32 that names the points ``point_m`` (J, 2) [m]."""
         return np.clip(2.0 * np.asarray(point_m, np.float64) / self.cfg.map_size_m - 1.0,
                        -1, 1).astype(np.float32)
+
+    def dash_velocity(self, obs: np.ndarray, here: np.ndarray, amax: np.ndarray) -> np.ndarray:
+        """(J,) complex [m/s]: the velocity densest_dash commands, from the observations alone.
+
+        The target is the densest_point of the observed UEs, clear of every disc this row has
+        seen in the episode; it is chosen at the episode's first step (time field 0) and again
+        whenever a disc seen later covers it, as the script's would be had it known the disc.
+        """
+        obs = np.asarray(obs, dtype=np.float64)
+        rows = len(obs)
+        if self._targets is None or len(self._targets) != rows:
+            self._targets = np.zeros(rows, dtype=complex)
+            self._seen_discs = [{} for _ in range(rows)]
+        centres, radii = self.obstacles(obs, here)
+        starting = obs[:, self._time][:, 0] == 0.0
+        for row in range(rows):
+            seen = self._seen_discs[row]
+            if starting[row]:
+                seen.clear()
+            blocked = False
+            for c, r in zip(centres[row], radii[row]):
+                if r <= 0:
+                    continue
+                # a disc is known by its centre and radius, rounded below float32's noise
+                seen.setdefault((round(c.real, 2), round(c.imag, 2), round(r, 2)), (c, r))
+                blocked |= abs(self._targets[row] - c) - r < OBSTACLE_MARGIN_M
+            if starting[row] or blocked:
+                self._targets[row] = self._densest_target(obs[row], here[row], seen)
+        return approach_velocity(self._targets - here, self.cfg.max_speed_mps, amax,
+                                 WAYPOINT_TIME_S)
+
+    def _densest_target(self, obs_row: np.ndarray, here: complex, seen: dict) -> complex:
+        """Return the densest_point of one row's observed UEs, clear of the discs in ``seen``."""
+        cfg = self.cfg
+        ues = here + (obs_row[self._ues][0::2] + 1j * obs_row[self._ues][1::2]) * cfg.map_size_m
+        radius = (obs_row[self._hardware][1] + 1.0) * BASE_COVERAGE_RADIUS_M
+        discs = list(seen.values())
+        centres = np.array([[c.real, c.imag] for c, _ in discs]).reshape(-1, 2)
+        radii = np.array([r for _, r in discs])
+        point = densest_point(cfg.map_size_m, np.stack([ues.real, ues.imag], -1), radius,
+                              centres, radii, np.array([here.real, here.imag]))
+        return complex(point[0], point[1])
 
     def _shielded(self, ideal, want, here, vel, amax, obs) -> np.ndarray:
         """Return the wanted action if its move stays clear, else the best clear candidate.
@@ -158,7 +214,9 @@ class ActionAdapter:
         if self.action_space == "position":
             raise ValueError("under ppo.action_space position a script's action names no "
                              "waypoint: use output_for_waypoint")
-        _, vel, amax = self.state(obs)
+        here, vel, amax = self.state(obs)
         reached = vel + amax * self.cfg.step_s * (action[:, 0] + 1j * action[:, 1])
+        if self.action_space == "dash_residual":
+            reached = reached - self.dash_velocity(obs, here, amax)
         u = reached / self.cfg.max_speed_mps
         return np.clip(np.stack([u.real, u.imag], axis=-1), -1, 1).astype(np.float32)

@@ -6,7 +6,8 @@ One ``RoundState`` lives for a whole run. Per round r it
 2. takes uploads (``submit``), each validated; a refused upload changes nothing,
 3. says when the round may close (``ready_to_close``): every expected client uploaded, or the
    deadline passed with at least ``min_clients`` uploads,
-4. closes it (``close_round``): eq. (11) over the accepted uploads in UAV-id order, feeds the
+4. closes it (``close_round``): the aggregation rule (eq. (11) by default, or a robust rule of
+   ``aggregation.AGGREGATION_RULES``) over the accepted uploads in UAV-id order, feeds the
    mu_global schedule, advances r and returns a ``RoundResult``.
 
 Both modes push their uploads through ``submit``, so a node-graph run and an in-process run
@@ -28,7 +29,7 @@ import numpy as np
 
 from feddpr_sim.hashing import param_checksum
 
-from .aggregation import weighted_fedavg
+from .aggregation import AggregationOptions, AggregationRule, aggregation_rule
 from .schedules import MuGlobalSchedule
 
 BYTES_PER_PARAM = 4  # float32 on the wire
@@ -99,7 +100,9 @@ class RoundState:
     def __init__(self, global_params: Any, client_ids: Iterable[int],
                  schedule: MuGlobalSchedule, *, min_clients: int | None = None,
                  round_deadline_s: float = math.inf, round_index: int = 0,
-                 opened_at_s: float = 0.0) -> None:
+                 opened_at_s: float = 0.0, aggregation: str = "fedavg",
+                 aggregation_options: AggregationOptions | None = None,
+                 max_num_samples: int | None = None) -> None:
         params = np.array(global_params, dtype=np.float32).reshape(-1)
         if params.size == 0:
             raise ValueError("global_params is empty")
@@ -115,6 +118,12 @@ class RoundState:
             raise ValueError(f"round_deadline_s must be > 0, got {round_deadline_s}")
         if round_index < 0:
             raise ValueError(f"round_index must be >= 0, got {round_index}")
+        if max_num_samples is not None and max_num_samples < 1:
+            raise ValueError(f"max_num_samples must be >= 1, got {max_num_samples}")
+        self.aggregation = aggregation
+        self._aggregate: AggregationRule = aggregation_rule(aggregation)
+        self.aggregation_options = aggregation_options or AggregationOptions()
+        self.max_num_samples = max_num_samples
         self._params = _readonly(params)
         self._checksum = param_checksum(params)
         self._expected = ids
@@ -134,10 +143,21 @@ class RoundState:
     @classmethod
     def from_config(cls, cfg: Any, global_params: Any, schedule: MuGlobalSchedule,
                     now_s: float = 0.0) -> "RoundState":
-        """Build from cfg: expected clients 0..J-1, ``fl.min_clients``, ``fl.round_deadline_s``."""
+        """Build from cfg: clients 0..J-1, ``fl.min_clients``, ``fl.round_deadline_s``.
+
+        The rule is ``fl.aggregation``; a client cannot collect more than
+        I x E x T transitions a round (fl.local_iterations, ppo.episodes_per_iteration,
+        env.episode_steps), so a larger num_samples is refused.
+        """
+        fl = cfg.fl
         return cls(global_params, range(cfg.env.num_uavs), schedule,
-                   min_clients=cfg.fl.min_clients, round_deadline_s=cfg.fl.round_deadline_s,
-                   opened_at_s=now_s)
+                   min_clients=fl.min_clients, round_deadline_s=fl.round_deadline_s,
+                   opened_at_s=now_s, aggregation=fl.aggregation,
+                   aggregation_options=AggregationOptions(
+                       trim_fraction=fl.trim_fraction, byzantine_clients=fl.byzantine_clients,
+                       norm_bound_factor=fl.norm_bound_factor),
+                   max_num_samples=(fl.local_iterations * cfg.ppo.episodes_per_iteration
+                                    * cfg.env.episode_steps))
 
     # ---- read-only state ------------------------------------------------------------------
     @property
@@ -222,6 +242,10 @@ class RoundState:
                 or num_samples <= 0:
             return False, (f"{Refusal.BAD_NUM_SAMPLES}: num_samples must be an integer > 0, "
                            f"got {num_samples!r}")
+        if self.max_num_samples is not None and num_samples > self.max_num_samples:
+            return False, (f"{Refusal.BAD_NUM_SAMPLES}: num_samples {num_samples} is more than "
+                           f"the {self.max_num_samples} transitions a client collects in a "
+                           "round")
         vector = np.asarray(params)
         if vector.ndim != 1 or vector.size != self.param_count:
             return False, (f"{Refusal.WRONG_LENGTH}: expected a flat vector of "
@@ -272,7 +296,7 @@ class RoundState:
         participants = tuple(sorted(self._uploads))  # id order: arrival order must not matter
         counts = np.array([self._uploads[c][0] for c in participants], dtype=np.int64)
         stacked = np.stack([self._uploads[c][1] for c in participants])
-        new_params = weighted_fedavg(stacked, counts)
+        new_params = self._aggregate(stacked, counts, self._params, self.aggregation_options)
         mu_used = self.mu_global
         self.schedule.observe_round(stacked, counts)
         result = RoundResult(

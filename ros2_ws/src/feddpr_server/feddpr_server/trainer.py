@@ -170,10 +170,11 @@ class FederatedRun:
 
     def __init__(self, cfg: ExperimentConfig, out_dir: Path,
                  progress: Callable[[Progress], Any] | None,
-                 checkpoint_interval_s: float = 0.0) -> None:
+                 checkpoint_interval_s: float = 0.0, poisoning: Any = None) -> None:
         if not checkpoint_interval_s >= 0.0:
             raise ValueError(f"checkpoint_interval_s must be >= 0, got {checkpoint_interval_s}")
         self.cfg = cfg
+        self.poisoning = poisoning        # attacks.Poisoning: tests the aggregation rules
         self.paths = RunPaths(out_dir)
         self.progress = progress
         # Files (CSV, checkpoint, partial summary) after every round when 0, else at most
@@ -291,8 +292,10 @@ class FederatedRun:
             clients.update()
         params, counts = clients.local_params(), clients.num_samples()
         for uav in range(self.num_uavs):
-            accepted, reason = rounds.submit(uav, r, int(counts[uav]), params[uav],
-                                             param_checksum(params[uav]))
+            upload, count = params[uav], int(counts[uav])
+            if self.poisoning is not None:
+                upload, count = self.poisoning.apply(uav, upload, count)
+            accepted, reason = rounds.submit(uav, r, count, upload, param_checksum(upload))
             if not accepted:
                 self.refused.append({"round": r, "uav": uav, "reason": reason})
         # In process nobody can upload later: an incomplete round is closed at its deadline.
@@ -466,20 +469,22 @@ INPROCESS_CHECKPOINT_INTERVAL_S = 10.0
 
 def run_training(cfg: ExperimentConfig, out_dir: str | Path, resume: bool = True,
                  progress: Callable[[Progress], Any] | None = None,
-                 checkpoint_interval_s: float = INPROCESS_CHECKPOINT_INTERVAL_S
-                 ) -> dict[str, Any]:
+                 checkpoint_interval_s: float = INPROCESS_CHECKPOINT_INTERVAL_S,
+                 poisoning: Any = None) -> dict[str, Any]:
     """Run (or resume) Algorithm 1 for ``cfg.method`` into ``out_dir``; returns the summary.
 
     With ``resume`` an existing checkpoint of the same configuration is continued (a finished
     run returns its summary at once); without it the directory's outputs are replaced.
     ``progress(Progress)`` is called after every round; raising ``StopTraining`` there stops
     cleanly after that round's checkpoint. ``checkpoint_interval_s`` (0 = every round): see
-    ``FederatedRun.record_round``.
+    ``FederatedRun.record_round``. ``poisoning`` (an ``attacks.Poisoning``) rewrites
+    some UAVs' uploads, to test the aggregation rules.
     """
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(1)   # one thread: reproducible sums and no oversubscription
     try:
-        return FederatedRun(cfg, Path(out_dir), progress, checkpoint_interval_s).execute(resume)
+        return FederatedRun(cfg, Path(out_dir), progress, checkpoint_interval_s,
+                            poisoning).execute(resume)
     finally:
         unlock_run_directory(Path(out_dir))
         torch.set_num_threads(previous_threads)

@@ -151,7 +151,8 @@ class PPOConfig:
     adam_eps: float = 1e-8
     # What the policy's output means (feddpr_agents/action_space.py; ours): "acceleration"
     # (the paper's: a fraction of a_j), "velocity" (a velocity command, u * V_max) or
-    # "position" (a waypoint in the area, flown to at up to V_max).
+    # "position" (a waypoint in the area, flown to at up to V_max) or "dash_residual" (a
+    # velocity correction u * V_max to the densest_dash script's command).
     action_space: str = "acceleration"
     # "obstacles": replace an action that would end in, or could not brake before, an
     # observed no-fly disc by the nearest clear one (ours); "none": the paper's.
@@ -163,7 +164,7 @@ class PPOConfig:
     GRAD_CLIP_MODES = ("separate", "joint")
     EVAL_ACTIONS = ("sample", "mean")
     OPTIMIZERS = ("sgd", "adam")
-    ACTION_SPACES = ("acceleration", "velocity", "position")
+    ACTION_SPACES = ("acceleration", "velocity", "position", "dash_residual")
     SHIELDS = ("none", "obstacles")
 
     def __post_init__(self) -> None:
@@ -214,6 +215,8 @@ HASH_NEUTRAL_DEFAULTS: dict[str, Any] = {
     "ppo.init_from": "none", "ppo.bc_episodes": 20, "ppo.bc_epochs": 20,
     "method.policy_objective": "method", "ppo.action_space": "acceleration",
     "ppo.shield": "none", "ppo.value_warmup_rounds": 0,
+    "fl.aggregation": "fedavg", "fl.trim_fraction": 0.2, "fl.byzantine_clients": 1,
+    "fl.norm_bound_factor": 2.0,
 }
 
 
@@ -229,6 +232,14 @@ class FLConfig:
     eval_episodes: int = 1               # held-out layouts per evaluation
     eval_seed: int = 1_000_000           # held-out layouts come from seeds >= this
     seed: int = 0
+    # The server's rule (feddpr_server/aggregation.py; ours beside eq. (11)): fedavg (the
+    # paper's), norm_bound, median, trimmed_mean, krum, multi_krum.
+    aggregation: str = "fedavg"
+    trim_fraction: float = 0.2           # trimmed_mean: dropped at each end, per coordinate
+    byzantine_clients: int = 1           # krum / multi_krum: the f poisoned clients tolerated
+    norm_bound_factor: float = 2.0       # norm_bound: update norms kept <= this x the median
+
+    AGGREGATIONS = ("fedavg", "norm_bound", "median", "trimmed_mean", "krum", "multi_krum")
 
     def __post_init__(self) -> None:
         _require(self.rounds >= 1, "fl.rounds", "must be >= 1")
@@ -238,6 +249,11 @@ class FLConfig:
         _require(self.eval_interval >= 1, "fl.eval_interval", "must be >= 1")
         _require(self.eval_episodes >= 1, "fl.eval_episodes", "must be >= 1")
         _require(self.seed >= 0, "fl.seed", "must be >= 0")
+        _require(self.aggregation in self.AGGREGATIONS, "fl.aggregation",
+                 f"{self.aggregation!r} is not one of {list(self.AGGREGATIONS)}")
+        _require(0 <= self.trim_fraction < 0.5, "fl.trim_fraction", "must be in [0, 0.5)")
+        _require(self.byzantine_clients >= 0, "fl.byzantine_clients", "must be >= 0")
+        _require(self.norm_bound_factor > 0, "fl.norm_bound_factor", "must be > 0")
 
 
 @dataclass(frozen=True)
@@ -301,6 +317,10 @@ class ExperimentConfig:
     def __post_init__(self) -> None:
         _require(self.fl.min_clients <= self.env.num_uavs, "fl.min_clients",
                  f"must be <= env.num_uavs ({self.env.num_uavs})")
+        if self.fl.aggregation in ("krum", "multi_krum"):
+            # every round a Krum rule closes has at least min_clients uploads
+            _require(self.fl.min_clients > 2 * self.fl.byzantine_clients + 2,
+                     "fl.byzantine_clients", "Krum needs fl.min_clients > 2 f + 2")
 
     def replace(self, **flat: Any) -> "ExperimentConfig":
         """Copy with dotted overrides.

@@ -55,7 +55,7 @@ ppo:
   adam_beta1: 0.9              # ours: Adam moments (optimizer adam)
   adam_beta2: 0.999            # ours
   adam_eps: 1.0e-8             # ours
-  action_space: acceleration   # ours: acceleration (the paper's) | velocity | position (waypoint)
+  action_space: acceleration   # ours: acceleration (the paper's) | velocity | position (waypoint) | dash_residual
   shield: none                 # ours: none (the paper's) | obstacles (refuse moves into seen discs)
   value_warmup_rounds: 0       # ours: rounds in which only the critic learns
 fl:
@@ -67,6 +67,10 @@ fl:
   eval_episodes: 1             # held-out episodes per evaluation
   eval_seed: 1000000           # first held-out episode seed
   seed: 0                      # seed of everything
+  aggregation: fedavg          # ours beside eq. (11): norm_bound | median | trimmed_mean | krum | multi_krum
+  trim_fraction: 0.2           # ours: trimmed_mean drops this share at each end, per coordinate
+  byzantine_clients: 1         # ours: krum / multi_krum tolerate this many poisoned clients
+  norm_bound_factor: 2.0       # ours: norm_bound keeps update norms <= this x the round's median
 method:
   name: feddpr                 # feddpr | fedavg | fedprox | fedkl | fmarl
   fedprox_mu: 0.001            # FedProx mu

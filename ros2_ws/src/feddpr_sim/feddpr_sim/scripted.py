@@ -136,29 +136,36 @@ def _safe_action(want: complex, here: complex, vel: complex, amax: float, cfg: E
     return float(actions[best].real), float(actions[best].imag)
 
 
-def densest_points(world: FleetWorld) -> np.ndarray:
-    """Return per area (J, 2) the grid point whose coverage disc holds the most UEs.
+def _grid(size_m: float) -> np.ndarray:
+    """(G, 2) [m]: the candidate hover points, a GRID_STEP_M grid over the area."""
+    axis = np.arange(GRID_STEP_M / 2, size_m, GRID_STEP_M)
+    return np.stack(np.meshgrid(axis, axis, indexing="ij"), -1).reshape(-1, 2)
 
-    The point lies outside every no-fly disc (with a margin); among equals, it is the one
-    nearest the UAV.
+
+def densest_point(size_m: float, ues: np.ndarray, radius_m: float, centers: np.ndarray,
+                  radii: np.ndarray, here: np.ndarray) -> np.ndarray:
+    """Return (2,) [m]: the grid point whose coverage disc holds the most of ``ues`` (N, 2).
+
+    The point keeps OBSTACLE_MARGIN_M outside every disc (``centers`` (M, 2), ``radii``
+    (M,)); among equals, it is the one nearest ``here``.
     """
-    size = world.cfg.map_size_m
-    axis = np.arange(GRID_STEP_M / 2, size, GRID_STEP_M)
-    grid = np.stack(np.meshgrid(axis, axis, indexing="ij"), -1).reshape(-1, 2)
-    targets = np.empty((world.num_uavs, 2))
-    for row in range(world.num_uavs):
-        ues = world.ue_positions_m[row]
-        radius = float(world.coverage_radius_m[row])
-        d2 = ((grid[:, None, :] - ues[None, :, :]) ** 2).sum(-1)
-        count = (d2 <= radius * radius).sum(1).astype(float)
-        centers, radii = world.obstacles(row)
-        if len(radii):
-            gap = np.sqrt(((grid[:, None, :] - centers[None]) ** 2).sum(-1)) - radii[None]
-            count[(gap < OBSTACLE_MARGIN_M).any(1)] = -1.0
-        travel = np.sqrt(((grid - world.position_m[row]) ** 2).sum(-1))
-        best = np.flatnonzero(count == count.max())
-        targets[row] = grid[best[np.argmin(travel[best])]]
-    return targets
+    grid = _grid(size_m)
+    d2 = ((grid[:, None, :] - np.asarray(ues)[None, :, :]) ** 2).sum(-1)
+    count = (d2 <= radius_m * radius_m).sum(1).astype(float)
+    if len(radii):
+        gap = np.sqrt(((grid[:, None, :] - np.asarray(centers)[None]) ** 2).sum(-1)) - radii[None]
+        count[(gap < OBSTACLE_MARGIN_M).any(1)] = -1.0
+    travel = np.sqrt(((grid - here) ** 2).sum(-1))
+    best = np.flatnonzero(count == count.max())
+    return grid[best[np.argmin(travel[best])]]
+
+
+def densest_points(world: FleetWorld) -> np.ndarray:
+    """Return per area (J, 2) the densest_point of its UEs, clear of all its no-fly discs."""
+    return np.stack([densest_point(world.cfg.map_size_m, world.ue_positions_m[row],
+                                   float(world.coverage_radius_m[row]), *world.obstacles(row),
+                                   world.position_m[row])
+                     for row in range(world.num_uavs)])
 
 
 class ScriptedPolicy:
