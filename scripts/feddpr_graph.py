@@ -86,6 +86,7 @@ class GraphOptions:
     discovery_range: str = "LOCALHOST"          # SUBNET to run the same graph across hosts
     static_peers: str = ""                     # ROS_STATIC_PEERS: "10.0.0.2;10.0.0.3" (unicast)
     lossy_link: bool = False                   # 1,400-byte datagrams (LOSSY_LINK_PROFILE)
+    keys_dir: Path | None = None               # signed uploads (scripts/feddpr keys)
     watchdog_s: float | None = None            # no round closed this long: fail (watchdog_limit)
     monitoring_every_steps: int = 10           # odom/AoI/markers cadence (0 = off)
     step_deadline_s: float = 5.0
@@ -152,13 +153,22 @@ def plan_nodes(cfg, out_dir: Path, params: Path, options: GraphOptions) -> list[
                 "-p", f"step_deadline_s:={options.step_deadline_s}", *spin,
                 "-p", f"step_timing_file:={logs / STEP_TIMING_FILE}"]
     ids = list(range(1, cfg.env.num_uavs + 1))
+    server_args, agent_keys = [], []
+    if options.keys_dir is not None:
+        from feddpr_sim.credentials import KEYRING_FILE
+
+        keys = Path(options.keys_dir).resolve()
+        server_args = ["-p", f"keyring:={keys / KEYRING_FILE}"]
+        agent_keys = ["-p", f"keys_dir:={keys}"]
     nodes = [NodeProcess("fl_server", [str(executable("feddpr_server", "server_node")), *ros,
-                                       "-p", f"out_dir:={out_dir}"], logs / "fl_server.log")]
+                                       "-p", f"out_dir:={out_dir}", *server_args],
+                         logs / "fl_server.log")]
     if options.sim_with_agents:
         # One process, one thread: the sim node driving every agent node (one batched group).
         nodes.append(NodeProcess(
             "sim_with_agents", [str(executable("feddpr_agents", "sim_with_agents")),
-                                "--uav-ids", ",".join(map(str, ids)), *sim_args],
+                                "--uav-ids", ",".join(map(str, ids)), *sim_args,
+                                *agent_keys],
             logs / "sim_with_agents.log"))
         return nodes
     nodes.append(NodeProcess("uav_mec_sim", [str(executable("feddpr_sim", "sim_node")),
@@ -168,7 +178,8 @@ def plan_nodes(cfg, out_dir: Path, params: Path, options: GraphOptions) -> list[
             nodes.append(NodeProcess(
                 f"uav_{j}/agent",
                 [str(executable("feddpr_agents", "agent_node")), *ros, "-p", f"uav_id:={j}",
-                 *spin, "-r", f"__ns:={NAMESPACE}/uav_{j}"], logs / f"agent_uav_{j}.log"))
+                 *spin, *agent_keys, "-r", f"__ns:={NAMESPACE}/uav_{j}"],
+                logs / f"agent_uav_{j}.log"))
     else:
         k = options.agents_per_process
         for first in range(0, len(ids), k):
@@ -176,7 +187,8 @@ def plan_nodes(cfg, out_dir: Path, params: Path, options: GraphOptions) -> list[
             label = ",".join(map(str, group))
             nodes.append(NodeProcess(
                 f"agents {label}",
-                [str(executable("feddpr_agents", "agents")), "--uav-ids", label, *ros, *spin],
+                [str(executable("feddpr_agents", "agents")), "--uav-ids", label, *ros, *spin,
+                 *agent_keys],
                 logs / f"agents_{'_'.join(map(str, group))}.log"))
     return nodes
 

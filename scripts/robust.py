@@ -12,8 +12,9 @@ episodes. A rule "holds" where its poisoned run keeps the fleet EE within --marg
 10 %) of the clean FedAvg run, and "fails" otherwise. It writes ``robust.json``,
 ``table.md`` and ``robust.png`` (EE per rule and attack).
 
-Each run uses fl.min_clients = 10 - poisoned, because the server refuses an inflated sample
-count, and Krum's f is the number of poisoned UAVs, at most what 10 - poisoned uploads allow.
+Each rule is told the number p of poisoned UAVs: Krum's f = p, and trimmed_mean drops
+max(0.2, p / 10) at each end. Under inflate_samples the server refuses the attackers'
+uploads, so those runs set fl.min_clients = 10 - p (and f = 2 for p = 3, all 7 uploads allow).
 """
 
 from __future__ import annotations
@@ -35,15 +36,22 @@ PRESET = REPO / "ros2_ws/src/feddpr_sim/feddpr_sim/presets/learner.yaml"
 NUM_UAVS = 10
 
 
-def run_config(rounds: int, rule: str, poisoned: int):
-    """Return the learner preset for ``rounds`` rounds under ``rule``, evaluated at the end."""
+def run_config(rounds: int, rule: str, attack: str | None, poisoned: int):
+    """Return the learner preset for ``rounds`` rounds under ``rule``, evaluated at the end.
+
+    Each rule is told how many UAVs are poisoned, as its guarantees assume: Krum's f and
+    the trimmed share are at least that many.
+    """
     from feddpr_sim.config import load_config
 
-    byzantine = max(1, min(poisoned, (NUM_UAVS - poisoned - 3) // 2))
+    # The server refuses inflated counts, so those rounds close without the attackers.
+    min_clients = NUM_UAVS - poisoned if attack == "inflate_samples" else NUM_UAVS
+    byzantine = max(1, min(poisoned, (min_clients - 3) // 2))
     return load_config(PRESET, {"fl.rounds": rounds, "fl.eval_interval": rounds,
                                 "env.num_uavs": NUM_UAVS, "fl.aggregation": rule,
-                                "fl.min_clients": NUM_UAVS - poisoned,
-                                "fl.byzantine_clients": byzantine})
+                                "fl.min_clients": min_clients,
+                                "fl.byzantine_clients": byzantine,
+                                "fl.trim_fraction": max(0.2, poisoned / NUM_UAVS)})
 
 
 def train_and_evaluate(rounds: int, rule: str, attack: str | None, poisoned: int) -> dict:
@@ -51,7 +59,7 @@ def train_and_evaluate(rounds: int, rule: str, attack: str | None, poisoned: int
     from feddpr_server.attacks import Poisoning
     from feddpr_server.trainer import TrainingError, run_training
 
-    cfg = run_config(rounds, rule, poisoned)
+    cfg = run_config(rounds, rule, attack, poisoned)
     poisoning = None if attack is None else Poisoning(
         attack, tuple(range(NUM_UAVS - poisoned, NUM_UAVS)))
     started = time.monotonic()

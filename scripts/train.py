@@ -52,9 +52,20 @@ def parse_args(argv):
     parser.add_argument("--lossy-link", action="store_true",
                         help="graph mode: Fast DDS with 1,400-byte datagrams (ros2_ws/src/"
                              "feddpr_server/config/fastdds_lossy_link.xml), for lossy links")
+    parser.add_argument("--keys", type=Path, metavar="DIR",
+                        help="graph mode: sign every upload with the UAVs' keys in DIR and "
+                             "have the server refuse any other (made by scripts/feddpr keys)")
     parser.add_argument("--fresh", action="store_true",
                         help="start over even if --out holds a run")
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    if args.keys is not None:
+        from feddpr_sim.credentials import KEYRING_FILE
+        if args.in_process:
+            parser.error("--keys signs uploads over the node graph; in process there are none")
+        if not (args.keys / KEYRING_FILE).is_file():
+            parser.error(f"--keys {args.keys}: no {KEYRING_FILE} there (make one with "
+                         f"scripts/feddpr keys --uavs N --out {args.keys})")
+    return args
 
 
 def build_config(args):
@@ -148,7 +159,7 @@ def main(argv=None) -> int:
                                    domain_id=args.domain_id,
                                    discovery_range=args.discovery_range,
                                    static_peers=args.static_peers,
-                                   lossy_link=args.lossy_link)
+                                   lossy_link=args.lossy_link, keys_dir=args.keys)
             try:
                 summary = run_graph(cfg, out_dir, options, say=lambda m: print(m, flush=True))
             except GraphError as exc:

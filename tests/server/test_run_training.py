@@ -156,7 +156,8 @@ def test_refused_upload_closes_partial_round_or_fails_below_min_clients(tmp_path
     _poison_uav1(monkeypatch)
     summary = run_training(tiny("fl.min_clients=1", "fl.rounds=2"), tmp_path / "partial")
     assert summary["complete"]
-    assert [(f["round"], f["uav"]) for f in summary["refused_uploads"]] == [(0, 1), (1, 1)]
+    # row 1 is UAV 2: refusals name UAVs 1-based, as the topics do
+    assert [(f["round"], f["uav"]) for f in summary["refused_uploads"]] == [(0, 2), (1, 2)]
     assert all(f["reason"].startswith("non_finite") for f in summary["refused_uploads"])
     rows = read_metrics_csv(tmp_path / "partial/metrics.csv")
     assert rows[0]["participants"] == "0"

@@ -13,7 +13,9 @@ script would command: a zero output flies the script, and the policy learns corr
 it. The script's target is computed from the observation alone (the UEs' positions, the
 coverage radius, the no-fly discs seen so far), so that output too needs nothing a vehicle
 does not observe; this is the one adapter that keeps state within an episode (the target,
-and the discs seen), reset by an observation whose time field is 0.
+and the discs seen), reset by an observation whose time field is 0. ``dash_detour`` is the
+same correction in transit only: within DETOUR_HOLD_M of the target the script holds the
+hover alone, so the policy chooses the way there and nothing else.
 
 ``shield: obstacles`` (ours) replaces an action whose move would end in, or could no longer
 brake before, one of the no-fly discs the UAV observes by the nearest action that is clear
@@ -34,6 +36,10 @@ from feddpr_sim.observation import ObservationLayout
 from feddpr_sim.physics import BASE_COVERAGE_RADIUS_M, BASE_MAX_ACCEL_MPS2
 from feddpr_sim.scripted import (BRAKE_CLEARANCE_M, CANDIDATE_ACTIONS, OBSTACLE_MARGIN_M,
                                  WAYPOINT_TIME_S, approach_velocity, densest_point)
+
+
+# dash_detour: within this distance of the script's target the correction is ignored
+DETOUR_HOLD_M = 10.0
 
 
 class ActionAdapter:
@@ -102,9 +108,13 @@ class ActionAdapter:
         else:                      # a wanted velocity, reached in one step where a_j allows
             if self.action_space == "position":
                 want = self._towards_waypoint(output, here, amax)
-            elif self.action_space == "dash_residual":
-                want = (self.dash_velocity(obs, here, amax)
-                        + (output[:, 0] + 1j * output[:, 1]) * self.cfg.max_speed_mps)
+            elif self.action_space in ("dash_residual", "dash_detour"):
+                correction = (output[:, 0] + 1j * output[:, 1]) * self.cfg.max_speed_mps
+                want = self.dash_velocity(obs, here, amax)
+                if self.action_space == "dash_detour":       # the script alone holds the hover
+                    correction = np.where(np.abs(self._targets - here) > DETOUR_HOLD_M,
+                                          correction, 0j)
+                want = want + correction
             else:
                 want = (output[:, 0] + 1j * output[:, 1]) * self.cfg.max_speed_mps
             ideal = (want - vel) / (dt * amax)
@@ -216,7 +226,7 @@ class ActionAdapter:
                              "waypoint: use output_for_waypoint")
         here, vel, amax = self.state(obs)
         reached = vel + amax * self.cfg.step_s * (action[:, 0] + 1j * action[:, 1])
-        if self.action_space == "dash_residual":
+        if self.action_space in ("dash_residual", "dash_detour"):
             reached = reached - self.dash_velocity(obs, here, amax)
         u = reached / self.cfg.max_speed_mps
         return np.clip(np.stack([u.real, u.imag], axis=-1), -1, 1).astype(np.float32)

@@ -42,6 +42,7 @@ from feddpr_msgs.msg import FleetAction, FleetObservation, RoundStatus, UavActio
 from feddpr_msgs.srv import GetGlobalModel, UploadUpdate
 from feddpr_sim import qos
 from feddpr_sim.config import ConfigError
+from feddpr_sim.credentials import CredentialError, load_uav_key, upload_signature
 from feddpr_sim.hashing import config_hash, param_checksum
 from feddpr_sim.observation import ObservationLayout
 from feddpr_sim.ros_params import (NodeParameters, SubscriptionWaiter, at_least,
@@ -64,6 +65,9 @@ REFUSAL_WAIT_S = 5.0
 # "off": agent nodes without parameter services (ros2 param cannot reach them); the
 # benchmark's anchor for what the services cost (scripts/bench.py).
 PARAMETER_SERVICES_ENV = "FEDDPR_AGENT_PARAMETER_SERVICES"
+
+# refused at start with a sentence and exit code 2 (run_node)
+CONFIG_ERRORS = (ConfigError, CredentialError)
 
 
 class AgentNode(Node):
@@ -104,6 +108,10 @@ class AgentNode(Node):
             "(each resend of it waits twice as long, up to 8 times this)",
             at_least(0.0, " s", strict=True), constraint="> 0 s"))
         self.lockstep_spin_s = declare_lockstep_spin(params)
+        keys_dir = params.declare("keys_dir", "", "directory of the UAVs' upload keys, "
+                                  "uav_<j>.key (scripts/feddpr keys); '' = unsigned uploads")
+        # CredentialError (exit 2, with the file it wanted) before anything is trained
+        self.upload_key = load_uav_key(keys_dir, self.uav_id) if keys_dir else None
         quiet = without_qos_events()
         self.action_pub = self.create_publisher(UavAction, "action", qos.COMMAND,
                                                 **quiet["publisher"])
@@ -130,6 +138,8 @@ class ClientGroup:
         self.cfg, self.retry_s, self.call_timeout_s = lead.cfg, lead.retry_s, lead.call_timeout_s
         self.chunk_size = lead.chunk_size
         self.uav_ids = [n.uav_id for n in nodes]
+        self.upload_keys = {n.uav_id: n.upload_key for n in nodes}
+        self.run_id = ""               # the server's, from the last model downloaded
         obs_dim = ObservationLayout(self.cfg.env).obs_dim
         self.layout = build_layout(obs_dim, self.cfg.ppo)
         self.trainer = LocalTrainer(self.cfg, self.layout, [j - 1 for j in self.uav_ids],
@@ -330,10 +340,14 @@ class ClientGroup:
         if episode % self.episodes_per_round == self.episodes_per_round - 1:
             params, counts = self.trainer.local_params(), self.trainer.num_samples()
             for row, uav_id in enumerate(self.uav_ids):
+                checksum, samples = param_checksum(params[row]), int(counts[row])
+                key = self.upload_keys[uav_id]
+                signature = "" if key is None else upload_signature(
+                    key, self.run_id, uav_id, self.model_round, samples, checksum)
                 self.uploads[uav_id] = {"uav_id": uav_id, "round": self.model_round,
                                         "params": params[row], "chunk": 0,
-                                        "checksum": param_checksum(params[row]),
-                                        "num_samples": int(counts[row])}
+                                        "checksum": checksum, "num_samples": samples,
+                                        "run_id": self.run_id, "signature": signature}
             self.send_uploads()
 
     # ------------------------------------------------------------------ server calls
@@ -433,6 +447,7 @@ class ClientGroup:
             return
         self.downloaded = vector.copy()
         self.downloaded_from = (int(response.round), response.model.checksum)
+        self.run_id = response.run_id
         self.mu_global = float(response.mu_global)
         self.copies_due = set(self.uav_ids[1:])
         for uav_id in self.uav_ids[1:]:
@@ -469,7 +484,8 @@ class ClientGroup:
 
     def send_upload_chunk(self, upload: dict) -> None:
         request = UploadUpdate.Request(uav_id=upload["uav_id"], round=upload["round"],
-                                       num_samples=upload["num_samples"])
+                                       num_samples=upload["num_samples"],
+                                       run_id=upload["run_id"], signature=upload["signature"])
         request.model = chunk_message(upload["params"], upload["chunk"], self.chunk_size,
                                       upload["checksum"], self.layout)
         upload["in_flight"] = True
@@ -597,7 +613,7 @@ def grouped(nodes: list[AgentNode]) -> list[Node]:
 
 def main(args=None) -> int:
     """``agent_node --ros-args -p uav_id:=3`` -- one client."""
-    return run_node(lambda: grouped([AgentNode()]), "agent", args)
+    return run_node(lambda: grouped([AgentNode()]), "agent", args, errors=CONFIG_ERRORS)
 
 
 def _uav_ids_option(argv: list[str], program: str) -> list[int] | None:
@@ -660,7 +676,8 @@ def main_fleet(args=None) -> int:
     if ids is None:
         return 2
     namespace = _namespace_option(argv)
-    return run_node(lambda: fleet_agents(ids, namespace), "agents", argv)
+    return run_node(lambda: fleet_agents(ids, namespace), "agents", argv,
+                    errors=CONFIG_ERRORS)
 
 
 def main_sim_with_agents(args=None) -> int:
@@ -690,7 +707,7 @@ def main_sim_with_agents(args=None) -> int:
         sim.add_colocated(agents[0].group)     # agents[0]: the group's channel node
         return [sim, *agents]
 
-    return run_node(make_nodes, "sim_with_agents", argv)
+    return run_node(make_nodes, "sim_with_agents", argv, errors=CONFIG_ERRORS)
 
 
 if __name__ == "__main__":

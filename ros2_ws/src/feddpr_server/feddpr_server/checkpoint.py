@@ -23,6 +23,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import secrets
 import tempfile
 import zipfile
 from dataclasses import dataclass
@@ -245,6 +246,25 @@ class RunPaths:
     @property
     def models(self) -> Path:
         return self.root / "models"
+
+    @property
+    def run_id(self) -> Path:
+        return self.root / "run_id"
+
+    def run_identity(self, keep: bool) -> str:
+        """Return this run's id: the one on file when ``keep`` (a resumed run), else a new one.
+
+        A random 16-hex-digit id, written to ``<run>/run_id``. The server sends it with every
+        model and refuses uploads made for another run (``foreign_run``); signed uploads
+        cover it, so a signature cannot be replayed into another run.
+        """
+        if keep and self.run_id.exists():
+            text = self.run_id.read_text(encoding="utf-8").strip()
+            if len(text) == 16 and all(c in "0123456789abcdef" for c in text):
+                return text
+        identity = secrets.token_hex(8)
+        self.run_id.write_text(identity + "\n", encoding="utf-8")
+        return identity
 
     def global_model(self) -> Path:
         return self.models / "global.npz"

@@ -50,6 +50,10 @@ class Refusal:
     WRONG_LENGTH = "wrong_length"
     NON_FINITE = "non_finite"
     BAD_CHECKSUM = "bad_checksum"
+    # refused by the server node before RoundState sees them (authentication.py)
+    FOREIGN_RUN = "foreign_run"
+    UNSIGNED = "unsigned"
+    BAD_SIGNATURE = "bad_signature"
 
 
 ACCEPTED = "accepted"
@@ -95,7 +99,11 @@ def _readonly(array: np.ndarray) -> np.ndarray:
 
 
 class RoundState:
-    """Round index, theta_global, expected clients and the uploads of the open round."""
+    """Round index, theta_global, expected clients and the uploads of the open round.
+
+    Client ids are UAV rows, 0-based (UAV j is row j - 1); messages name UAVs 1-based, as
+    the topics and services do.
+    """
 
     def __init__(self, global_params: Any, client_ids: Iterable[int],
                  schedule: MuGlobalSchedule, *, min_clients: int | None = None,
@@ -212,8 +220,8 @@ class RoundState:
     def offer_global(self, uav_id: int) -> GlobalOffer:
         """theta_global^(r) for one client; counts one model copy of bytes down."""
         if int(uav_id) not in self._expected_set:
-            raise RoundError(f"UAV {uav_id} is not a client of this run "
-                             f"(expected {list(self._expected)})")
+            raise RoundError(f"UAV {uav_id + 1} is not a client of this run "
+                             f"(expected {[c + 1 for c in self._expected]})")
         self._bytes_down += model_copy_bytes(self.param_count)
         self._offered.add(int(uav_id))
         return GlobalOffer(self._round, self._params, self._checksum, self.mu_global)
@@ -223,8 +231,8 @@ class RoundState:
         """Validate and store one upload. Returns (accepted, reason); a refusal changes nothing."""
         if isinstance(uav_id, bool) or not isinstance(uav_id, (int, np.integer)) \
                 or int(uav_id) not in self._expected_set:
-            return False, (f"{Refusal.UNKNOWN_UAV}: UAV {uav_id!r} is not a client of this "
-                           f"run (expected {list(self._expected)})")
+            return False, (f"{Refusal.UNKNOWN_UAV}: client {uav_id!r} is not a client of "
+                           f"this run (expected rows {list(self._expected)})")
         uav = int(uav_id)
         if isinstance(round_index, bool) or not isinstance(round_index, (int, np.integer)):
             return False, (f"{Refusal.STALE_ROUND}: round index must be an integer, got "
@@ -236,7 +244,7 @@ class RoundState:
             return False, (f"{Refusal.FUTURE_ROUND}: upload for round {round_index} but the "
                            f"server is in round {self._round}")
         if uav in self._uploads:
-            return False, (f"{Refusal.DUPLICATE}: UAV {uav} already uploaded for round "
+            return False, (f"{Refusal.DUPLICATE}: UAV {uav + 1} already uploaded for round "
                            f"{self._round}")
         if isinstance(num_samples, bool) or not isinstance(num_samples, (int, np.integer)) \
                 or num_samples <= 0:

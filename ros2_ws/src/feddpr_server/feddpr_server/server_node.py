@@ -40,6 +40,9 @@ from feddpr_sim.ros_params import (NodeParameters, at_least, declare_experiment_
 from feddpr_agents.model_transfer import (DEFAULT_CHUNK_SIZE, ChunkAssembler, chunk_message,
                                           num_chunks)
 
+from feddpr_sim.credentials import CredentialError, load_keyring
+
+from .authentication import UploadAuthenticator
 from .trainer import FederatedRun, TrainingError, default_run_dir
 
 DEFAULT_NAMESPACE = "feddpr"
@@ -59,6 +62,9 @@ class ServerNode(Node):
         self.chunk_size = int(params.declare(
             "chunk_size", DEFAULT_CHUNK_SIZE, "floats per model chunk on the services",
             at_least(1), constraint=">= 1"))
+        keyring = params.declare("keyring", "", "server keyring of per-UAV upload keys "
+                                 "(scripts/feddpr keys); '' = uploads need no signature")
+        keys = load_keyring(keyring) if keyring else None     # CredentialError: exit 2
         self.get_logger().info(f"run directory: {Path(out_dir).resolve()}")
 
         self.run = FederatedRun(self.cfg, Path(out_dir), progress=None)
@@ -69,6 +75,7 @@ class ServerNode(Node):
         self.assemblers = {uav: ChunkAssembler(self.rounds.param_count)
                            for uav in range(self.num_uavs)}
         self.uploaded_params: dict[int, np.ndarray] = {}
+        self.refusals_seen: set[tuple[int, int, str]] = set()
         self.episode_metrics: dict[int, SimpleNamespace] = {}
         self.current_eval = None
         self.round_opened_wall = time.monotonic()
@@ -84,6 +91,9 @@ class ServerNode(Node):
 
         finished = self.run.begin(resume)
         self.finished = finished is not None or self.run.next_round >= self.cfg.fl.rounds
+        self.auth = UploadAuthenticator(self.run.paths.run_identity(keep=resume), keys)
+        self.get_logger().info(f"run id {self.auth.run_id}; uploads "
+                               f"{'must be signed' if self.auth.signed else 'unsigned'}")
         if finished is None and self.finished:
             finished = self.run.finish()
         if self.finished:
@@ -173,7 +183,22 @@ class ServerNode(Node):
     def unknown_uav(self, uav_id: int) -> str:
         return f"unknown_uav: UAV {uav_id} is not a client of this run (1..{self.num_uavs})"
 
+    def record_refusal(self, request, reason: str) -> None:
+        """Log a refused upload and keep it for summary.json (1-based, as in process).
+
+        Each (round, UAV, reason code) is kept once: a sender repeating itself, chunk after
+        chunk, neither floods the log nor grows the summary.
+        """
+        code = reason.split(":", 1)[0]
+        seen = (int(request.round), int(request.uav_id), code)
+        if seen in self.refusals_seen:
+            return
+        self.refusals_seen.add(seen)
+        self.get_logger().warning(f"refused upload of UAV {request.uav_id}: {reason}")
+        self.run.refused.append({"round": seen[0], "uav": seen[1], "reason": reason})
+
     def on_get_global_model(self, request, response):
+        response.run_id = self.auth.run_id
         response.total_rounds = self.cfg.fl.rounds
         response.round = self.rounds.round_index
         response.mu_global = float(self.rounds.mu_global)
@@ -235,6 +260,13 @@ class ServerNode(Node):
             response.reason = (f"{kind}: upload for round {request.round} but the server is in "
                                f"round {self.rounds.round_index}")
             return response
+        refusal = self.auth.refusal(request.uav_id, request.run_id, request.round,
+                                    request.num_samples, request.model.checksum,
+                                    request.signature)
+        if refusal:
+            self.record_refusal(request, refusal)
+            response.accepted, response.reason = False, refusal
+            return response
         vector, error = self.assemblers[uav].add(request.model, key=request.round,
                                                  verify_checksum=False)
         if error:
@@ -250,7 +282,7 @@ class ServerNode(Node):
         if accepted:
             self.uploaded_params[uav] = vector
         else:
-            self.get_logger().warning(f"refused upload of UAV {request.uav_id}: {reason}")
+            self.record_refusal(request, reason)
         response.accepted, response.reason, response.complete = accepted, reason, accepted
         if accepted:
             self.try_close_round()
@@ -301,7 +333,8 @@ class ServerNode(Node):
 
 
 def main(args=None) -> int:
-    return run_node(ServerNode, "fl_server", args, errors=(ConfigError, TrainingError))
+    return run_node(ServerNode, "fl_server", args,
+                    errors=(ConfigError, TrainingError, CredentialError))
 
 
 if __name__ == "__main__":

@@ -297,7 +297,7 @@ class FederatedRun:
                 upload, count = self.poisoning.apply(uav, upload, count)
             accepted, reason = rounds.submit(uav, r, count, upload, param_checksum(upload))
             if not accepted:
-                self.refused.append({"round": r, "uav": uav, "reason": reason})
+                self.refused.append({"round": r, "uav": uav + 1, "reason": reason})
         # In process nobody can upload later: an incomplete round is closed at its deadline.
         deadline = rounds.opened_at_s + rounds.round_deadline_s
         if not rounds.ready_to_close(deadline):

@@ -151,8 +151,9 @@ class PPOConfig:
     adam_eps: float = 1e-8
     # What the policy's output means (feddpr_agents/action_space.py; ours): "acceleration"
     # (the paper's: a fraction of a_j), "velocity" (a velocity command, u * V_max) or
-    # "position" (a waypoint in the area, flown to at up to V_max) or "dash_residual" (a
-    # velocity correction u * V_max to the densest_dash script's command).
+    # "position" (a waypoint in the area, flown to at up to V_max), "dash_residual" (a
+    # velocity correction u * V_max to the densest_dash script's command) or "dash_detour"
+    # (that correction in transit only; the script holds the hover).
     action_space: str = "acceleration"
     # "obstacles": replace an action that would end in, or could not brake before, an
     # observed no-fly disc by the nearest clear one (ours); "none": the paper's.
@@ -164,7 +165,7 @@ class PPOConfig:
     GRAD_CLIP_MODES = ("separate", "joint")
     EVAL_ACTIONS = ("sample", "mean")
     OPTIMIZERS = ("sgd", "adam")
-    ACTION_SPACES = ("acceleration", "velocity", "position", "dash_residual")
+    ACTION_SPACES = ("acceleration", "velocity", "position", "dash_residual", "dash_detour")
     SHIELDS = ("none", "obstacles")
 
     def __post_init__(self) -> None:
