@@ -3,7 +3,7 @@
 
     scripts/feddpr robust [--rounds 20] [--poisoned 1 3] [--rules fedavg median ...]
                           [--attacks sign_flip scale inflate_samples] [--jobs 2]
-                          [--out results/robust]
+                          [--out results/robust] [--plot-only]
 
 Trains the learner preset in process (10 UAVs, seed 0) once per aggregation rule without
 an attack, and once per (rule, attack, number of poisoned UAVs). The poisoned UAVs are the
@@ -112,27 +112,34 @@ def write_table(rows: list[dict], rules: list[str], out: Path, margin: float,
     (out / "table.md").write_text("\n".join(lines) + "\n" + note, encoding="utf-8")
 
 
-def plot(rows: list[dict], rules: list[str], out_png: Path) -> None:
+def plot(rows: list[dict], rules: list[str], out_png: Path, margin: float) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
     conditions = list(dict.fromkeys((r["attack"], r["poisoned"]) for r in rows))
-    cell = {(r["rule"], r["attack"], r["poisoned"]): r["ee"] or 0.0 for r in rows}
-    fig, ax = plt.subplots(figsize=(12, 4.5))
+    cell = {(r["rule"], r["attack"], r["poisoned"]): r["ee"] for r in rows}
+    clean = cell[("fedavg", "none", 0)]
+    fig, ax = plt.subplots(figsize=(12, 5.2))
     width = 0.8 / len(conditions)
     x = np.arange(len(rules))
     for k, (attack, poisoned) in enumerate(conditions):
         label = "clean" if attack == "none" else f"{attack}, {poisoned} poisoned"
-        ax.bar(x + k * width, [cell[(rule, attack, poisoned)] for rule in rules], width,
-               label=label)
+        values = [cell[(rule, attack, poisoned)] for rule in rules]
+        bars = ax.bar(x + k * width, [v or 0.0 for v in values], width, label=label)
+        for bar, value in zip(bars, values):
+            if value is None:            # training diverged: no model to evaluate
+                ax.text(bar.get_x() + bar.get_width() / 2, 0.5, "diverged", rotation=90,
+                        ha="center", va="bottom", fontsize=7)
+    ax.axhline((1 - margin) * clean, color="k", ls="--", lw=0.8,
+               label=f"{1 - margin:.0%} of clean FedAvg")
     ax.set_xticks(x + 0.4 - width / 2)
     ax.set_xticklabels(rules)
     ax.set_ylabel("held-out fleet EE (Kbits/J)")
     ax.set_title("Aggregation rules against poisoned UAVs (final global model)")
     ax.grid(alpha=0.3, axis="y")
-    ax.legend(fontsize=7, ncol=2)
+    ax.legend(fontsize=7, ncol=4, loc="upper center", bbox_to_anchor=(0.5, -0.08))
     fig.tight_layout()
     fig.savefig(out_png, dpi=110)
     plt.close(fig)
@@ -152,7 +159,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--margin", type=float, default=0.10)
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--out", type=Path, default=REPO / "results" / "robust")
+    parser.add_argument("--plot-only", action="store_true",
+                        help="redraw robust.png from --out/robust.json without training")
     args = parser.parse_args(argv)
+    if args.plot_only:
+        recorded = json.loads((args.out / "robust.json").read_text(encoding="utf-8"))
+        rules = list(dict.fromkeys(r["rule"] for r in recorded["runs"]))
+        plot(recorded["runs"], rules, args.out / "robust.png", recorded["margin"])
+        print(f"[robust] -> {args.out / 'robust.png'}")
+        return 0
     if "fedavg" not in args.rules:
         parser.error("--rules must include fedavg: the clean FedAvg run is the reference")
     if any(not 1 <= p <= 3 for p in args.poisoned):
@@ -182,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
         {"rounds": args.rounds, "margin": args.margin, "wall_s": wall_s, "runs": rows},
         indent=1) + "\n", encoding="utf-8")
     write_table(rows, args.rules, args.out, args.margin, args.rounds, wall_s)
-    plot(rows, args.rules, args.out / "robust.png")
+    plot(rows, args.rules, args.out / "robust.png", args.margin)
     print(f"[robust] -> {args.out / 'table.md'}, {args.out / 'robust.png'}")
     return 0
 
