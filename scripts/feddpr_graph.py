@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import os
 import random
+import shutil
 import signal
+import socket
 import subprocess
 import threading
 import time
@@ -87,12 +89,16 @@ class GraphOptions:
     static_peers: str = ""                     # ROS_STATIC_PEERS: "10.0.0.2;10.0.0.3" (unicast)
     lossy_link: bool = False                   # 1,400-byte datagrams (LOSSY_LINK_PROFILE)
     keys_dir: Path | None = None               # signed uploads (scripts/feddpr keys)
+    # Fast DDS discovery server: "" none, "local" one started here on loopback, or the
+    # "HOST:PORT" of a running one (every host of the run gives the same address)
+    discovery_server: str = ""
     watchdog_s: float | None = None            # no round closed this long: fail (watchdog_limit)
     monitoring_every_steps: int = 10           # odom/AoI/markers cadence (0 = off)
     step_deadline_s: float = 5.0
     lockstep_spin_s: float | None = None       # None: LOCKSTEP_SPIN_S if the cores allow
     extra_env: dict = field(default_factory=dict)
     processes: list = field(default_factory=list)  # filled by run_graph: what it started
+    start_discovery_server: bool = False       # set by discovery_server_address("local")
 
 
 # Sim and agent processes poll this long for the next lockstep message before they block (a
@@ -117,6 +123,31 @@ def lockstep_spin_s(num_uavs: int, options: GraphOptions) -> float:
 DIE_WITH_PARENT_ENV = "FEDDPR_DIE_WITH_PARENT"
 
 
+def discovery_server_address(options: GraphOptions) -> str:
+    """Return "HOST:PORT" of the run's discovery server ("" for none).
+
+    "local" picks a free UDP port on 127.0.0.1 once and keeps it in the options, so the
+    server process and every node agree.
+    """
+    if options.discovery_server == "local":
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            probe.bind(("127.0.0.1", 0))
+            options.discovery_server = f"127.0.0.1:{probe.getsockname()[1]}"
+        options.start_discovery_server = True
+    return options.discovery_server
+
+
+def discovery_server_process(address: str, logs: Path) -> NodeProcess:
+    """Return the Fast DDS discovery server process at ``address`` (server id 0)."""
+    fastdds = shutil.which("fastdds")
+    if fastdds is None:
+        raise GraphError("--discovery-server local needs the fastdds tool on PATH (the "
+                         "project's venv and /opt/ros/jazzy both have it)")
+    host, port = address.rsplit(":", 1)
+    return NodeProcess("discovery_server", [fastdds, "discovery", "-i", "0", "-l", host,
+                                            "-p", port], logs / "discovery_server.log")
+
+
 def graph_environment(options: GraphOptions) -> dict:
     env = dict(os.environ)
     env[DIE_WITH_PARENT_ENV] = str(os.getpid())
@@ -125,6 +156,11 @@ def graph_environment(options: GraphOptions) -> dict:
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = options.discovery_range
     if options.static_peers:
         env["ROS_STATIC_PEERS"] = options.static_peers
+    server = discovery_server_address(options)
+    if server:
+        # Clients of the server instead of multicast discovery (ROS_DISCOVERY_SERVER lists
+        # servers by id; this one is id 0).
+        env["ROS_DISCOVERY_SERVER"] = server
     if options.lossy_link:
         env["FASTDDS_DEFAULT_PROFILES_FILE"] = str(LOSSY_LINK_PROFILE)
         env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(LOSSY_LINK_PROFILE)   # Fast DDS 2.x name
@@ -153,22 +189,25 @@ def plan_nodes(cfg, out_dir: Path, params: Path, options: GraphOptions) -> list[
                 "-p", f"step_deadline_s:={options.step_deadline_s}", *spin,
                 "-p", f"step_timing_file:={logs / STEP_TIMING_FILE}"]
     ids = list(range(1, cfg.env.num_uavs + 1))
-    server_args, agent_keys = [], []
+    # the clients' start-of-round state: a resumed graph goes on exactly (client_state.py)
+    server_args, agent_args = [], ["-p", f"state_dir:={out_dir / 'agent_state'}"]
     if options.keys_dir is not None:
         from feddpr_sim.credentials import KEYRING_FILE
 
         keys = Path(options.keys_dir).resolve()
         server_args = ["-p", f"keyring:={keys / KEYRING_FILE}"]
-        agent_keys = ["-p", f"keys_dir:={keys}"]
+        agent_args += ["-p", f"keys_dir:={keys}"]
     nodes = [NodeProcess("fl_server", [str(executable("feddpr_server", "server_node")), *ros,
                                        "-p", f"out_dir:={out_dir}", *server_args],
                          logs / "fl_server.log")]
+    if options.start_discovery_server:     # first up, last down
+        nodes.insert(0, discovery_server_process(options.discovery_server, logs))
     if options.sim_with_agents:
         # One process, one thread: the sim node driving every agent node (one batched group).
         nodes.append(NodeProcess(
             "sim_with_agents", [str(executable("feddpr_agents", "sim_with_agents")),
                                 "--uav-ids", ",".join(map(str, ids)), *sim_args,
-                                *agent_keys],
+                                *agent_args],
             logs / "sim_with_agents.log"))
         return nodes
     nodes.append(NodeProcess("uav_mec_sim", [str(executable("feddpr_sim", "sim_node")),
@@ -178,7 +217,7 @@ def plan_nodes(cfg, out_dir: Path, params: Path, options: GraphOptions) -> list[
             nodes.append(NodeProcess(
                 f"uav_{j}/agent",
                 [str(executable("feddpr_agents", "agent_node")), *ros, "-p", f"uav_id:={j}",
-                 *spin, *agent_keys, "-r", f"__ns:={NAMESPACE}/uav_{j}"],
+                 *spin, *agent_args, "-r", f"__ns:={NAMESPACE}/uav_{j}"],
                 logs / f"agent_uav_{j}.log"))
     else:
         k = options.agents_per_process
@@ -188,7 +227,7 @@ def plan_nodes(cfg, out_dir: Path, params: Path, options: GraphOptions) -> list[
             nodes.append(NodeProcess(
                 f"agents {label}",
                 [str(executable("feddpr_agents", "agents")), "--uav-ids", label, *ros, *spin,
-                 *agent_keys],
+                 *agent_args],
                 logs / f"agents_{'_'.join(map(str, group))}.log"))
     return nodes
 
@@ -252,9 +291,15 @@ def run_graph(cfg, out_dir: Path, options: GraphOptions | None = None,
         f"({options.discovery_range}); logs in {out_dir / 'logs'}")
 
     # The launcher's own node joins the same domain to watch the graph.
-    saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
+    watched = ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DISCOVERY_SERVER",
+               "ROS_SUPER_CLIENT")
+    saved = {k: os.environ.get(k) for k in watched}
     os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
+    if "ROS_DISCOVERY_SERVER" in env:
+        # a super client learns of every node, as multicast discovery would (graph checks)
+        os.environ["ROS_DISCOVERY_SERVER"] = env["ROS_DISCOVERY_SERVER"]
+        os.environ["ROS_SUPER_CLIENT"] = "TRUE"
     context = rclpy.Context()
     rclpy.init(context=context)
     watcher = rclpy.create_node("graph_launcher", namespace=NAMESPACE, context=context)

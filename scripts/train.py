@@ -52,6 +52,11 @@ def parse_args(argv):
     parser.add_argument("--lossy-link", action="store_true",
                         help="graph mode: Fast DDS with 1,400-byte datagrams (ros2_ws/src/"
                              "feddpr_server/config/fastdds_lossy_link.xml), for lossy links")
+    parser.add_argument("--discovery-server", nargs="?", const="local", default="",
+                        metavar="HOST:PORT",
+                        help="graph mode: discover through a Fast DDS discovery server instead "
+                             "of multicast; alone, start one on this host's loopback; with "
+                             "HOST:PORT, use that running one (fastdds discovery -i 0 ...)")
     parser.add_argument("--keys", type=Path, metavar="DIR",
                         help="graph mode: sign every upload with the UAVs' keys in DIR and "
                              "have the server refuse any other (made by scripts/feddpr keys)")
@@ -159,7 +164,8 @@ def main(argv=None) -> int:
                                    domain_id=args.domain_id,
                                    discovery_range=args.discovery_range,
                                    static_peers=args.static_peers,
-                                   lossy_link=args.lossy_link, keys_dir=args.keys)
+                                   lossy_link=args.lossy_link, keys_dir=args.keys,
+                                   discovery_server=args.discovery_server)
             try:
                 summary = run_graph(cfg, out_dir, options, say=lambda m: print(m, flush=True))
             except GraphError as exc:

@@ -177,3 +177,23 @@ def test_value_warmup_rounds_train_only_the_critic(optimizer):
         theta = trainer.local_params()
         assert not np.array_equal(theta[:, split:], np.tile(start[split:], (2, 1)))  # critic
         assert np.array_equal(theta[:, :split], np.tile(start[:split], (2, 1))) != policy_moves
+
+
+def test_client_state_through_its_json_store_resumes_exactly(tmp_path):
+    from feddpr_agents.client_state import ClientStateStore
+
+    cfg = toy_config("fedkl")
+    straight, _ = train_rounds(cfg, [0, 1], rounds=2)
+    first, _ = train_rounds(cfg, [0, 1], rounds=1)
+    store = ClientStateStore(tmp_path, [1, 2])
+    store.save("00ff00ff00ff00ff", 0, {"stale": True})
+    store.save("00ff00ff00ff00ff", 1, first.state_dict())
+    assert store.load("00ff00ff00ff00ff", 2) is None
+    assert store.load("aaaaaaaaaaaaaaaa", 1) is None          # another run's states never
+    resumed = LocalTrainer(cfg, build_layout(TOY_OBS_DIM, cfg.ppo), [0, 1], seed=0)
+    resumed.load_state_dict(store.load("00ff00ff00ff00ff", 1))
+    resumed, _ = train_rounds(cfg, [0, 1], rounds=1, trainer=resumed, start_round=1)
+    assert resumed.local_params().tobytes() == straight.local_params().tobytes()
+    store.save("00ff00ff00ff00ff", 3, first.state_dict())     # keeps rounds 2 and 3 only
+    assert store.load("00ff00ff00ff00ff", 1) is None
+    assert store.load("00ff00ff00ff00ff", 3) is not None

@@ -52,6 +52,7 @@ from feddpr_sim.ros_params import (NodeParameters, SubscriptionWaiter, at_least,
                                    without_qos_events)
 
 from .client import LocalTrainer
+from .client_state import ClientStateStore
 from .model_transfer import DEFAULT_CHUNK_SIZE, ChunkAssembler, chunk_message
 from .networks import build_layout
 from .retry import reply_deadline_s
@@ -110,6 +111,9 @@ class AgentNode(Node):
         self.lockstep_spin_s = declare_lockstep_spin(params)
         keys_dir = params.declare("keys_dir", "", "directory of the UAVs' upload keys, "
                                   "uav_<j>.key (scripts/feddpr keys); '' = unsigned uploads")
+        self.state_dir = params.declare(
+            "state_dir", "", "directory for the clients' start-of-round state, so that a "
+            "restarted agent goes on exactly ('' = not kept)")
         # CredentialError (exit 2, with the file it wanted) before anything is trained
         self.upload_key = load_uav_key(keys_dir, self.uav_id) if keys_dir else None
         quiet = without_qos_events()
@@ -139,6 +143,8 @@ class ClientGroup:
         self.chunk_size = lead.chunk_size
         self.uav_ids = [n.uav_id for n in nodes]
         self.upload_keys = {n.uav_id: n.upload_key for n in nodes}
+        self.state_store = (ClientStateStore(lead.state_dir, self.uav_ids) if lead.state_dir
+                            else None)
         self.run_id = ""               # the server's, from the last model downloaded
         obs_dim = ObservationLayout(self.cfg.env).obs_dim
         self.layout = build_layout(obs_dim, self.cfg.ppo)
@@ -339,6 +345,9 @@ class ClientGroup:
             self.trainer.update()
         if episode % self.episodes_per_round == self.episodes_per_round - 1:
             params, counts = self.trainer.local_params(), self.trainer.num_samples()
+            if self.state_store is not None:   # nothing changes it before the next round
+                self.state_store.save(self.run_id, self.model_round + 1,
+                                      self.trainer.state_dict())
             for row, uav_id in enumerate(self.uav_ids):
                 checksum, samples = param_checksum(params[row]), int(counts[row])
                 key = self.upload_keys[uav_id]
@@ -469,6 +478,12 @@ class ClientGroup:
         if self.copies_due or self.downloaded is None:
             return
         round_index = self.downloaded_from[0]
+        if self.state_store is not None:
+            saved = self.state_store.load(self.run_id, round_index)
+            if saved is not None:       # a restart: go on from where this round started
+                self.trainer.load_state_dict(saved)
+            else:
+                self.state_store.save(self.run_id, round_index, self.trainer.state_dict())
         self.trainer.start_round(round_index, self.downloaded, self.mu_global)
         self.model_round = round_index
         self.episodes_trained = 0

@@ -95,6 +95,21 @@ def uav_namespace(uav_id: int) -> str:
     return f"uav_{uav_id}"
 
 
+def first_episode_of_round(status) -> int | None:
+    """Return the first episode of the server's round ``status.round``, from its config.
+
+    A round trains fl.local_iterations x ppo.episodes_per_iteration episodes (the sim does not
+    declare the ppo section, so it reads both from round_status.config). None if the status
+    carries no configuration (a status published by hand).
+    """
+    try:
+        config = json.loads(status.config)
+        return int(status.round) * (int(config["fl.local_iterations"])
+                                    * int(config["ppo.episodes_per_iteration"]))
+    except (ValueError, KeyError, TypeError):
+        return None
+
+
 class DropCounter:
     """Counts dropped messages per reason; logs the first of each kind only."""
 
@@ -290,6 +305,14 @@ class SimNode(Node):
         if msg.finished:
             end_run(self, f"training complete ({msg.method}, {msg.round} rounds): "
                           "the simulation ends")
+            return
+        first = first_episode_of_round(msg)
+        if first is not None and self.world.step_index == 0 and self.episode < first:
+            # A resumed server is at round r: its episodes are the ones to fly, as they
+            # would have been without the interruption (same seeds, same hash).
+            self.get_logger().info(f"the server is at round {msg.round}: starting at its "
+                                   f"first episode, {first}")
+            self.reset_episode(first)
 
     def on_reset(self, request, response):
         self.reset_episode(int(request.episode))
