@@ -95,6 +95,26 @@ class HostPair:
                      "bpf", "da", "bytecode", bytecode)
         self.loss = loss
 
+    def partition(self, cut: bool = True) -> None:
+        """Drop every packet both ways (``cut``), or go back to the configured loss."""
+        if not cut:
+            self.set_loss(self.loss)
+            return
+        for host in ("a", "b"):
+            ns, link = self.names[host], self.links[host]
+            subprocess.run(["ip", "netns", "exec", ns, "tc", "qdisc", "del", "dev", link,
+                            "clsact"], capture_output=True, timeout=30)
+            _run("ip", "netns", "exec", ns, "tc", "qdisc", "add", "dev", link, "clsact")
+            _run("ip", "netns", "exec", ns, "tc", "filter", "add", "dev", link, "egress",
+                 "bpf", "da", "bytecode", f"1,6 0 0 {TC_ACT_SHOT}")   # ret #SHOT
+
+    def limit_rate(self, rate: str) -> None:
+        """Cap each side's sending rate with a token bucket (tc tbf), e.g. "2mbit"."""
+        for host in ("a", "b"):
+            ns, link = self.names[host], self.links[host]
+            _run("ip", "netns", "exec", ns, "tc", "qdisc", "replace", "dev", link, "root",
+                 "tbf", "rate", rate, "burst", "32kbit", "latency", "400ms")
+
     def exec_prefix(self, host: str) -> list[str]:
         """Return the command prefix that runs a program on ``host``."""
         return ["ip", "netns", "exec", self.names[host]]
