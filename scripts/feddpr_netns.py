@@ -14,9 +14,12 @@ exist only while the ``with`` block runs; their veth goes with them. Needs root,
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
+import time
+from pathlib import Path
 
 SKF_AD_RANDOM = 0xFFFFF000 + 56     # SKF_AD_OFF + SKF_AD_RANDOM: "ld rand" in classic BPF
 TC_ACT_SHOT = 2
@@ -126,3 +129,47 @@ class HostPair:
     def __exit__(self, *exc) -> None:
         for ns in self.names.values():
             subprocess.run(["ip", "netns", "del", ns], capture_output=True, timeout=30)
+
+
+def train_across_hosts(hosts: HostPair, cfg, out: Path, during=None,
+                       domain_id: int | None = None, timeout_s: float = 180.0) -> dict:
+    """Train ``cfg`` with the server on host a and sim_with_agents on host b; the summary.
+
+    Discovery is unicast between the two (ROS_STATIC_PEERS), over UDP only, with the
+    lossy-link profile. ``during(rounds_closed)`` is called while the run goes on, with the
+    rounds closed so far. Raises RuntimeError, with the nodes' last lines, when a node dies
+    or the run takes longer than ``timeout_s``.
+    """
+    import feddpr_graph
+    from feddpr_graph import GraphOptions, graph_environment, plan_nodes
+
+    out.mkdir()
+    options = GraphOptions(domain_id=int(os.environ["ROS_DOMAIN_ID"]) if domain_id is None
+                           else domain_id,
+                           sim_with_agents=True, discovery_range="SUBNET",
+                           static_peers=hosts.static_peers(), lossy_link=True)
+    env = graph_environment(options)
+    env.pop(feddpr_graph.DIE_WITH_PARENT_ENV)     # ip netns exec sits between us
+    params = feddpr_graph.write_params_file(cfg, out)
+    nodes = plan_nodes(cfg, out, params, options)
+    for node, host in zip(nodes, ("a", "b")):     # fl_server on a, sim_with_agents on b
+        node.cmd = hosts.exec_prefix(host) + node.cmd
+    try:
+        for node in nodes:
+            node.start(env)
+        deadline = time.monotonic() + timeout_s
+        summary = out / "summary.json"
+        while not (summary.exists() and json.loads(summary.read_text())["complete"]):
+            alive = all(n.alive() for n in nodes)
+            if time.monotonic() > deadline or not alive:
+                what = "lost a node" if not alive else f"took over {timeout_s:.0f} s"
+                raise RuntimeError(f"the run across hosts {what}:\n"
+                                   + "\n".join(n.tail(15) for n in nodes))
+            if during is not None:
+                metrics = out / "metrics.csv"
+                during(len(metrics.read_text().splitlines()) - 1 if metrics.exists() else 0)
+            time.sleep(0.5)
+    finally:
+        for node in reversed(nodes):
+            node.stop()
+    return json.loads(summary.read_text())

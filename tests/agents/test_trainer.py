@@ -197,3 +197,7 @@ def test_client_state_through_its_json_store_resumes_exactly(tmp_path):
     store.save("00ff00ff00ff00ff", 3, first.state_dict())     # keeps rounds 2 and 3 only
     assert store.load("00ff00ff00ff00ff", 1) is None
     assert store.load("00ff00ff00ff00ff", 3) is not None
+    # a file name stays short at any fleet size, and groups never share one
+    names = {ClientStateStore(tmp_path, ids).path("00ff00ff00ff00ff", 299).name
+             for ids in (range(1, 1001), [1, 2], [1, 3], [2, 1])}
+    assert len(names) == 4 and max(map(len, names)) < 100

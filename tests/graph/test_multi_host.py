@@ -7,52 +7,15 @@ way, training completes on the loopback run's model hash. Issue 21 measured that
 the profile no round completed at 5 % loss. An 8 s partition on a 10 Mbit/s link delays
 training and keeps the hash too.
 """
-import json
-import os
 import time
 
 import pytest
 
-import feddpr_graph
 import feddpr_netns
-from feddpr_graph import GraphOptions, graph_environment, plan_nodes
 
 from test_graph_training import in_process_hash, small_config
 
 REASON = feddpr_netns.unavailable()
-
-
-def train_across(hosts, cfg, out, during=None) -> dict:
-    """Train ``cfg`` with the server on host a and sim_with_agents on host b; the summary.
-
-    ``during(rounds_closed)`` is called while the run goes on, with the rounds closed so far.
-    """
-    out.mkdir()
-    options = GraphOptions(domain_id=int(os.environ["ROS_DOMAIN_ID"]),
-                           sim_with_agents=True, discovery_range="SUBNET",
-                           static_peers=hosts.static_peers(), lossy_link=True)
-    env = graph_environment(options)
-    env.pop(feddpr_graph.DIE_WITH_PARENT_ENV)     # ip netns exec sits between us
-    params = feddpr_graph.write_params_file(cfg, out)
-    nodes = plan_nodes(cfg, out, params, options)
-    for node, host in zip(nodes, ("a", "b")):     # fl_server on a, sim_with_agents on b
-        node.cmd = hosts.exec_prefix(host) + node.cmd
-    try:
-        for node in nodes:
-            node.start(env)
-        deadline = time.monotonic() + 180
-        summary = out / "summary.json"
-        while not (summary.exists() and json.loads(summary.read_text())["complete"]):
-            assert time.monotonic() < deadline, "\n".join(n.tail(15) for n in nodes)
-            assert all(n.alive() for n in nodes), "\n".join(n.tail(15) for n in nodes)
-            if during is not None:
-                metrics = out / "metrics.csv"
-                during(len(metrics.read_text().splitlines()) - 1 if metrics.exists() else 0)
-            time.sleep(0.5)
-    finally:
-        for node in reversed(nodes):
-            node.stop()
-    return json.loads(summary.read_text())
 
 
 @pytest.mark.skipif(REASON is not None, reason=f"no namespaced hosts here: {REASON}")
@@ -61,7 +24,7 @@ def test_training_across_hosts_at_20_percent_loss_ends_on_the_loopback_hash(tmp_
                           "fl.eval_interval": 100})
     expected = in_process_hash(cfg, tmp_path / "in_process")
     with feddpr_netns.HostPair(loss=0.2) as hosts:
-        summary = train_across(hosts, cfg, tmp_path / "graph")
+        summary = feddpr_netns.train_across_hosts(hosts, cfg, tmp_path / "graph")
     assert summary["final_model_sha256"] == expected
 
 
@@ -82,8 +45,8 @@ def test_a_partition_on_a_slow_link_delays_training_and_keeps_the_hash(tmp_path)
 
     with feddpr_netns.HostPair() as hosts:
         hosts.limit_rate("10mbit")           # a rate limit, the whole run long
-        summary = train_across(hosts, cfg, tmp_path / "graph",
-                               during=partition_after_the_first_round)
+        summary = feddpr_netns.train_across_hosts(hosts, cfg, tmp_path / "graph",
+                                                  during=partition_after_the_first_round)
     assert "healed" in cut, "the run ended before the partition was healed"
     # nothing closed across the cut: the server needs both UAVs' uploads
     assert cut["rounds_during"] <= 2

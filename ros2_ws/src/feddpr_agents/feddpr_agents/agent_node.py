@@ -162,8 +162,10 @@ class ClientGroup:
         channel = self.channel = Node(f"_agents_{self.uav_ids[0]}", namespace=server_ns,
                                       context=lead.context, start_parameter_services=False)
         channel.group = self
-        self.model_client = channel.create_client(GetGlobalModel, f"{server_ns}/get_global_model")
-        self.upload_client = channel.create_client(UploadUpdate, f"{server_ns}/upload_update")
+        self.model_client = channel.create_client(GetGlobalModel, f"{server_ns}/get_global_model",
+                                                  qos_profile=qos.SERVICES)
+        self.upload_client = channel.create_client(UploadUpdate, f"{server_ns}/upload_update",
+                                                   qos_profile=qos.SERVICES)
         # One run, one configuration: the server refuses a model to a client configured
         # otherwise, and its round_status names the keys that differ.
         self.config_hash = config_hash(self.cfg)

@@ -13,6 +13,7 @@ bits), and the generators' states are integers.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import tempfile
@@ -25,7 +26,12 @@ class ClientStateStore:
 
     def __init__(self, directory: str | Path, uav_ids: Sequence[int]):
         self.directory = Path(directory)
-        self.label = "_".join(str(int(j)) for j in uav_ids)
+        ids = [int(j) for j in uav_ids]
+        # short at any fleet size (a name has at most 255 bytes): a range, or a digest
+        if ids == list(range(ids[0], ids[-1] + 1)):
+            self.label = f"{ids[0]}-{ids[-1]}"
+        else:
+            self.label = "set" + hashlib.sha256(",".join(map(str, ids)).encode()).hexdigest()[:16]
 
     def path(self, run_id: str, round_index: int) -> Path:
         return self.directory / f"run_{run_id}_uav_{self.label}_round_{int(round_index)}.json"

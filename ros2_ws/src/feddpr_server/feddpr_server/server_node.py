@@ -86,8 +86,10 @@ class ServerNode(Node):
         self.eval_pub = self.create_publisher(EvaluationMetrics, "evaluation", qos.EVALUATION)
         self.create_subscription(EpisodeMetrics, "episode_metrics", self.on_episode_metrics,
                                  qos.EPISODE_METRICS)
-        self.create_service(GetGlobalModel, "get_global_model", self.on_get_global_model)
-        self.create_service(UploadUpdate, "upload_update", self.on_upload)
+        self.create_service(GetGlobalModel, "get_global_model", self.on_get_global_model,
+                            qos_profile=qos.SERVICES)
+        self.create_service(UploadUpdate, "upload_update", self.on_upload,
+                            qos_profile=qos.SERVICES)
 
         finished = self.run.begin(resume)
         self.finished = finished is not None or self.run.next_round >= self.cfg.fl.rounds

@@ -27,3 +27,9 @@ ROUND_STATUS = _reliable(1, latched=True)
 EVALUATION = _reliable(10, latched=True)
 # episode_metrics: a restarted server must still get the episodes of its open round.
 EPISODE_METRICS = _reliable(100, latched=True)
+# get_global_model, upload_update: an agent process has a request in flight for each of its
+# UAVs at once (50 at 50 UAVs). The services' default depth of 10 let later requests
+# overwrite earlier ones before they were acknowledged on a slow link, and a
+# 50-UAV run across hosts stalled (docs/benchmarks.md, bench_links); one slot per possible
+# call.
+SERVICES = _reliable(1000)
