@@ -297,7 +297,9 @@ def run_graph(cfg, out_dir: Path, options: GraphOptions | None = None,
     os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
     if "ROS_DISCOVERY_SERVER" in env:
-        # a super client learns of every node, as multicast discovery would (graph checks)
+        # a super client learns of every node, as multicast discovery would (graph checks).
+        # Fast DDS reads these once per process: later graphs in this process stay clients
+        # of this server (tests run such graphs in a process of their own).
         os.environ["ROS_DISCOVERY_SERVER"] = env["ROS_DISCOVERY_SERVER"]
         os.environ["ROS_SUPER_CLIENT"] = "TRUE"
     context = rclpy.Context()
