@@ -11,6 +11,7 @@ where its log is. The run directory then holds what the in-process trainer write
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import random
 import shutil
@@ -88,7 +89,9 @@ class GraphOptions:
     discovery_range: str = "LOCALHOST"          # SUBNET to run the same graph across hosts
     static_peers: str = ""                     # ROS_STATIC_PEERS: "10.0.0.2;10.0.0.3" (unicast)
     lossy_link: bool = False                   # 1,400-byte datagrams (LOSSY_LINK_PROFILE)
-    keys_dir: Path | None = None               # signed uploads (scripts/feddpr keys)
+    # signed uploads: the keys in DIR (scripts/feddpr keys); None: run_graph makes a set
+    # for the run in <out>/keys (HandStartedGraph and other plan_nodes callers: unsigned)
+    keys_dir: Path | None = None
     # Fast DDS discovery server: "" none, "local" one started here on loopback, or the
     # "HOST:PORT" of a running one (every host of the run gives the same address)
     discovery_server: str = ""
@@ -98,7 +101,7 @@ class GraphOptions:
     lockstep_spin_s: float | None = None       # None: LOCKSTEP_SPIN_S if the cores allow
     extra_env: dict = field(default_factory=dict)
     processes: list = field(default_factory=list)  # filled by run_graph: what it started
-    start_discovery_server: bool = False       # set by discovery_server_address("local")
+    start_discovery_server: bool = False       # start it here (resolve_discovery_server)
 
 
 # Sim and agent processes poll this long for the next lockstep message before they block (a
@@ -123,18 +126,18 @@ def lockstep_spin_s(num_uavs: int, options: GraphOptions) -> float:
 DIE_WITH_PARENT_ENV = "FEDDPR_DIE_WITH_PARENT"
 
 
-def discovery_server_address(options: GraphOptions) -> str:
-    """Return "HOST:PORT" of the run's discovery server ("" for none).
+def resolve_discovery_server(options: GraphOptions) -> GraphOptions:
+    """Return the options with ``discovery_server`` "local" made a HOST:PORT to start here.
 
-    "local" picks a free UDP port on 127.0.0.1 once and keeps it in the options, so the
-    server process and every node agree.
+    It picks a free UDP port on 127.0.0.1 once, so the server process and every node agree;
+    the caller's options are left as they are (``processes`` is the same list).
     """
-    if options.discovery_server == "local":
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-            probe.bind(("127.0.0.1", 0))
-            options.discovery_server = f"127.0.0.1:{probe.getsockname()[1]}"
-        options.start_discovery_server = True
-    return options.discovery_server
+    if options.discovery_server != "local":
+        return options
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        address = f"127.0.0.1:{probe.getsockname()[1]}"
+    return dataclasses.replace(options, discovery_server=address, start_discovery_server=True)
 
 
 def discovery_server_process(address: str, logs: Path) -> NodeProcess:
@@ -156,7 +159,9 @@ def graph_environment(options: GraphOptions) -> dict:
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = options.discovery_range
     if options.static_peers:
         env["ROS_STATIC_PEERS"] = options.static_peers
-    server = discovery_server_address(options)
+    if options.discovery_server == "local":
+        raise GraphError("resolve_discovery_server(options) first: 'local' names no port yet")
+    server = options.discovery_server
     if server:
         # Clients of the server instead of multicast discovery (ROS_DISCOVERY_SERVER lists
         # servers by id; this one is id 0).
@@ -180,9 +185,19 @@ def write_params_file(cfg, out_dir: Path) -> Path:
     return path
 
 
-def plan_nodes(cfg, out_dir: Path, params: Path, options: GraphOptions) -> list[NodeProcess]:
+def plan_nodes(cfg, out_dir: Path, params: Path, options: GraphOptions,
+               run_id: str = "", keys_dir: Path | None = None) -> list[NodeProcess]:
+    """Return the graph's processes.
+
+    ``run_id`` '' lets each node follow the first server heard; uploads are signed with the
+    keys in ``keys_dir`` (default ``options.keys_dir``; None: unsigned).
+    """
+    from feddpr_sim.run_identity import ros_argument
+
     logs = out_dir / "logs"
     ros = ["--ros-args", "--params-file", str(params)]
+    if run_id:
+        ros += ["-p", ros_argument(run_id)]
     spin = ["-p", f"lockstep_spin_s:={lockstep_spin_s(cfg.env.num_uavs, options)}"]
     sim_args = [*ros, "-p", "mode:=lockstep",
                 "-p", f"monitoring_every_steps:={options.monitoring_every_steps}",
@@ -191,10 +206,11 @@ def plan_nodes(cfg, out_dir: Path, params: Path, options: GraphOptions) -> list[
     ids = list(range(1, cfg.env.num_uavs + 1))
     # the clients' start-of-round state: a resumed graph goes on exactly (client_state.py)
     server_args, agent_args = [], ["-p", f"state_dir:={out_dir / 'agent_state'}"]
-    if options.keys_dir is not None:
+    keys_dir = options.keys_dir if keys_dir is None else keys_dir
+    if keys_dir is not None:
         from feddpr_sim.credentials import KEYRING_FILE
 
-        keys = Path(options.keys_dir).resolve()
+        keys = Path(keys_dir).resolve()
         server_args = ["-p", f"keyring:={keys / KEYRING_FILE}"]
         agent_args += ["-p", f"keys_dir:={keys}"]
     nodes = [NodeProcess("fl_server", [str(executable("feddpr_server", "server_node")), *ros,
@@ -265,6 +281,41 @@ def watchdog_limit(cfg, options: GraphOptions, longest_round_s: float) -> float:
     return max(1.5 * cfg.fl.round_deadline_s + DISCOVERY_TIMEOUT_S, 10.0 * longest_round_s)
 
 
+def graph_run_id(out_dir: Path) -> str:
+    """Return the run id to name to every node.
+
+    The run's own where the server goes on with it (a checkpoint, or a complete run), else a
+    new one.
+    """
+    from feddpr_server.checkpoint import RunPaths
+    from feddpr_server.metrics import read_summary
+    from feddpr_sim.run_identity import new_run_id
+
+    paths = RunPaths(out_dir)
+    going_on = paths.checkpoint.exists() or (
+        paths.summary.exists() and read_summary(paths.summary).get("complete"))
+    return (going_on and paths.saved_run_id()) or new_run_id()
+
+
+def run_keys(out_dir: Path, num_uavs: int) -> Path:
+    """Return ``<out>/keys``: upload keys for the run's UAVs, made once per run directory.
+
+    The launcher starts every node, so it can give each its key: a node it did not start
+    (another on the domain) has none, and its uploads are refused. A resumed run keeps them.
+    """
+    from feddpr_sim.credentials import (KEYRING_FILE, CredentialError, generate_keys,
+                                        load_keyring, write_keys)
+
+    keys_dir = out_dir / "keys"
+    try:
+        if set(range(1, num_uavs + 1)) <= set(load_keyring(keys_dir / KEYRING_FILE)):
+            return keys_dir
+    except CredentialError:
+        pass
+    write_keys(keys_dir, generate_keys(num_uavs))
+    return keys_dir
+
+
 def run_graph(cfg, out_dir: Path, options: GraphOptions | None = None,
               say: Callable[[str], None] = print) -> dict:
     """Train cfg over the node graph into out_dir; returns the server's summary."""
@@ -274,7 +325,7 @@ def run_graph(cfg, out_dir: Path, options: GraphOptions | None = None,
     from feddpr_msgs.msg import EvaluationMetrics, RoundStatus
     from feddpr_server.metrics import read_summary
 
-    options = options or GraphOptions()
+    options = resolve_discovery_server(options or GraphOptions())
     out_dir = Path(out_dir).resolve()
     # SIGTERM (timeout, a supervisor) is handled like Ctrl-C: the finally below stops every
     # node this launcher started.
@@ -285,8 +336,10 @@ def run_graph(cfg, out_dir: Path, options: GraphOptions | None = None,
     out_dir.mkdir(parents=True, exist_ok=True)
     env = graph_environment(options)
     params = write_params_file(cfg, out_dir)
-    nodes = plan_nodes(cfg, out_dir, params, options)
-    options.processes = nodes
+    run_id = graph_run_id(out_dir)
+    keys_dir = options.keys_dir or run_keys(out_dir, cfg.env.num_uavs)
+    nodes = plan_nodes(cfg, out_dir, params, options, run_id, keys_dir)
+    options.processes[:] = nodes     # the caller's list too: what this launcher started
     say(f"starting {len(nodes)} processes on ROS_DOMAIN_ID {env['ROS_DOMAIN_ID']} "
         f"({options.discovery_range}); logs in {out_dir / 'logs'}")
 
@@ -309,8 +362,18 @@ def run_graph(cfg, out_dir: Path, options: GraphOptions | None = None,
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(watcher)
     latest: dict = {"status": None}
-    watcher.create_subscription(RoundStatus, f"{NAMESPACE}/round_status",
-                                lambda m: latest.__setitem__("status", m), qos.ROUND_STATUS)
+    foreign: set[str] = set()
+
+    def on_status(msg) -> None:
+        if msg.run_id == run_id:
+            latest["status"] = msg
+        elif msg.run_id not in foreign:     # another server on this domain: not ours to follow
+            foreign.add(msg.run_id)
+            say(f"ignoring round_status of another run (run id {msg.run_id or 'none'}; this "
+                f"run is {run_id})")
+
+    watcher.create_subscription(RoundStatus, f"{NAMESPACE}/round_status", on_status,
+                                qos.ROUND_STATUS)
     evaluations: list = []
     watcher.create_subscription(
         EvaluationMetrics, f"{NAMESPACE}/evaluation", evaluations.append,

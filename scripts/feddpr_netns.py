@@ -131,29 +131,42 @@ class HostPair:
             subprocess.run(["ip", "netns", "del", ns], capture_output=True, timeout=30)
 
 
+# a Fast DDS discovery server's customary port (fastdds discovery's default)
+DISCOVERY_SERVER_PORT = 11811
+
+
 def train_across_hosts(hosts: HostPair, cfg, out: Path, during=None,
-                       domain_id: int | None = None, timeout_s: float = 180.0) -> dict:
+                       domain_id: int | None = None, timeout_s: float = 180.0,
+                       discovery_server: bool = False) -> dict:
     """Train ``cfg`` with the server on host a and sim_with_agents on host b; the summary.
 
-    Discovery is unicast between the two (ROS_STATIC_PEERS), over UDP only, with the
-    lossy-link profile. ``during(rounds_closed)`` is called while the run goes on, with the
-    rounds closed so far. Raises RuntimeError, with the nodes' last lines, when a node dies
-    or the run takes longer than ``timeout_s``.
+    Discovery is unicast between the two (ROS_STATIC_PEERS), or with ``discovery_server``
+    through a Fast DDS discovery server on host a's address (no multicast, no static
+    peers); over UDP only, with the lossy-link profile. ``during(rounds_closed)`` is called
+    while the run goes on, with the rounds closed so far. Raises RuntimeError, with the
+    nodes' last lines, when a node dies or the run takes longer than ``timeout_s``.
     """
     import feddpr_graph
     from feddpr_graph import GraphOptions, graph_environment, plan_nodes
+    from feddpr_sim.run_identity import new_run_id
 
     out.mkdir()
+    if discovery_server:
+        peers = {"discovery_server": f"{hosts.addresses['a']}:{DISCOVERY_SERVER_PORT}",
+                 "start_discovery_server": True}
+    else:
+        peers = {"static_peers": hosts.static_peers()}
     options = GraphOptions(domain_id=int(os.environ["ROS_DOMAIN_ID"]) if domain_id is None
                            else domain_id,
-                           sim_with_agents=True, discovery_range="SUBNET",
-                           static_peers=hosts.static_peers(), lossy_link=True)
+                           sim_with_agents=True, discovery_range="SUBNET", lossy_link=True,
+                           **peers)
     env = graph_environment(options)
     env.pop(feddpr_graph.DIE_WITH_PARENT_ENV)     # ip netns exec sits between us
     params = feddpr_graph.write_params_file(cfg, out)
-    nodes = plan_nodes(cfg, out, params, options)
-    for node, host in zip(nodes, ("a", "b")):     # fl_server on a, sim_with_agents on b
-        node.cmd = hosts.exec_prefix(host) + node.cmd
+    nodes = plan_nodes(cfg, out, params, options, new_run_id())
+    on_host = {"discovery_server": "a", "fl_server": "a", "sim_with_agents": "b"}
+    for node in nodes:
+        node.cmd = hosts.exec_prefix(on_host[node.name]) + node.cmd
     try:
         for node in nodes:
             node.start(env)

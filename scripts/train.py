@@ -58,8 +58,9 @@ def parse_args(argv):
                              "of multicast; alone, start one on this host's loopback; with "
                              "HOST:PORT, use that running one (fastdds discovery -i 0 ...)")
     parser.add_argument("--keys", type=Path, metavar="DIR",
-                        help="graph mode: sign every upload with the UAVs' keys in DIR and "
-                             "have the server refuse any other (made by scripts/feddpr keys)")
+                        help="graph mode: sign every upload with the UAVs' keys in DIR (made "
+                             "by scripts/feddpr keys) and have the server refuse any other; "
+                             "default: keys made for the run in OUT/keys")
     parser.add_argument("--fresh", action="store_true",
                         help="start over even if --out holds a run")
     args = parser.parse_args(argv)

@@ -31,6 +31,25 @@ def wait_until(predicate: Callable[[], bool], timeout_s: float, spin: Callable[[
     raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
 
 
+def call_service(node, client, request, timeout_s: float, resend_s: float | None = None):
+    """Call ``client`` from ``node`` and return the reply, sending again every ``resend_s``.
+
+    service_is_ready() says the server matched our request writer, not that it has found
+    our reply reader: under load a first reply can be lost (seen once). Resend only calls
+    that are idempotent (reads, refusals, an upload the server then says it holds).
+    """
+    deadline = time.monotonic() + timeout_s
+    while True:
+        future = client.call_async(request)
+        try:
+            wait_until(future.done, resend_s or timeout_s, node.spin_once, "a service reply")
+            return future.result()
+        except AssertionError:
+            client.remove_pending_request(future)
+            if resend_s is None or time.monotonic() > deadline:
+                raise
+
+
 @contextmanager
 def ros_node(name: str) -> Iterator["rclpy.node.Node"]:
     """Yield a node in its own rclpy context, shut down on exit."""

@@ -1,4 +1,6 @@
-"""The agent node's lockstep answer, on this test run's own ROS_DOMAIN_ID."""
+"""The agent node against a fake sim and a fake server, on this test run's own ROS_DOMAIN_ID."""
+from contextlib import contextmanager
+
 import numpy as np
 
 from ros_testing import ros_node, wait_until
@@ -48,3 +50,97 @@ def test_an_answer_waits_for_the_sims_reader_then_reaches_it():
     finally:
         executor.shutdown()
         context.try_shutdown()
+
+
+OURS, THEIRS = "0123456789abcdef", "fedcba9876543210"
+
+
+@contextmanager
+def agent_against_a_fake_server(serve, run_id=""):
+    """Run one agent group from step 0 of episode 0 against ``serve(request) -> response``.
+
+    Yields (group, spin, requests); the group's first model request goes to the fake server.
+    """
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from feddpr_agents.agent_node import AgentNode, ClientGroup
+    from feddpr_msgs.srv import GetGlobalModel
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    try:
+        overrides = [Parameter("run_id", value=run_id)] if run_id else []
+        agent = AgentNode(uav_id=1, context=context, parameter_overrides=overrides)
+        group = ClientGroup([agent])
+        executor.add_node(group.channel)
+        with ros_node("fake_server") as server:
+            requests = []
+
+            def on_request(request, response):
+                requests.append(request)
+                return serve(request, response, group)
+
+            server.create_service(GetGlobalModel, "/feddpr/get_global_model", on_request)
+
+            def spin():
+                executor.spin_once(timeout_sec=0.02)
+                server.spin_once(0.02)
+
+            obs = np.zeros((1, group.layout.obs_dim), np.float32)
+            group.accept_observation((0, 0), (1,), False, np.zeros(1), obs)
+            group.process()
+            yield group, spin, requests
+    finally:
+        executor.shutdown()
+        context.try_shutdown()
+
+
+def model_reply(response, group, params, run_id=OURS):
+    from feddpr_agents.model_transfer import chunk_message
+    from feddpr_sim.hashing import param_checksum
+
+    response.available, response.reason, response.round = True, "ok", 0
+    response.total_rounds, response.run_id = 5, run_id
+    response.model = chunk_message(params, 0, params.size, param_checksum(params),
+                                   group.layout)
+    return response
+
+
+def test_a_non_finite_global_model_is_refused_and_the_round_sat_out():
+    def serve(request, response, group):
+        params = np.zeros(group.layout.total_size, np.float32)
+        params[5] = np.nan
+        return model_reply(response, group, params)
+
+    with agent_against_a_fake_server(serve) as (group, spin, requests):
+        wait_until(lambda: group.refused_round == 0, WAIT_S, spin, "the model's refusal")
+        # it hovers through round 0 (the step-0 answer is all zeros) and trains nothing
+        assert group.model_round == -1 and group.trainer.round_index == -1
+        assert group.held_answer or group.actions_published == 1
+        assert np.frombuffer(group.action_msg.acceleration, np.float32).tolist() == [0.0, 0.0]
+        # and does not ask again for the refused round
+        asked = len(requests)
+        group.accept_observation((1, 0), (1,), False, np.zeros(1),
+                                 np.zeros((1, group.layout.obs_dim), np.float32))
+        group.process()
+        for _ in range(10):
+            spin()
+        assert len(requests) == asked
+
+
+def test_a_model_from_another_runs_server_is_not_trained_from():
+    answered = []
+
+    def serve(request, response, group):
+        answered.append(request)
+        params = np.full(group.layout.total_size, 0.01, np.float32)
+        # a second server on the domain answers first; then the run's own
+        return model_reply(response, group, params, THEIRS if len(answered) == 1 else OURS)
+
+    with agent_against_a_fake_server(serve, run_id=OURS) as (group, spin, requests):
+        wait_until(lambda: group.model_round == 0, WAIT_S, spin, "the run's own model")
+        assert len(requests) == 2          # the foreign reply was asked again
+        assert group.run.run_id == OURS

@@ -1,13 +1,20 @@
-"""A graph run stopped with SIGTERM and started again ends where the uninterrupted run ends.
+"""A graph run stopped (SIGTERM, a full disk) and started again ends on the uninterrupted hash.
 
-Issue 21 resumed a graph run after SIGTERM and it completed on another model hash. The
-server resumes from its checkpoint; the sim now starts at the server's round's first episode,
-and the agents at the client state that round started with (feddpr_agents/client_state.py).
+Issue 21 resumed a graph run after SIGTERM or a full disk and it completed on another model
+hash. The server resumes from its checkpoint; the sim now starts at the server's round's
+first episode, and the agents at the client state that round started with
+(feddpr_agents/client_state.py). A write that fails stops the node with exit 1 and a sentence;
+every file is replaced atomically, so what is on disk stays a valid point to resume from.
 """
+import errno
 import os
 import signal
 import subprocess
+import threading
 import time
+from contextlib import contextmanager
+
+import pytest
 
 from ros_testing import REPO, python_cmd
 
@@ -61,3 +68,72 @@ def test_sigterm_then_the_same_command_ends_on_the_uninterrupted_hash(tmp_path):
     cfg = load_config(out / "config.yaml")
     assert summary["final_model_sha256"] == in_process_hash(cfg, tmp_path / "inproc"), (
         stopped + resumed)
+
+
+@contextmanager
+def small_disk(mount_point, size="16m"):
+    """Mount a tmpfs of ``size`` at mount_point (root only; skipped otherwise)."""
+    mount_point.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs",
+                           str(mount_point)], capture_output=True, text=True)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here (needs root): {done.stderr.strip()}")
+    try:
+        yield mount_point
+    finally:
+        subprocess.run(["umount", "-l", str(mount_point)], check=True)
+
+
+def fill(directory) -> None:
+    """Write into ``directory`` until its file system has not a page left."""
+    with open(directory / "filler", "wb", buffering=0) as f:
+        for block in (b"\0" * 65536, b"\0" * 4096, b"\0"):
+            try:
+                while True:
+                    f.write(block)
+            except OSError as exc:
+                assert exc.errno == errno.ENOSPC, exc
+
+
+def test_a_full_disk_stops_the_run_clearly_and_it_resumes_on_the_uninterrupted_hash(tmp_path):
+    import feddpr_graph
+    from feddpr_graph import GraphError
+    from feddpr_server.metrics import read_summary
+
+    from test_graph_training import options, small_config
+
+    cfg = small_config(**{"fl.rounds": 20})
+    with small_disk(tmp_path / "disk") as disk:
+        out = disk / "run"
+        out.mkdir()
+        (out / "logs").symlink_to(tmp_path / "logs", target_is_directory=True)
+        (tmp_path / "logs").mkdir()
+
+        def fill_after_three_rounds():
+            # rounds take ~0.1 s here: watch the metrics file, not the launcher's progress
+            while not stop.is_set():
+                metrics = out / "metrics.csv"
+                if metrics.exists() and len(metrics.read_text().splitlines()) > 3:
+                    return fill(disk)
+                time.sleep(0.005)
+
+        stop = threading.Event()
+        filler = threading.Thread(target=fill_after_three_rounds)
+        filler.start()
+        try:
+            with pytest.raises(GraphError) as stopped:
+                feddpr_graph.run_graph(cfg, out, options(sim_with_agents=True),
+                                       say=lambda line: None)
+        finally:
+            stop.set()
+            filler.join()
+        assert "exited (code 1)" in str(stopped.value), stopped.value
+        assert "No space left on device. Free space" in str(stopped.value), stopped.value
+        assert not read_summary(out / "summary.json")["complete"]
+        assert not [p.name for p in out.rglob(".*") if p.is_file()], "half-written files left"
+
+        (disk / "filler").unlink()
+        summary = feddpr_graph.run_graph(cfg, out, options(sim_with_agents=True),
+                                         say=lambda line: None)
+    assert summary["complete"]
+    assert summary["final_model_sha256"] == in_process_hash(cfg, tmp_path / "inproc")

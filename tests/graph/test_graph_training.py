@@ -7,13 +7,12 @@ import os
 import signal
 import sys
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from ros_testing import REPO, ros_node, wait_until
+from ros_testing import REPO, call_service, ros_node, wait_until
 
 sys.path.insert(0, str(REPO / "scripts"))
 import feddpr_graph  # noqa: E402
@@ -331,20 +330,7 @@ def test_bad_uploads_are_refused_with_a_reason_and_change_nothing(tmp_path):
                        node.spin_once, "the server's services")
 
             def call(client, request, resend_s=None):
-                # service_is_ready() says the server matched our request writer, not that
-                # it has discovered our reply reader: under load a first reply can be lost
-                # (seen once). Idempotent calls (model reads, refusals) are sent again.
-                deadline = time.monotonic() + GRAPH_S
-                while True:
-                    future = client.call_async(request)
-                    try:
-                        wait_until(future.done, resend_s or GRAPH_S, node.spin_once,
-                                   "a service reply")
-                        return future.result()
-                    except AssertionError:
-                        client.remove_pending_request(future)
-                        if resend_s is None or time.monotonic() > deadline:
-                            raise
+                return call_service(node, client, request, GRAPH_S, resend_s)
 
             def global_model():
                 chunks, k = [], 0
@@ -385,12 +371,15 @@ def test_bad_uploads_are_refused_with_a_reason_and_change_nothing(tmp_path):
 
             first = send(1, good)
             assert first.accepted and first.complete
-            duplicate = send(1, good)
+            # the same upload again (its reply was lost): held, said so again, nothing changes
+            resent = send(1, good)
+            assert resent.accepted and resent.complete and resent.reason == "ok: held"
+            duplicate = send(1, good + np.float32(0.01))
             assert not duplicate.accepted and duplicate.reason.startswith("duplicate_upload")
             assert send(2, good).complete  # the round can now close ...
             # ... once the sim has reported the round's episodes, or at its deadline: no sim
             # runs here, so the round stays open and a late upload is still a duplicate.
-            assert send(2, good).reason.startswith("duplicate_upload")
+            assert send(2, good * 2).reason.startswith("duplicate_upload")
         assert graph.nodes["fl_server"].alive()
     finally:
         graph.stop_all()

@@ -5,7 +5,8 @@ unicast (ROS_STATIC_PEERS), over UDP only (shared memory would bypass the link),
 the lossy-link Fast DDS profile (1,400-byte datagrams). With 20 % of the packets lost each
 way, training completes on the loopback run's model hash. Issue 21 measured that without
 the profile no round completed at 5 % loss. An 8 s partition on a 10 Mbit/s link delays
-training and keeps the hash too.
+training and keeps the hash too, and so does a run discovered through a Fast DDS
+discovery server on host a (no multicast, no static peers) at 5 % loss.
 """
 import time
 
@@ -51,3 +52,17 @@ def test_a_partition_on_a_slow_link_delays_training_and_keeps_the_hash(tmp_path)
     # nothing closed across the cut: the server needs both UAVs' uploads
     assert cut["rounds_during"] <= 2
     assert summary["final_model_sha256"] == expected
+
+
+@pytest.mark.skipif(REASON is not None, reason=f"no namespaced hosts here: {REASON}")
+def test_training_across_hosts_through_a_discovery_server_ends_on_the_loopback_hash(tmp_path):
+    """No multicast and no static peers: every node is a client of the server on host a."""
+    cfg = small_config(**{"env.num_uavs": 2, "fl.min_clients": 2, "fl.rounds": 3,
+                          "fl.eval_interval": 100})
+    expected = in_process_hash(cfg, tmp_path / "in_process")
+    with feddpr_netns.HostPair(loss=0.05) as hosts:
+        summary = feddpr_netns.train_across_hosts(hosts, cfg, tmp_path / "graph",
+                                                  discovery_server=True)
+    assert summary["final_model_sha256"] == expected
+    server_log = (tmp_path / "graph" / "logs" / "discovery_server.log").read_text()
+    assert "Server is running" in server_log and hosts.addresses["a"] in server_log, server_log

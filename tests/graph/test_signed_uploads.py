@@ -5,11 +5,10 @@ With a keyring the server takes an upload only when it is signed with that UAV's
 the run, round, sample count and checksum it claims.
 """
 import os
-import time
 
 import numpy as np
 
-from ros_testing import ros_node, wait_until
+from ros_testing import call_service, ros_node, wait_until
 
 import feddpr_graph
 from feddpr_graph import GraphOptions
@@ -25,15 +24,17 @@ def make_keys(directory, num_uavs):
     return keys
 
 
-def test_a_signed_graph_run_ends_on_the_in_process_hash(tmp_path):
+def test_a_launched_run_is_signed_by_default_and_ends_on_the_in_process_hash(tmp_path):
+    """The launcher makes the run's keys (<out>/keys, owner-only) and gives each node its own."""
     cfg = small_config()
-    make_keys(tmp_path / "keys", cfg.env.num_uavs)
-    options = GraphOptions(domain_id=int(os.environ["ROS_DOMAIN_ID"]), sim_with_agents=True,
-                           keys_dir=tmp_path / "keys")
+    options = GraphOptions(domain_id=int(os.environ["ROS_DOMAIN_ID"]), sim_with_agents=True)
     summary = feddpr_graph.run_graph(cfg, tmp_path / "graph", options, say=lambda m: None)
     assert summary["refused_uploads"] == []
     assert summary["final_model_sha256"] == in_process_hash(cfg, tmp_path / "inproc")
     assert "uploads must be signed" in (tmp_path / "graph/logs/fl_server.log").read_text()
+    keys = sorted(p.name for p in (tmp_path / "graph/keys").iterdir())
+    assert keys == ["server_keyring.json", "uav_1.key", "uav_2.key", "uav_3.key"]
+    assert {(p.stat().st_mode & 0o777) for p in (tmp_path / "graph/keys").iterdir()} == {0o600}
 
 
 def test_only_the_uavs_own_key_over_what_it_claims_is_accepted(tmp_path):
@@ -54,17 +55,7 @@ def test_only_the_uavs_own_key_over_what_it_claims_is_accepted(tmp_path):
                        node.spin_once, "the server's services")
 
             def call(client, request):
-                # a first reply can be lost while discovery completes: these calls are
-                # idempotent (a read, refusals, one accepted upload checked last), so resend
-                deadline = time.monotonic() + GRAPH_S
-                while True:
-                    future = client.call_async(request)
-                    try:
-                        wait_until(future.done, 5.0, node.spin_once, "a service reply")
-                        return future.result()
-                    except AssertionError:
-                        client.remove_pending_request(future)
-                        assert time.monotonic() < deadline, "no reply from the server"
+                return call_service(node, client, request, GRAPH_S, resend_s=5.0)
 
             reply = call(get, GetGlobalModel.Request(uav_id=1, chunk_index=0))
             run_id = reply.run_id

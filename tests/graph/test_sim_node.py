@@ -138,7 +138,8 @@ def test_fleet_channel_matches_core_one_message_per_agent_process(tmp_path):
 
     One FleetObservation per step with every UAV's observation, answered by one FleetAction
     per agent process (here UAVs 1-2 in one, 3 in another); malformed, foreign and stale
-    fleet actions are dropped and logged once per kind; the sim logs its step latency per
+    fleet actions, and a UAV's action topic once its agent answers on fleet_action (issue
+    21's injected 1e30), are dropped and logged once per kind; the sim logs its step latency per
     episode. The sim polls before it blocks here (lockstep_spin_s), which changes timing,
     never numbers.
     """
@@ -173,6 +174,11 @@ def test_fleet_channel_matches_core_one_message_per_agent_process(tmp_path):
                     send(episode, step, [1, 2], [0.1, 0.2, 0.3])            # malformed
                     send(episode, step, [9], [0.5, 0.5])                    # not a UAV of the run
                     send(episode, step + 3, [3], [1.0, 1.0])                # stale step
+                if step == 1 and episode == 1:
+                    # UAV 1 has answered on fleet_action: its action topic takes no answer
+                    forged = UavAction(uav_id=1, episode=episode, step=step)
+                    forged.acceleration = np.full(2, 1e30, np.float32)
+                    alive[0].publish(forged)
                 scripted = {j: scripted_action(episode, step, j) for j in range(1, NUM_UAVS + 1)}
                 send(episode, step, [1, 2], [scripted[1], scripted[2]])
                 send(episode, step, [3], [scripted[3]])
@@ -195,7 +201,7 @@ def test_fleet_channel_matches_core_one_message_per_agent_process(tmp_path):
                 assert all(msg.active)
             assert msg.done == (step == STEPS)
     log = (tmp_path / "sim.log").read_text()
-    for reason in ("malformed", "wrong uav id", "stale step"):
+    for reason in ("malformed", "wrong uav id", "stale step", "not its agent's channel"):
         assert log.count(f"dropping action ({reason})") == 1, log
     assert "episode 0 step latency: median" in log
 

@@ -45,14 +45,16 @@ from feddpr_sim.config import ConfigError
 from feddpr_sim.credentials import CredentialError, load_uav_key, upload_signature
 from feddpr_sim.hashing import config_hash, param_checksum
 from feddpr_sim.observation import ObservationLayout
+from feddpr_sim.run_identity import RunFollower
 from feddpr_sim.ros_params import (NodeParameters, SubscriptionWaiter, at_least,
                                    check_server_config, declare_experiment_parameters,
-                                   declare_lockstep_spin,
-                                   end_run, float_array, run_node,
+                                   declare_lockstep_spin, declare_run_id,
+                                   end_run, end_run_on_write_error, float_array, run_node,
                                    without_qos_events)
 
 from .client import LocalTrainer
 from .client_state import ClientStateStore
+from .model_guard import DEFAULT_MAX_CHANGE, global_model_fault
 from .model_transfer import DEFAULT_CHUNK_SIZE, ChunkAssembler, chunk_message
 from .networks import build_layout
 from .retry import reply_deadline_s
@@ -109,6 +111,12 @@ class AgentNode(Node):
             "(each resend of it waits twice as long, up to 8 times this)",
             at_least(0.0, " s", strict=True), constraint="> 0 s"))
         self.lockstep_spin_s = declare_lockstep_spin(params)
+        self.run_id = declare_run_id(params)
+        self.max_model_change = float(params.declare(
+            "max_model_change", DEFAULT_MAX_CHANGE, "largest ||theta_new - theta_last|| / "
+            "max(||theta_last||, 1) of a global model this agent trains from; a model that "
+            "moved more, or is not finite, is refused and the round sat out (model_guard.py)",
+            at_least(0.0, strict=True), constraint="> 0"))
         keys_dir = params.declare("keys_dir", "", "directory of the UAVs' upload keys, "
                                   "uav_<j>.key (scripts/feddpr keys); '' = unsigned uploads")
         self.state_dir = params.declare(
@@ -145,7 +153,8 @@ class ClientGroup:
         self.upload_keys = {n.uav_id: n.upload_key for n in nodes}
         self.state_store = (ClientStateStore(lead.state_dir, self.uav_ids) if lead.state_dir
                             else None)
-        self.run_id = ""               # the server's, from the last model downloaded
+        # the run followed: the launcher's, else the first server heard (run_identity.py)
+        self.run = RunFollower(lead.run_id)
         obs_dim = ObservationLayout(self.cfg.env).obs_dim
         self.layout = build_layout(obs_dim, self.cfg.ppo)
         self.trainer = LocalTrainer(self.cfg, self.layout, [j - 1 for j in self.uav_ids],
@@ -189,6 +198,8 @@ class ClientGroup:
         # (episode, step) -> (done, rewards (C,), observations (C, obs_dim)) of every member
         self.pending: dict[tuple[int, int], tuple[bool, np.ndarray, np.ndarray]] = {}
         self.model_round = -1          # round of the global model the trainer started from
+        self.last_global: np.ndarray | None = None   # that model (model_guard's reference)
+        self.refused_round = -1        # a round whose global model was refused: sat out
         self.recording = False         # this episode's transitions go to the trainer
         self.episodes_trained = 0      # episodes of the current round fed to the trainer
         self.uploads: dict[int, dict] = {}           # uav_id -> its upload still to send
@@ -224,6 +235,9 @@ class ClientGroup:
         self.pump()
 
     def take_observation(self, msg: FleetObservation) -> None:
+        if self.run.contradicts(msg.run_id):
+            self.say_foreign(msg.run_id, "fleet observations")
+            return
         ids = tuple(msg.uav_ids)
         obs = np.frombuffer(msg.observation, dtype=np.float32).reshape(len(ids), msg.obs_dim)
         self.accept_observation((int(msg.episode), int(msg.step)), ids, bool(msg.done),
@@ -287,7 +301,7 @@ class ClientGroup:
             if self.uploads:
                 self.send_uploads()
                 return False
-            if self.model_round < target_round:
+            if self.model_round < target_round and self.refused_round != target_round:
                 self.start_download(target_round)
                 return False
             self.recording = self.model_round == target_round
@@ -348,21 +362,29 @@ class ClientGroup:
         if episode % self.episodes_per_round == self.episodes_per_round - 1:
             params, counts = self.trainer.local_params(), self.trainer.num_samples()
             if self.state_store is not None:   # nothing changes it before the next round
-                self.state_store.save(self.run_id, self.model_round + 1,
-                                      self.trainer.state_dict())
+                if not self.save_state(self.model_round + 1):
+                    return
             for row, uav_id in enumerate(self.uav_ids):
                 checksum, samples = param_checksum(params[row]), int(counts[row])
                 key = self.upload_keys[uav_id]
                 signature = "" if key is None else upload_signature(
-                    key, self.run_id, uav_id, self.model_round, samples, checksum)
+                    key, self.run.run_id, uav_id, self.model_round, samples, checksum)
                 self.uploads[uav_id] = {"uav_id": uav_id, "round": self.model_round,
                                         "params": params[row], "chunk": 0,
                                         "checksum": checksum, "num_samples": samples,
-                                        "run_id": self.run_id, "signature": signature}
+                                        "run_id": self.run.run_id, "signature": signature}
             self.send_uploads()
 
     # ------------------------------------------------------------------ server calls
+    def say_foreign(self, run_id: str, what: str) -> None:
+        line = self.run.refusal(run_id, what)
+        if line:
+            self.logger.warning(line)
+
     def on_round_status(self, msg) -> None:
+        if not self.run.follows(msg.run_id):
+            self.say_foreign(msg.run_id, "round_status")
+            return
         self.server_status = msg
         if self.finished and self.refused is None:
             return
@@ -417,6 +439,14 @@ class ClientGroup:
 
     def model_unavailable(self, uav_id: int, response) -> bool:
         """Handle a reply without a model (True) or say there is one (False)."""
+        if not self.run.follows(response.run_id):
+            # another run's server answered (a second server on the domain): ask again
+            self.say_foreign(response.run_id, "model replies")
+            if uav_id == self.uav_ids[0] and self.downloaded is None:
+                self.request_model_chunk(delay_s=self.retry_s)
+            else:
+                self.request_shared_copy(uav_id, delay_s=self.retry_s)
+            return True
         if response.available:
             return False
         lost = self.last_uploads.get(uav_id)
@@ -456,9 +486,18 @@ class ClientGroup:
             self.wanted["chunk"] = response.model.chunk_index + 1
             self.request_model_chunk()
             return
+        fault = global_model_fault(vector, self.last_global, self.lead.max_model_change)
+        if fault:
+            # Trained from, it would give NaN actions or a wrecked policy: hover through the
+            # round instead (the server closes it without us, at its deadline) and take the
+            # next round's model.
+            self.refused_round = int(response.round)
+            self.logger.error(f"UAVs {self.uav_ids}: global model of round {response.round} "
+                              f"refused: {fault}; sitting the round out")
+            self.process()
+            return
         self.downloaded = vector.copy()
         self.downloaded_from = (int(response.round), response.model.checksum)
-        self.run_id = response.run_id
         self.mu_global = float(response.mu_global)
         self.copies_due = set(self.uav_ids[1:])
         for uav_id in self.uav_ids[1:]:
@@ -481,17 +520,30 @@ class ClientGroup:
             return
         round_index = self.downloaded_from[0]
         if self.state_store is not None:
-            saved = self.state_store.load(self.run_id, round_index)
+            saved = self.state_store.load(self.run.run_id, round_index)
             if saved is not None:       # a restart: go on from where this round started
                 self.trainer.load_state_dict(saved)
-            else:
-                self.state_store.save(self.run_id, round_index, self.trainer.state_dict())
+            elif not self.save_state(round_index):
+                return
         self.trainer.start_round(round_index, self.downloaded, self.mu_global)
+        self.last_global = self.downloaded
         self.model_round = round_index
         self.episodes_trained = 0
         self.last_uploads = {}
         self.downloaded = None          # the trainer holds it now
         self.process()
+
+    def save_state(self, round_index: int) -> bool:
+        """Keep the clients' state for ``round_index``; on a full disk stop (exit 1)."""
+        try:
+            self.state_store.save(self.run.run_id, round_index, self.trainer.state_dict())
+            return True
+        except OSError as exc:
+            self.finished = True
+            self.drop_calls("download")
+            where = self.state_store.directory
+            end_run_on_write_error(self.lead, f"the clients' state in {where}", exc)
+            return False
 
     def send_uploads(self) -> None:
         """Send every member's upload that is not under way, all at once."""
@@ -499,7 +551,7 @@ class ClientGroup:
             if not upload.get("in_flight"):
                 self.send_upload_chunk(upload)
 
-    def send_upload_chunk(self, upload: dict) -> None:
+    def send_upload_chunk(self, upload: dict, delay_s: float = 0.0) -> None:
         request = UploadUpdate.Request(uav_id=upload["uav_id"], round=upload["round"],
                                        num_samples=upload["num_samples"],
                                        run_id=upload["run_id"], signature=upload["signature"])
@@ -508,13 +560,18 @@ class ClientGroup:
         upload["in_flight"] = True
         self.issue(self.upload_client, request,
                    lambda response, upload=upload: self.on_upload_reply(upload, response),
-                   "upload")
+                   "upload", delay_s)
 
     def on_upload_reply(self, upload: dict, response) -> None:
         upload["in_flight"] = False
         uav_id = upload["uav_id"]
         if self.uploads.get(uav_id) is not upload:
             return  # superseded (resent after a server restart)
+        if self.run.contradicts(response.run_id):
+            # another run's server answered first (its refusal is not ours): send again
+            self.say_foreign(response.run_id, "upload replies")
+            self.send_upload_chunk(upload, delay_s=self.retry_s)
+            return
         if not response.accepted:
             # Refused for good (stale round, duplicate, ...): drop it, log why, carry on.
             self.logger.warning(f"UAV {uav_id}'s upload of round {upload['round']} "

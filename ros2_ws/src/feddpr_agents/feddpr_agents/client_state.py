@@ -48,9 +48,13 @@ class ClientStateStore:
         self.directory.mkdir(parents=True, exist_ok=True)
         target = self.path(run_id, round_index)
         fd, temporary = tempfile.mkstemp(dir=self.directory, prefix=".state-")
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump(state, f)
-        os.replace(temporary, target)
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as f:
+                json.dump(state, f)
+            os.replace(temporary, target)
+        except OSError:
+            Path(temporary).unlink(missing_ok=True)    # a full disk: leave nothing half-made
+            raise
         for older in self.directory.glob(f"run_{run_id}_uav_{self.label}_round_*.json"):
             if int(older.stem.rsplit("_", 1)[1]) < int(round_index) - 1:
                 older.unlink(missing_ok=True)

@@ -17,5 +17,7 @@ float64 train_average_aoi           # s, same episodes
 float64 train_cumulative_reward     # dimensionless, same episodes
 bool finished                       # true once round == total_rounds and the run is written
 string global_model_checksum        # SHA-256 hex of the new global model
+string run_id                       # this run's id (16 hex digits): nodes follow one run and
+                                    # ignore the statuses of any other (a second server)
 string config                       # the server's configuration as JSON, flat dotted keys
                                     # ({"env.k_max": 10, ...}): every node checks its own against it

@@ -23,7 +23,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import secrets
 import tempfile
 import zipfile
 from dataclasses import dataclass
@@ -31,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from feddpr_sim.run_identity import is_run_id, new_run_id
 
 FORMAT = "feddpr-checkpoint"
 VERSION = 1
@@ -251,20 +251,29 @@ class RunPaths:
     def run_id(self) -> Path:
         return self.root / "run_id"
 
-    def run_identity(self, keep: bool) -> str:
-        """Return this run's id: the one on file when ``keep`` (a resumed run), else a new one.
+    def run_identity(self, keep: bool, given: str = "") -> str:
+        """Return this run's id: ``given``, else the saved one (``keep``), else a new one.
 
-        A random 16-hex-digit id, written to ``<run>/run_id``. The server sends it with every
-        model and refuses uploads made for another run (``foreign_run``); signed uploads
-        cover it, so a signature cannot be replayed into another run.
+        ``keep`` is a resumed run. A random 16-hex-digit id (run_identity.py), written to
+        ``<run>/run_id``. The server sends it with every model and status and refuses uploads
+        made for another run (``foreign_run``); signed uploads cover it, so a signature
+        cannot be replayed into another run.
         """
-        if keep and self.run_id.exists():
+        if not given and keep and self.run_id.exists():
             text = self.run_id.read_text(encoding="utf-8").strip()
-            if len(text) == 16 and all(c in "0123456789abcdef" for c in text):
+            if is_run_id(text):
                 return text
-        identity = secrets.token_hex(8)
+        identity = given or new_run_id()
         self.run_id.write_text(identity + "\n", encoding="utf-8")
         return identity
+
+    def saved_run_id(self) -> str:
+        """Return the run id on file, or '' (no run here yet)."""
+        try:
+            text = self.run_id.read_text(encoding="utf-8").strip()
+        except OSError:
+            return ""
+        return text if is_run_id(text) else ""
 
     def global_model(self) -> Path:
         return self.models / "global.npz"

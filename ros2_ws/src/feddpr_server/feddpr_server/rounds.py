@@ -141,7 +141,7 @@ class RoundState:
         self.round_deadline_s = float(round_deadline_s)
         self._round = int(round_index)
         self._opened_at = float(opened_at_s)
-        self._uploads: dict[int, tuple[int, np.ndarray]] = {}
+        self._uploads: dict[int, tuple[int, np.ndarray, str]] = {}   # n, theta, checksum
         self._bytes_down = 0
         self._offered: set[int] = set()   # clients this state served theta^(r) to, this round
         self._bytes_up = 0
@@ -191,6 +191,11 @@ class RoundState:
     @property
     def uploaded_clients(self) -> tuple[int, ...]:
         return tuple(sorted(self._uploads))
+
+    def held_checksum(self, uav_id: int) -> str | None:
+        """Return the checksum of the upload held for client ``uav_id`` this round, or None."""
+        held = self._uploads.get(int(uav_id))
+        return None if held is None else held[2]
 
     @property
     def missing_clients(self) -> tuple[int, ...]:
@@ -269,7 +274,7 @@ class RoundState:
         if not isinstance(checksum, str) or checksum.lower() != expected:
             return False, (f"{Refusal.BAD_CHECKSUM}: checksum {checksum!r} does not match the "
                            f"parameters (SHA-256 of float32 LE bytes is {expected})")
-        self._uploads[uav] = (int(num_samples), _readonly(vector))
+        self._uploads[uav] = (int(num_samples), _readonly(vector), expected)
         self._bytes_up += model_copy_bytes(self.param_count)
         if uav not in self._offered:
             # It trained on theta^(r), so it was sent a copy: by a server process that died

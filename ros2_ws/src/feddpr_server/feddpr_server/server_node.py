@@ -35,7 +35,7 @@ from feddpr_sim import qos
 from feddpr_sim.config import ConfigError, config_json
 from feddpr_sim.hashing import config_hash
 from feddpr_sim.ros_params import (NodeParameters, at_least, declare_experiment_parameters,
-                                   run_node)
+                                   declare_run_id, end_run_on_write_error, run_node)
 
 from feddpr_agents.model_transfer import (DEFAULT_CHUNK_SIZE, ChunkAssembler, chunk_message,
                                           num_chunks)
@@ -65,6 +65,7 @@ class ServerNode(Node):
         keyring = params.declare("keyring", "", "server keyring of per-UAV upload keys "
                                  "(scripts/feddpr keys); '' = uploads need no signature")
         keys = load_keyring(keyring) if keyring else None     # CredentialError: exit 2
+        run_id = declare_run_id(params, server=True)
         self.get_logger().info(f"run directory: {Path(out_dir).resolve()}")
 
         self.run = FederatedRun(self.cfg, Path(out_dir), progress=None)
@@ -79,6 +80,7 @@ class ServerNode(Node):
         self.episode_metrics: dict[int, SimpleNamespace] = {}
         self.current_eval = None
         self.round_opened_wall = time.monotonic()
+        self.write_failed = False
 
         self.config_json = config_json(self.cfg)
         self.config_hash = config_hash(self.cfg)
@@ -93,7 +95,8 @@ class ServerNode(Node):
 
         finished = self.run.begin(resume)
         self.finished = finished is not None or self.run.next_round >= self.cfg.fl.rounds
-        self.auth = UploadAuthenticator(self.run.paths.run_identity(keep=resume), keys)
+        run_id = self.run.paths.run_identity(keep=resume, given=run_id)
+        self.auth = UploadAuthenticator(run_id, keys)
         self.get_logger().info(f"run id {self.auth.run_id}; uploads "
                                f"{'must be signed' if self.auth.signed else 'unsigned'}")
         if finished is None and self.finished:
@@ -135,7 +138,7 @@ class ServerNode(Node):
         Called from the timer (deadlines) and as soon as its last upload or episode report
         arrives, so the next round's model is ready when the agents ask for it.
         """
-        if self.finished:
+        if self.finished or self.write_failed:
             return
         now = time.monotonic()
         r = self.run.next_round
@@ -157,7 +160,10 @@ class ServerNode(Node):
                  else {"ee": float("nan"), "aoi": float("nan"), "reward": float("nan")})
         local = np.stack([self.uploaded_params.get(u, result.global_params)
                           for u in range(self.num_uavs)])
-        self.run.record_round(r, result, train, self.current_eval, local)
+        try:
+            self.run.record_round(r, result, train, self.current_eval, local)
+        except OSError as exc:
+            return self.stop_on_write_error(exc)
         duration = now - self.round_opened_wall
         self.get_logger().info(
             f"round {r + 1}/{self.cfg.fl.rounds} aggregated from UAVs "
@@ -167,7 +173,10 @@ class ServerNode(Node):
         for e in self.round_episodes(r):
             self.episode_metrics.pop(e, None)
         if self.run.next_round >= self.cfg.fl.rounds:
-            summary = self.run.finish()
+            try:
+                summary = self.run.finish()
+            except OSError as exc:
+                return self.stop_on_write_error(exc)
             self.publish_evaluation(self.cfg.fl.rounds, summary["final_eval"])
             self.finished = True
             self.publish_status(result, train=train, duration=duration, finished=True)
@@ -176,6 +185,11 @@ class ServerNode(Node):
             return
         self.publish_status(result, train=train, duration=duration)
         self.open_round()
+
+    def stop_on_write_error(self, exc: OSError) -> None:
+        """Stop with exit 1 (a full disk, a read-only run directory): resumable as it was."""
+        self.write_failed = True   # close nothing more; the sim and agents wait for a restart
+        end_run_on_write_error(self, f"the run's files in {self.run.paths.root}", exc)
 
     # ------------------------------------------------------------------ services
     def client_index(self, uav_id: int) -> int | None:
@@ -247,7 +261,7 @@ class ServerNode(Node):
         return response
 
     def on_upload(self, request, response):
-        response.complete = False
+        response.complete, response.run_id = False, self.auth.run_id
         uav = self.client_index(request.uav_id)
         if uav is None:
             response.accepted, response.reason = False, self.unknown_uav(request.uav_id)
@@ -268,6 +282,11 @@ class ServerNode(Node):
         if refusal:
             self.record_refusal(request, refusal)
             response.accepted, response.reason = False, refusal
+            return response
+        if self.rounds.held_checksum(uav) == request.model.checksum:
+            # a resend after its reply was lost (a lossy link, a second server answering
+            # first): the upload is held already, so say so again
+            response.accepted, response.complete, response.reason = True, True, "ok: held"
             return response
         vector, error = self.assemblers[uav].add(request.model, key=request.round,
                                                  verify_checksum=False)
@@ -305,7 +324,7 @@ class ServerNode(Node):
                           bytes_total=int(rounds.total_bytes_down + rounds.total_bytes_up),
                           round_duration=float(duration),
                           global_model_checksum=rounds.global_checksum,
-                          config=self.config_json)
+                          config=self.config_json, run_id=self.auth.run_id)
         msg.header.stamp = self.get_clock().now().to_msg()
         if result is not None:
             msg.participants = [u + 1 for u in result.participants]

@@ -366,8 +366,12 @@ class FederatedRun:
                     return previous
         else:
             self.clear_outputs()
-        save_config(self.cfg, paths.config)
-        write_summary(paths.summary, self.summary(False, None))
+        try:
+            save_config(self.cfg, paths.config)
+            write_summary(paths.summary, self.summary(False, None))
+        except OSError as exc:
+            raise TrainingError(f"cannot write the run directory {paths.root}: "
+                                f"{exc.strerror or exc}") from exc
         return None
 
     def evaluation_for(self, r: int) -> dict[str, Any] | None:

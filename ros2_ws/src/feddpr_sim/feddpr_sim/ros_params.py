@@ -316,12 +316,34 @@ def declare_lockstep_spin(params: NodeParameters) -> float:
         within(0.0, 0.01, " s"), constraint="0 <= value <= 0.01 s"))
 
 
+def declare_run_id(params: NodeParameters, server: bool = False) -> str:
+    """Return the ``run_id`` parameter: the run a node follows (run_identity.py)."""
+    from .run_identity import run_id_problem
+
+    what = ("this run's id ('' = a new one, or the run's own on resume)" if server else
+            "the run this node follows ('' = the first server heard)")
+    return params.declare("run_id", "", what + "; 16 hex digits, as in <run>/run_id",
+                          run_id_problem, constraint="'' or 16 hex digits")
+
+
 def end_run(node, message: str, code: int = 0) -> None:
     """Say why and end the process's spin with exit ``code`` (0: the node's work is done)."""
     (node.get_logger().info if code == 0 else node.get_logger().error)(message)
     future = getattr(node, "run_complete", None)
     if future is not None and not future.done():
         future.set_result(code)
+
+
+def end_run_on_write_error(node, what: str, exc: OSError) -> None:
+    """End the run with exit 1 on a failed write (a full disk, a read-only directory).
+
+    What was written before stays valid (every file is replaced atomically), so the same
+    command, once the cause is gone, resumes from the last closed round.
+    """
+    where = f" ({exc.filename})" if exc.filename else ""
+    end_run(node, f"cannot write {what}{where}: {exc.strerror or exc}. Free space (or fix the "
+                  "permissions) and start the run again: it resumes from its last closed "
+                  "round", code=1)
 
 
 def _spin_quietly(executor) -> None:

@@ -28,13 +28,14 @@ Modes:
             ``step_deadline_s`` mid-episode, hovers and is reported inactive until it answers
             again. Episode e is reset with ``episode_seed(fl.seed, e)``, as in process; the
             next episode starts as soon as one ends. Actions come on ``fleet_action`` (one
-            message per agent process and step) or ``uav_<j>/action``; after each step the
-            node waits briefly on ``fleet_action`` itself (``SubscriptionWaiter``) instead of
-            going back through the executor (polling ``lockstep_spin_s`` before it blocks;
-            0 by default, the launcher sets 0.5 ms where every lockstep process has a core),
-            and logs the step latency per episode. Agents composed into the sim's process and
-            thread (``sim_with_agents``) get each step directly and are driven step by step
-            from here (drive_colocated).
+            message per agent process and step) or ``uav_<j>/action`` (not for a UAV once
+            answered on ``fleet_action``: nobody else can then answer for it); after each
+            step the node waits briefly on ``fleet_action`` itself (``SubscriptionWaiter``)
+            instead of going back through the executor (polling ``lockstep_spin_s`` before
+            it blocks; 0 by default, the launcher sets 0.5 ms where every lockstep process
+            has a core), and logs the step latency per episode. Agents composed into the
+            sim's process and thread (``sim_with_agents``) get each step directly and are
+            driven step by step from here (drive_colocated).
   realtime  a timer steps the world at ``rate_hz``; each UAV holds its last action,
             whatever episode and step it names, so a shell can fly one:
               ros2 topic pub -r 2 /feddpr/uav_1/action feddpr_msgs/msg/UavAction \
@@ -76,10 +77,11 @@ from feddpr_msgs.srv import ResetEpisode
 
 from .ros_params import (PUMP_SLICE_S, NodeParameters, SubscriptionWaiter,
                          at_least, check_server_config, declare_experiment_parameters,
-                         declare_lockstep_spin,
+                         declare_lockstep_spin, declare_run_id,
                          end_run, float_array, one_of, run_node, without_qos_events)
 from . import qos
 from .lockstep import LockstepBarrier
+from .run_identity import RunFollower
 from .twin import MeasuredFleet
 from .world import FleetWorld, episode_seed
 
@@ -159,6 +161,7 @@ class SimNode(Node):
             "whom it waits for", at_least(0.0, " s", strict=True), live=True,
             apply=lambda v: setattr(self, "stall_warning_s", float(v)), constraint="> 0 s"))
         self.lockstep_spin_s = declare_lockstep_spin(params)
+        self.run = RunFollower(declare_run_id(params))
         measured_deadline_s = params.declare(
             "measured_deadline_s", 1.0, "s, twin: a vehicle's measured state older than "
             "this leaves it in place, inactive", at_least(0.0, " s", strict=True),
@@ -185,6 +188,9 @@ class SimNode(Node):
         self.fleet_obs_msg = None
         self.row_of = {uav_id: row for row, uav_id in enumerate(self.uav_ids)}
         self.rows_for: dict[tuple, np.ndarray] = {}   # uav_ids of a FleetAction -> rows
+        # Lockstep: UAVs answered on fleet_action (an agent process) take no answer on their
+        # uav_<j>/action topic from then on, so another publisher there cannot inject one.
+        self.answered_on_fleet_action = np.zeros(len(self.uav_ids), dtype=bool)
         self.episode_pub = self.create_publisher(EpisodeMetrics, "episode_metrics",
                                                  qos.EPISODE_METRICS)
         self.state_pubs, self.odom_pubs, self.aoi_pubs, self.marker_pubs = [], [], [], []
@@ -297,8 +303,14 @@ class SimNode(Node):
     def on_round_status(self, msg: RoundStatus) -> None:
         """Lockstep: end the run once the server says training is complete.
 
-        Nothing will step the world again (the agents exit too): the sim exits 0.
+        Nothing will step the world again (the agents exit too): the sim exits 0. Only the
+        run's own server counts (RunFollower).
         """
+        if not self.run.follows(msg.run_id):
+            line = self.run.refusal(msg.run_id, "round_status")
+            if line:
+                self.get_logger().warning(line)
+            return
         if not check_server_config(self, self.cfg, msg, ("env", "fl")):
             self.finished = True
             return
@@ -328,6 +340,10 @@ class SimNode(Node):
         action = np.asarray(msg.acceleration, dtype=np.float32)
         if action.shape != (2,):
             self.drops.drop("non-finite", f"UAV {uav_id} sent {action.tolist()}")
+            return
+        if self.mode == "lockstep" and self.answered_on_fleet_action[row]:
+            self.drops.drop("not its agent's channel",
+                            f"UAV {uav_id}'s agent answers on {self.fleet_action_topic}")
             return
         if self.accept_actions(np.array([row]), msg.episode, msg.step, action[None]):
             if self.mode == "lockstep":
@@ -385,6 +401,7 @@ class SimNode(Node):
                 self.rows_for[ids] = rows
         if rows.size and self.accept_actions(rows, msg.episode, msg.step,
                                              actions.reshape(-1, 2)):
+            self.answered_on_fleet_action[rows] = True
             if self.mode == "lockstep":
                 self.try_advance()
 
@@ -632,6 +649,7 @@ class SimNode(Node):
                     obs_dim=int(self.obs.shape[1]), uav_ids=list(self.uav_ids))
                 lockstep.header.frame_id = self.world_frame
             lockstep.episode, lockstep.step, lockstep.done = self.episode, step, done
+            lockstep.run_id = self.run.run_id
             lockstep.header.stamp = now
             lockstep.active = self.active.tolist()
             lockstep.reward = float_array(self.last_reward, "d")
