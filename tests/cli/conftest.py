@@ -2,12 +2,14 @@
 
 import pytest
 
-from ros2_cli import CliMissing, cli_environment
+from ros2_cli import CliMissing, cli_environment, ros2_daemon
 
 
 @pytest.fixture(scope="session")
-def cli_env() -> dict:
+def cli_env(tmp_path_factory):
     try:
-        return cli_environment()
+        env = cli_environment()
     except CliMissing as exc:
         pytest.skip(f"no ros2 command line: {exc}")
+    with ros2_daemon(env, tmp_path_factory.mktemp("ros2_daemon") / "daemon.log"):
+        yield env

@@ -19,6 +19,7 @@ import hashlib
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -31,9 +32,8 @@ INSTALL = REPO / "ros2_ws" / "install"
 # The kit beside the project, or wherever FEDDPR_ROS2CLI_KIT says (a clone elsewhere).
 KIT = Path(os.environ.get("FEDDPR_ROS2CLI_KIT", REPO.parent / "shared" / "ros2cli"))
 CACHE = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "feddpr"
-# Global ros2 options: no daemon (it would outlive the test), time for Fast DDS discovery
-# (~2.7 s here).
-NO_DAEMON = ["--no-daemon", "--spin-time", "5"]
+# The ros2 daemon's XML-RPC port for a domain (ros2cli.daemon.get_port).
+DAEMON_BASE_PORT = 11511
 
 
 class CliMissing(RuntimeError):
@@ -96,7 +96,13 @@ def cli_environment() -> dict:
 
 def ros2(*args: str, timeout_s: float = 60.0, env: dict | None = None
          ) -> subprocess.CompletedProcess:
-    """Run ``ros2 ARGS`` to completion; stdout and stderr together in .stdout."""
+    """Run ``ros2 ARGS`` to completion; stdout and stderr together in .stdout.
+
+    Graph queries go through the test run's own daemon (``ros2_daemon``): on this domain
+    only, so no ``ros2`` here starts a daemon of its own that would outlive the tests.
+    """
+    if env is not None and env.get("ROS_DOMAIN_ID") != os.environ["ROS_DOMAIN_ID"]:
+        raise ValueError("ros2() runs on this test run's ROS_DOMAIN_ID (its daemon's)")
     return subprocess.run(["ros2", *args], env=env or cli_environment(), cwd=REPO,
                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                           timeout=timeout_s)
@@ -171,11 +177,42 @@ def started(cmd: list[str], log: Path, cwd: Path | None = None,
         process.stop()
 
 
+@contextmanager
+def ros2_daemon(env: dict, log: Path) -> Iterator[None]:
+    """Run the ros2 daemon for this test run's domain, as a child of this process.
+
+    With it a ``ros2 param``/``node``/``topic`` call asks the daemon's graph instead of
+    discovering it anew: ~2 s a call instead of ~12 s with ``--no-daemon --spin-time 5``
+    (its fixed discovery wait, twice for ``ros2 param``). Started here, in its own process
+    group, and ended with the session: ``ros2`` would otherwise spawn one that outlives
+    the tests. A daemon already serving the domain is used as it is, and left alone.
+    """
+    port = DAEMON_BASE_PORT + int(env["ROS_DOMAIN_ID"])
+    rmw = env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    cmd = ["python3", "-c", "from ros2cli.daemon import main; main()", "--rmw-implementation", rmw,
+           "--ros-domain-id", env["ROS_DOMAIN_ID"], "--timeout", "7200"]
+    process = Started(cmd, log, env, REPO)
+    try:
+        deadline = time.monotonic() + 60.0
+        while True:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=1.0).close()
+                break
+            except OSError:
+                if process.proc.poll() is not None or time.monotonic() > deadline:
+                    raise AssertionError(f"the ros2 daemon does not listen on port {port}:\n"
+                                         f"{process.output()[-2000:]}")
+                time.sleep(0.1)
+        yield
+    finally:
+        process.stop()
+
+
 def wait_for_node(name: str, timeout_s: float = 60.0, env: dict | None = None) -> None:
     """Until ``ros2 node list`` shows the fully qualified node ``name``."""
     deadline = time.monotonic() + timeout_s
     while True:
-        listed = ros2("node", "list", *NO_DAEMON, env=env).stdout.split()
+        listed = ros2("node", "list", env=env).stdout.split()
         if name in listed:
             return
         if time.monotonic() > deadline:

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from ros2_cli import INSTALL, NO_DAEMON, REPO, ros2, started, wait_for_node
+from ros2_cli import INSTALL, REPO, ros2, started, wait_for_node
 
 # A tiny world and run: two UAVs, short episodes, two rounds.
 TINY = {"env": {"num_uavs": 2, "episode_steps": 10, "num_ues": 10, "obstacles_min": 2,
@@ -104,34 +104,31 @@ def test_param_describe_set_and_refusals(cli_env, tmp_path):
                   str(params)], tmp_path / "agents.log"):
         wait_for_node(SIM)
         wait_for_node("/feddpr/uav_2/agent")
-        described = ros2("param", "describe", SIM, "env.k_max", "stall_warning_s",
-                         *NO_DAEMON).stdout
+        described = ros2("param", "describe", SIM, "env.k_max", "stall_warning_s").stdout
         assert "Description: K_max" in described and "Read only: true" in described
         # the rule config validation states, and its range, for every configuration key
         assert "Additional constraints: must be >= 1; validated at start-up" in described
         assert "Min value: 1" in described, described
         assert "Additional constraints: > 0 s" in described
-        ranged = ros2("param", "describe", SIM, "lockstep_spin_s", *NO_DAEMON).stdout
+        ranged = ros2("param", "describe", SIM, "lockstep_spin_s").stdout
         assert "Min value: 0.0" in ranged and "Max value: 0.01" in ranged, ranged
-        refused = ros2("param", "set", SIM, "monitoring_every_steps", "-2", *NO_DAEMON).stdout
+        refused = ros2("param", "set", SIM, "monitoring_every_steps", "-2").stdout
         assert "Setting parameter failed" in refused and "out of range" in refused, refused
 
-        refused = ros2("param", "set", SIM, "env.k_max", "5", *NO_DAEMON).stdout
+        refused = ros2("param", "set", SIM, "env.k_max", "5").stdout
         assert "Setting parameter failed" in refused and "read-only" in refused
-        assert "Integer value is: 10" in ros2("param", "get", SIM, "env.k_max",
-                                              *NO_DAEMON).stdout
-        refused = ros2("param", "set", SIM, "stall_warning_s", "-1.0", *NO_DAEMON).stdout
+        assert "Integer value is: 10" in ros2("param", "get", SIM, "env.k_max").stdout
+        refused = ros2("param", "set", SIM, "stall_warning_s", "-1.0").stdout
         assert "Setting parameter failed: stall_warning_s: must be > 0.0 s" in refused
         assert "Set parameter successful" in ros2("param", "set", SIM, "stall_warning_s",
-                                                  "12.5", *NO_DAEMON).stdout
-        assert "Double value is: 12.5" in ros2("param", "get", SIM, "stall_warning_s",
-                                               *NO_DAEMON).stdout
+                                                  "12.5").stdout
+        assert "Double value is: 12.5" in ros2("param", "get", SIM, "stall_warning_s").stdout
         sim.wait_for_output("stall_warning_s set to 12.5", 10)
 
         # the agents answer ros2 param too
-        assert "Integer value is: 2" in ros2("param", "get", "/feddpr/uav_2/agent", "uav_id",
-                                             *NO_DAEMON).stdout
-        listed = ros2("param", "list", "/feddpr/uav_1/agent", *NO_DAEMON).stdout
+        got = ros2("param", "get", "/feddpr/uav_2/agent", "uav_id").stdout
+        assert "Integer value is: 2" in got, got
+        listed = ros2("param", "list", "/feddpr/uav_1/agent").stdout
         assert "method.name" in listed and "server_timeout_s" in listed
 
 
@@ -139,7 +136,7 @@ def test_param_describe_set_and_refusals(cli_env, tmp_path):
 def echo_once(topic: str, field: str | None = None):
     """Return one message of ``topic`` (or one field of it) as ``ros2 topic echo`` gives it."""
     args = ["topic", "echo", "--once", *(["--field", field] if field else []), topic]
-    out = ros2(*args, *NO_DAEMON, timeout_s=60).stdout
+    out = ros2(*args, timeout_s=60).stdout
     # echo's own notices come first: a discovery WARNING, "A message was lost!!!" and its
     # tab-indented counts
     lines = [line for line in out.splitlines()
@@ -222,8 +219,7 @@ def test_launch_sim_stops_cleanly_on_signal(cli_env, tmp_path, sig):
     with started(["ros2", "launch", "feddpr_sim", "sim.launch.py", "num_uavs:=2",
                   "rate_hz:=20.0"], tmp_path / "launch.log") as launch:
         wait_for_node(SIM)
-        assert "Double value is: 20.0" in ros2("param", "get", SIM, "rate_hz",
-                                               *NO_DAEMON).stdout
+        assert "Double value is: 20.0" in ros2("param", "get", SIM, "rate_hz").stdout
         launch.signal_group(sig)
         if sig == signal.SIGINT:
             assert_clean_exit(launch, 0)
@@ -263,7 +259,7 @@ def test_launch_bridges_with_emulated_vehicles(cli_env, tmp_path):
                   "num_vehicles:=2"], tmp_path / "launch.log") as launch:   # one process
         wait_for_node(bridge)
         wait_for_node("/feddpr/vehicle_emulator")
-        described = ros2("param", "describe", bridge, "deadline_s", *NO_DAEMON).stdout
+        described = ros2("param", "describe", bridge, "deadline_s").stdout
         assert "Read only: true" in described and "hover hold" in described, described
         with started(["ros2", "topic", "pub", "-r", "2", "/feddpr/uav_2/action",
                       "feddpr_msgs/msg/UavAction", "{uav_id: 2, acceleration: [0.5, 0.0]}"],
@@ -272,7 +268,7 @@ def test_launch_bridges_with_emulated_vehicles(cli_env, tmp_path):
             status = ""
             while "mode: policy" not in status and time.monotonic() < deadline:
                 status = ros2("topic", "echo", "--once", "/feddpr/uav_2/bridge_status",
-                              *NO_DAEMON, timeout_s=60).stdout
+                              timeout_s=60).stdout
             assert "mode: policy" in status and "enabled: true" in status, status
         reply = ros2("service", "call", f"{bridge}/enable", "std_srvs/srv/SetBool",
                      "{data: false}", timeout_s=60).stdout

@@ -17,7 +17,7 @@ def test_a_run_completes_on_its_hash_beside_a_server_of_a_finished_run(tmp_path)
     from feddpr_server.trainer import run_training
     from feddpr_sim import qos
 
-    cfg = small_config()
+    cfg = small_config(**{"fl.rounds": 8})   # long enough for every node to hear both
     finished = run_training(cfg, tmp_path / "finished", resume=False)
     # the stale server: up on the finished run, answering "finished" to every call
     stale = HandStartedGraph(cfg, tmp_path / "finished")
@@ -39,7 +39,8 @@ def test_a_run_completes_on_its_hash_beside_a_server_of_a_finished_run(tmp_path)
     stale_id = (tmp_path / "finished" / "run_id").read_text().strip()
     ours = (tmp_path / "graph" / "run_id").read_text().strip()
     assert stale_id != ours
-    assert any(f"ignoring round_status of another run (run id {stale_id}" in line
-               for line in said), said
-    log = (tmp_path / "graph" / "logs" / "sim_with_agents.log").read_text()
-    assert f"of another run (run id {stale_id}; this node follows {ours})" in log, log[-3000:]
+    # the stale server was heard (by the launcher, the sim or the agents: which ones
+    # discovered it before the run ended is up to discovery) and ignored
+    heard = "\n".join(said) + (tmp_path / "graph/logs/sim_with_agents.log").read_text()
+    assert f"of another run (run id {stale_id}" in heard, heard[-3000:]
+    assert f"this node follows {ours}" in heard or f"this run is {ours}" in heard

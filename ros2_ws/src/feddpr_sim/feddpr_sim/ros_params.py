@@ -388,6 +388,7 @@ def spin_nodes(nodes) -> int:
     # the agents' parameter services) spin on a thread of their own, off the lockstep path.
     background = SingleThreadedExecutor()
     run_complete = Future()
+    _STOP.future = run_complete       # SIGINT / SIGTERM from now on end the spin (exit 0)
     for node in nodes:
         node.run_complete = run_complete
         (background if getattr(node, "spin_in_background", False) else executor).add_node(node)
@@ -401,7 +402,9 @@ def spin_nodes(nodes) -> int:
     gc.freeze()
     code = 0
     try:
-        executor.spin_until_future_complete(run_complete)
+        while not run_complete.done():
+            # in slices, so that a signal's Python handler runs (rclpy's own is off: run_node)
+            executor.spin_until_future_complete(run_complete, timeout_sec=SIGNAL_CHECK_S)
         if run_complete.done() and isinstance(run_complete.result(), int):
             code = run_complete.result()      # end_run's code: 2 for a refused configuration
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -425,6 +428,36 @@ def spin_nodes(nodes) -> int:
                 pass
         rclpy.try_shutdown()
     return code
+
+
+# Seconds the main executor spins before looking for a stop signal again.
+SIGNAL_CHECK_S = 0.1
+
+
+class _StopOnSignal:
+    """SIGINT and SIGTERM end a node process cleanly, with exit code 0.
+
+    While the nodes are being built, a signal raises KeyboardInterrupt (run_node returns
+    0); once they spin, it completes the spin's future, and spin_nodes tears down.
+    """
+
+    def __init__(self):
+        self.future = None
+
+    def install(self) -> None:
+        import signal
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self.on_signal)
+
+    def on_signal(self, signum, frame) -> None:
+        if self.future is None:
+            raise KeyboardInterrupt
+        if not self.future.done():
+            self.future.set_result(0)
+
+
+_STOP = _StopOnSignal()
 
 
 def _die_with_launcher() -> None:
@@ -460,8 +493,15 @@ def run_node(make_nodes, label: str, args=None, errors=(ConfigError,)) -> int:
 
     import rclpy
 
+    from rclpy.signals import SignalHandlerOptions
+
     _die_with_launcher()
-    rclpy.init(args=args)
+    # Our handlers, not rclpy's: rclpy's shuts the context down inside the signal, and the
+    # nodes are then destroyed after their rmw is gone. With a ros2 daemon on the domain that
+    # crashed the sim in Fast DDS's DataWriter deletion 2 times in 60 SIGINTs (measured, 0 in
+    # 60 with ours). Ours end the spin; the nodes go, then the context, in that order.
+    _STOP.install()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     try:
         nodes = make_nodes()
     except errors as exc:
