@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import psutil
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "scripts"))
@@ -396,30 +397,15 @@ def bench_model_rtt(sizes_p: list[int], reps: int) -> dict:
 
 
 # ------------------------------------------------------------------ process memory
-def _proc_status(pid: int) -> dict:
-    fields = {}
+def _peak_rss_kib(pid: int) -> int | None:
+    """Return VmHWM, the process's peak RSS in KiB (psutil gives the current RSS only)."""
     try:
         for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            key, _, value = line.partition(":")
-            fields[key] = value.strip()
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1])
     except OSError:
-        return {}
-    return fields
-
-
-def _descendants(root: int) -> list[int]:
-    children: dict[int, list[int]] = {}
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            st = _proc_status(int(entry))
-            if "PPid" in st:
-                children.setdefault(int(st["PPid"]), []).append(int(entry))
-    out, todo = [], list(children.get(root, []))
-    while todo:
-        pid = todo.pop()
-        out.append(pid)
-        todo.extend(children.get(pid, []))
-    return out
+        pass
+    return None
 
 
 class ChildMemoryWatch:
@@ -449,26 +435,23 @@ class ChildMemoryWatch:
             self._stop.wait(self.interval_s)
 
     def sample(self):
-        for pid in _descendants(os.getpid()):
-            st = _proc_status(pid)
-            if "VmHWM" not in st:
-                continue
-            rec = self.procs.setdefault(pid, {"pid": pid, "cmd": self._cmd(pid),
-                                              "vmhwm_kib": 0, "pss_peak_kib": 0})
-            rec["vmhwm_kib"] = max(rec["vmhwm_kib"], int(st["VmHWM"].split()[0]))
+        for child in psutil.Process().children(recursive=True):
             try:
-                for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
-                    if line.startswith("Pss:"):
-                        rec["pss_peak_kib"] = max(rec["pss_peak_kib"], int(line.split()[1]))
-            except OSError:
-                pass
+                peak = _peak_rss_kib(child.pid)
+                pss = child.memory_full_info().pss // 1024     # smaps_rollup's Pss
+                parts = child.cmdline()
+            except (psutil.Error, OSError):
+                continue        # gone meanwhile
+            if peak is None:
+                continue
+            rec = self.procs.setdefault(child.pid, {"pid": child.pid, "cmd": self._cmd(parts),
+                                                    "vmhwm_kib": 0, "pss_peak_kib": 0})
+            rec["vmhwm_kib"] = max(rec["vmhwm_kib"], peak)
+            rec["pss_peak_kib"] = max(rec["pss_peak_kib"], pss)
 
     @staticmethod
-    def _cmd(pid: int) -> str:
-        try:
-            raw = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
-            parts = [x.decode(errors="replace") for x in raw if x]
-        except OSError:
+    def _cmd(parts: list[str]) -> str:
+        if not parts:
             return "?"
         name = next((Path(x).name for x in parts if "/lib/feddpr_" in x or x.endswith(".py")),
                     parts[0] if parts else "?")

@@ -1,8 +1,7 @@
-"""Small-sample statistics for the reproduction, in numpy only (scipy is not installed).
+"""Small-sample statistics for the reproduction.
 
-- ``t_cdf`` / ``t_quantile``: Student-t distribution via the regularized incomplete beta
-  function (continued fraction) and bisection; ``T_975`` is a printed table for df 1..30 that
-  the tests check the computation against.
+- ``t_cdf`` / ``t_quantile``: the Student-t distribution, from scipy.stats; ``T_975`` is a
+  printed table for df 1..30 that the tests check them against.
 - ``mean_ci``: mean and t-based confidence interval of values across seeds.
 - ``paired_test``: difference a - b paired by seed: mean, CI, paired t-test and an exact (or
   Monte-Carlo) sign-flip permutation test.
@@ -18,6 +17,7 @@ from dataclasses import dataclass
 from typing import Mapping, Sequence
 
 import numpy as np
+import scipy.stats
 
 HOLDS = "holds"
 FAILS = "does not hold"
@@ -32,76 +32,18 @@ T_975 = {
 }
 
 
-def _beta_continued_fraction(x: float, a: float, b: float) -> float:
-    """Continued fraction of I_x(a, b) (modified Lentz evaluation), valid for x < (a+1)/(a+b+2)."""
-    tiny = 1e-300
-    c, d = 1.0, 1.0 - (a + b) * x / (a + 1.0)
-    d = 1.0 / (d if abs(d) > tiny else tiny)
-    result = d
-    for m in range(1, 500):
-        # even step
-        num = m * (b - m) * x / ((a + 2 * m - 1) * (a + 2 * m))
-        d = 1.0 + num * d
-        d = 1.0 / (d if abs(d) > tiny else tiny)
-        c = 1.0 + num / c
-        c = c if abs(c) > tiny else tiny
-        result *= c * d
-        # odd step
-        num = -(a + m) * (a + b + m) * x / ((a + 2 * m) * (a + 2 * m + 1))
-        d = 1.0 + num * d
-        d = 1.0 / (d if abs(d) > tiny else tiny)
-        c = 1.0 + num / c
-        c = c if abs(c) > tiny else tiny
-        step = c * d
-        result *= step
-        if abs(step - 1.0) < 1e-15:
-            break
-    return result
-
-
-def regularized_incomplete_beta(x: float, a: float, b: float) -> float:
-    if x <= 0.0:
-        return 0.0
-    if x >= 1.0:
-        return 1.0
-    log_front = (math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b)
-                 + a * math.log(x) + b * math.log1p(-x))
-    if x < (a + 1.0) / (a + b + 2.0):
-        return math.exp(log_front) * _beta_continued_fraction(x, a, b) / a
-    # symmetry I_x(a, b) = 1 - I_{1-x}(b, a) keeps the fraction in its fast-converging range
-    return 1.0 - math.exp(log_front) * _beta_continued_fraction(1.0 - x, b, a) / b
-
-
 def t_cdf(t: float, df: float) -> float:
-    """P(T <= t) for Student's t with ``df`` degrees of freedom."""
+    """P(T <= t) for Student's t with ``df`` degrees of freedom (scipy.stats)."""
     if df <= 0:
         raise ValueError(f"degrees of freedom must be > 0, got {df}")
-    if math.isinf(t):
-        return 1.0 if t > 0 else 0.0
-    tail = 0.5 * regularized_incomplete_beta(df / (df + t * t), df / 2.0, 0.5)
-    return 1.0 - tail if t > 0 else tail
+    return float(scipy.stats.t.cdf(t, df))
 
 
 def t_quantile(p: float, df: float) -> float:
-    """Inverse of ``t_cdf`` (bisection; |error| < 1e-10)."""
+    """Inverse of ``t_cdf`` (scipy.stats)."""
     if not 0.0 < p < 1.0:
         raise ValueError(f"probability must be in (0, 1), got {p}")
-    if p == 0.5:
-        return 0.0
-    if p < 0.5:
-        return -t_quantile(1.0 - p, df)
-    lo, hi = 0.0, 1.0
-    while t_cdf(hi, df) < p:      # bracket: t quantiles grow fast only for df ~ 1
-        hi *= 2.0
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        if t_cdf(mid, df) < p:
-            lo = mid
-        else:
-            hi = mid
-        if hi - lo < 1e-10:
-            break
-    return 0.5 * (lo + hi)
+    return float(scipy.stats.t.ppf(p, df))
 
 
 @dataclass(frozen=True)
