@@ -2,15 +2,15 @@
 """Round time across two hosts against packet loss and fleet size (issue 21, point 6).
 
     scripts/feddpr bench_links [--loss 0 0.05 0.1 0.2] [--uavs 10 50 100] [--rounds 3]
-                               [--out results/bench/links.json]
+                               [--grid] [--out results/bench/links.json]
 
 The server runs on host a, the sim and every agent on host b: two network namespaces joined
 by a veth (scripts/feddpr_netns.py), unicast discovery, the lossy-link profile. The loss is
 dropped at random on each side's egress. One run per loss level at the first fleet size,
-and one per fleet size at no loss. Each run trains --rounds rounds of 20-step episodes with
-30 UEs per area. Its round time is the median of the server's round durations after the
-first round (the first one includes discovery). Needs root (ip netns); prints a table and
-writes a JSON file.
+and one per fleet size at no loss; with --grid, one per (fleet size, loss) pair. Each run
+trains --rounds rounds of 20-step episodes with 30 UEs per area. Its round time is the
+median of the server's round durations after the first round (the first one includes
+discovery). Needs root (ip netns); prints a table and writes a JSON file.
 """
 
 from __future__ import annotations
@@ -70,6 +70,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--loss", type=float, nargs="+", default=[0.0, 0.05, 0.1, 0.2])
     parser.add_argument("--uavs", type=int, nargs="+", default=[10, 50, 100])
     parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--grid", action="store_true",
+                        help="every fleet size at every loss level (default: the two axes)")
     parser.add_argument("--out", type=Path,
                         default=SCRIPTS.parent / "results" / "bench" / "links.json")
     args = parser.parse_args(argv)
@@ -82,8 +84,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.rounds < 2:
         parser.error("--rounds must be >= 2 (the first round includes discovery)")
     domain_id = random.SystemRandom().randint(1, 101)
-    runs = [(args.uavs[0], loss) for loss in args.loss]
-    runs += [(uavs, 0.0) for uavs in args.uavs[1:]]
+    if args.grid:
+        runs = [(uavs, loss) for uavs in args.uavs for loss in args.loss]
+    else:
+        runs = [(args.uavs[0], loss) for loss in args.loss]
+        runs += [(uavs, 0.0) for uavs in args.uavs[1:]]
     rows = []
     print("| UAVs | loss each way | s per round | wall s |\n|---|---|---|---|", flush=True)
     for uavs, loss in runs:

@@ -380,15 +380,9 @@ def write_manifest(out: Path, *, argv: list[str], sizes: Sizes, methods: Sequenc
 
 # ------------------------------------------------------------------------------- CLI
 def _parse_set(items: Sequence[str]) -> dict:
-    import yaml
+    from feddpr_sim.config import parse_override
 
-    overrides = {}
-    for text in items:
-        key, sep, raw = text.partition("=")
-        if not sep or "." not in key:
-            raise ConfigError(f"--set {text!r} must look like section.key=value")
-        overrides[key.strip()] = yaml.safe_load(raw)
-    return overrides
+    return dict(parse_override(text) for text in items)
 
 
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:

@@ -20,3 +20,14 @@ def test_every_key_has_its_description_and_the_rule_validation_enforces():
             value = low - 1 if float(low).is_integer() else low - 0.5
             with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
                 load_config(overrides={key: int(value) if float(low).is_integer() else value})
+
+
+def test_an_override_is_one_dotted_key_and_a_yaml_value():
+    from feddpr_sim.config import parse_override
+
+    assert parse_override("env.k_max=5") == ("env.k_max", 5)
+    assert parse_override(" fl.aggregation = median") == ("fl.aggregation", "median")
+    assert parse_override("ppo.policy_hidden=[64, 64]") == ("ppo.policy_hidden", [64, 64])
+    for bad in ("env.k_max", "k_max=5"):
+        with pytest.raises(ConfigError, match="section.key=value"):
+            parse_override(bad)

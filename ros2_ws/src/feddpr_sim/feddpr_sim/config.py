@@ -445,9 +445,10 @@ def from_flat_dict(flat: Mapping[str, Any]) -> ExperimentConfig:
     return from_nested_dict(nested)
 
 
-def _parse_override(text: str) -> tuple[str, Any]:
+def parse_override(text: str) -> tuple[str, Any]:
+    """Split ``section.key=value`` (a --set or an override) into the key and its YAML value."""
     key, sep, raw = text.partition("=")
-    if not sep:
+    if not sep or "." not in key:
         raise ConfigError(f"override '{text}' must look like section.key=value")
     return key.strip(), yaml.safe_load(raw)
 
@@ -479,7 +480,7 @@ def load_config(path: str | Path | None = None,
             raise ConfigError(f"config file {path} must hold a mapping of sections")
         _merge(data, user, str(path))
     items = (overrides.items() if isinstance(overrides, Mapping)
-             else map(_parse_override, overrides))
+             else map(parse_override, overrides))
     flat = to_flat_dict(from_nested_dict(data))
     for key, value in items:
         if key not in flat:
