@@ -346,9 +346,9 @@ def test_bad_uploads_are_refused_with_a_reason_and_change_nothing(tmp_path):
             good = theta + np.float32(0.01)
 
             def send(uav_id, params, round_index=0, checksum=None, num_samples=20,
-                     refused=False):
+                     refused=False, config="") -> UploadUpdate.Response:
                 request = UploadUpdate.Request(uav_id=uav_id, round=round_index,
-                                               num_samples=num_samples)
+                                               num_samples=num_samples, config_hash=config)
                 request.model = chunk_message(params, 0, params.size,
                                               checksum or param_checksum(params))
                 return call(upload, request, resend_s=5.0 if refused else None)
@@ -361,6 +361,7 @@ def test_bad_uploads_are_refused_with_a_reason_and_change_nothing(tmp_path):
                 "bad_checksum": send(1, good, checksum="0" * 64, refused=True),
                 "unknown_uav": send(9, good, refused=True),
                 "future_round": send(1, good, round_index=4, refused=True),
+                "config_mismatch": send(1, good, refused=True, config="0" * 64),
             }
             for code, reply in refusals.items():
                 assert not reply.accepted and reply.reason.startswith(code), (code, reply.reason)

@@ -43,7 +43,7 @@ from feddpr_msgs.srv import GetGlobalModel, UploadUpdate
 from feddpr_sim import qos
 from feddpr_sim.config import ConfigError
 from feddpr_sim.credentials import CredentialError, load_uav_key, upload_signature
-from feddpr_sim.hashing import config_hash, param_checksum
+from feddpr_sim.hashing import OBSERVATION_SECTIONS, config_hash, param_checksum
 from feddpr_sim.observation import ObservationLayout
 from feddpr_sim.run_identity import RunFollower
 from feddpr_sim.ros_params import (NodeParameters, SubscriptionWaiter, at_least,
@@ -178,7 +178,9 @@ class ClientGroup:
         # One run, one configuration: the server refuses a model to a client configured
         # otherwise, and its round_status names the keys that differ.
         self.config_hash = config_hash(self.cfg)
+        self.sim_config_hash = config_hash(self.cfg, OBSERVATION_SECTIONS)
         self.server_status = None
+        self.said_sim_mismatch = False
         self.refused = None        # (reason, when): refused for our configuration, not yet said
         channel.create_subscription(RoundStatus, f"{server_ns}/round_status",
                                     self.on_round_status, qos.ROUND_STATUS)
@@ -237,6 +239,13 @@ class ClientGroup:
     def take_observation(self, msg: FleetObservation) -> None:
         if self.run.contradicts(msg.run_id):
             self.say_foreign(msg.run_id, "fleet observations")
+            return
+        if msg.config_hash and msg.config_hash != self.sim_config_hash:
+            if not self.said_sim_mismatch:
+                self.said_sim_mismatch = True
+                self.logger.warning(
+                    f"ignoring fleet observations of a sim configured otherwise (env and fl "
+                    f"{msg.config_hash[:12]}, ours {self.sim_config_hash[:12]})")
             return
         ids = tuple(msg.uav_ids)
         obs = np.frombuffer(msg.observation, dtype=np.float32).reshape(len(ids), msg.obs_dim)
@@ -447,6 +456,11 @@ class ClientGroup:
             else:
                 self.request_shared_copy(uav_id, delay_s=self.retry_s)
             return True
+        if response.config_hash and response.config_hash != self.config_hash:
+            self.refuse_configuration(f"config_mismatch: the server runs configuration "
+                                      f"{response.config_hash[:12]}, these UAVs "
+                                      f"{self.config_hash[:12]}")
+            return True
         if response.available:
             return False
         lost = self.last_uploads.get(uav_id)
@@ -554,7 +568,8 @@ class ClientGroup:
     def send_upload_chunk(self, upload: dict, delay_s: float = 0.0) -> None:
         request = UploadUpdate.Request(uav_id=upload["uav_id"], round=upload["round"],
                                        num_samples=upload["num_samples"],
-                                       run_id=upload["run_id"], signature=upload["signature"])
+                                       run_id=upload["run_id"], signature=upload["signature"],
+                                       config_hash=self.config_hash)
         request.model = chunk_message(upload["params"], upload["chunk"], self.chunk_size,
                                       upload["checksum"], self.layout)
         upload["in_flight"] = True

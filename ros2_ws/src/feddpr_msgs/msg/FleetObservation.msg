@@ -8,6 +8,8 @@ uint32 step                         # steps taken in this episode (0 right after
 bool done                           # true when the episode is over (step == episode_steps)
 string run_id                       # the run the sim follows ('' until it hears its server):
                                     # agents ignore observations of another run
+string config_hash                  # config_hash of the sim's env and fl sections: agents
+                                    # ignore observations of a sim configured otherwise
 uint32[] uav_ids                    # 1-based UAV ids, the row order of the arrays below
 bool[] active                       # per UAV: false while its agent is lost (it hovers)
 float64[] reward                    # dimensionless, eq. (10) per UAV for the step just taken (0 at reset)

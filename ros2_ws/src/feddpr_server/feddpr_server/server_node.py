@@ -215,7 +215,7 @@ class ServerNode(Node):
 
     def on_get_global_model(self, request, response):
         response.run_id = self.auth.run_id
-        response.total_rounds = self.cfg.fl.rounds
+        response.total_rounds, response.config_hash = self.cfg.fl.rounds, self.config_hash
         response.round = self.rounds.round_index
         response.mu_global = float(self.rounds.mu_global)
         uav = self.client_index(request.uav_id)
@@ -275,6 +275,13 @@ class ServerNode(Node):
             response.accepted = False
             response.reason = (f"{kind}: upload for round {request.round} but the server is in "
                                f"round {self.rounds.round_index}")
+            return response
+        if request.config_hash and request.config_hash != self.config_hash:
+            refusal = (f"config_mismatch: the server runs configuration "
+                       f"{self.config_hash[:12]}, UAV {request.uav_id} "
+                       f"{request.config_hash[:12]}")
+            self.record_refusal(request, refusal)
+            response.accepted, response.reason = False, refusal
             return response
         refusal = self.auth.refusal(request.uav_id, request.run_id, request.round,
                                     request.num_samples, request.model.checksum,

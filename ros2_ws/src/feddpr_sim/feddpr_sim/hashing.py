@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -40,18 +40,23 @@ def param_checksum(params: Any) -> str:
     return model_hash(params)
 
 
-def config_hash(cfg: Any) -> str:
+# The sections the sim is configured with, whose hash rides on every fleet observation.
+OBSERVATION_SECTIONS = ("env", "fl")
+
+
+def config_hash(cfg: Any, sections: Sequence[str] | None = None) -> str:
     """SHA-256 hex digest of a configuration's canonical JSON (sorted keys).
 
     Accepts an ``ExperimentConfig`` or a nested/flat mapping of plain values. Options in
     ``config.HASH_NEUTRAL_DEFAULTS`` are left out while they hold their neutral value.
+    ``sections`` hashes those sections only (the sim's env and fl, on its observations).
     """
     from feddpr_sim.config import HASH_NEUTRAL_DEFAULTS, to_nested_dict  # config is optional
 
     if not isinstance(cfg, Mapping):
         cfg = to_nested_dict(cfg)
     cfg = {section: dict(values) if isinstance(values, Mapping) else values
-           for section, values in cfg.items()}
+           for section, values in cfg.items() if sections is None or section in sections}
     for dotted, neutral in HASH_NEUTRAL_DEFAULTS.items():   # options newer than the results
         section, key = dotted.split(".")
         if isinstance(cfg.get(section), Mapping) and cfg[section].get(key, neutral) == neutral:

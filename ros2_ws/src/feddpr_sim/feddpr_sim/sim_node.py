@@ -81,6 +81,7 @@ from .ros_params import (PUMP_SLICE_S, NodeParameters, SubscriptionWaiter,
                          end_run, float_array, one_of, run_node, without_qos_events)
 from . import qos
 from .lockstep import LockstepBarrier
+from .hashing import OBSERVATION_SECTIONS, config_hash
 from .run_identity import RunFollower
 from .twin import MeasuredFleet
 from .world import FleetWorld, episode_seed
@@ -646,7 +647,8 @@ class SimNode(Node):
             lockstep = self.fleet_obs_msg
             if lockstep is None:
                 lockstep = self.fleet_obs_msg = FleetObservation(
-                    obs_dim=int(self.obs.shape[1]), uav_ids=list(self.uav_ids))
+                    obs_dim=int(self.obs.shape[1]), uav_ids=list(self.uav_ids),
+                    config_hash=config_hash(self.cfg, OBSERVATION_SECTIONS))
                 lockstep.header.frame_id = self.world_frame
             lockstep.episode, lockstep.step, lockstep.done = self.episode, step, done
             lockstep.run_id = self.run.run_id
