@@ -199,7 +199,9 @@ def plan_nodes(cfg, out_dir: Path, params: Path, options: GraphOptions,
     if run_id:
         ros += ["-p", ros_argument(run_id)]
     spin = ["-p", f"lockstep_spin_s:={lockstep_spin_s(cfg.env.num_uavs, options)}"]
-    sim_args = [*ros, "-p", "mode:=lockstep",
+    # lockstep_channel fleet: the launcher's agents answer on fleet_action only, so no other
+    # publisher on uav_<j>/action can answer for a UAV, not even before its agent's first
+    sim_args = [*ros, "-p", "mode:=lockstep", "-p", "lockstep_channel:=fleet",
                 "-p", f"monitoring_every_steps:={options.monitoring_every_steps}",
                 "-p", f"step_deadline_s:={options.step_deadline_s}", *spin,
                 "-p", f"step_timing_file:={logs / STEP_TIMING_FILE}"]

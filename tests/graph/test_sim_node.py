@@ -138,15 +138,16 @@ def test_fleet_channel_matches_core_one_message_per_agent_process(tmp_path):
 
     One FleetObservation per step with every UAV's observation, answered by one FleetAction
     per agent process (here UAVs 1-2 in one, 3 in another); malformed, foreign and stale
-    fleet actions, and a UAV's action topic once its agent answers on fleet_action (issue
-    21's injected 1e30), are dropped and logged once per kind; the sim logs its step latency per
+    fleet actions, and answers on a UAV's action topic (lockstep_channel fleet; issue 21's
+    injected 1e30), are dropped and logged once per kind; the sim logs its step latency per
     episode. The sim polls before it blocks here (lockstep_spin_s), which changes timing,
     never numbers.
     """
     from feddpr_msgs.msg import FleetAction, FleetObservation, UavAction
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-    cmd = sim_cmd("-p", "monitoring_every_steps:=0", "-p", "lockstep_spin_s:=0.0005")
+    cmd = sim_cmd("-p", "monitoring_every_steps:=0", "-p", "lockstep_spin_s:=0.0005",
+                  "-p", "lockstep_channel:=fleet")
     with started_process(cmd, tmp_path / "sim.log") as sim, ros_node("fleet_test_driver") as node:
         qos = QoSProfile(depth=4, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -174,11 +175,15 @@ def test_fleet_channel_matches_core_one_message_per_agent_process(tmp_path):
                     send(episode, step, [1, 2], [0.1, 0.2, 0.3])            # malformed
                     send(episode, step, [9], [0.5, 0.5])                    # not a UAV of the run
                     send(episode, step + 3, [3], [1.0, 1.0])                # stale step
-                if step == 1 and episode == 1:
-                    # UAV 1 has answered on fleet_action: its action topic takes no answer
+                if step == 0 and episode == 0:
+                    # lockstep_channel fleet (the launcher's): UAV 1's action topic takes no
+                    # answer, not even before its first answer on fleet_action
                     forged = UavAction(uav_id=1, episode=episode, step=step)
                     forged.acceleration = np.full(2, 1e30, np.float32)
                     alive[0].publish(forged)
+                    wait_until(lambda: "not its agent's channel" in
+                               (tmp_path / "sim.log").read_text(), DISCOVERY_S,
+                               node.spin_once, "the forged answer's refusal")
                 scripted = {j: scripted_action(episode, step, j) for j in range(1, NUM_UAVS + 1)}
                 send(episode, step, [1, 2], [scripted[1], scripted[2]])
                 send(episode, step, [3], [scripted[3]])

@@ -53,13 +53,15 @@ def _graph(context):
                         output="screen"))
     # Multi-node processes take --namespace (a __ns remap would put all their nodes in one).
     group_ns = ["--namespace", namespace]
+    # the agents answer on fleet_action only: no other publisher answers for a UAV
+    sim_parameters = [*parameters, {"lockstep_channel": "fleet"}]
     if arg["layout"] == "sim_with_agents":
         sim = Node(package="feddpr_agents", executable="sim_with_agents", arguments=group_ns,
-                   parameters=parameters, output="screen")
+                   parameters=sim_parameters, output="screen")
         actions.append(sim)
     else:
         sim = Node(package="feddpr_sim", executable="sim_node", namespace=namespace,
-                   parameters=parameters, output="screen")
+                   parameters=sim_parameters, output="screen")
         actions.append(sim)
         if arg["layout"] == "agents":
             actions.append(Node(package="feddpr_agents", executable="agents",

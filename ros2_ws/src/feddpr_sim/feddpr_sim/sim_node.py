@@ -29,7 +29,8 @@ Modes:
             again. Episode e is reset with ``episode_seed(fl.seed, e)``, as in process; the
             next episode starts as soon as one ends. Actions come on ``fleet_action`` (one
             message per agent process and step) or ``uav_<j>/action`` (not for a UAV once
-            answered on ``fleet_action``: nobody else can then answer for it); after each
+            answered on ``fleet_action``, nor ever with ``lockstep_channel:=fleet``, which
+            the launcher sets: nobody else can then answer for it); after each
             step the node waits briefly on ``fleet_action`` itself (``SubscriptionWaiter``)
             instead of going back through the executor (polling ``lockstep_spin_s`` before
             it blocks; 0 by default, the launcher sets 0.5 ms where every lockstep process
@@ -88,6 +89,7 @@ from .world import FleetWorld, episode_seed
 
 DEFAULT_NAMESPACE = "feddpr"
 MODES = ("lockstep", "realtime", "twin")
+LOCKSTEP_CHANNELS = ("any", "fleet")
 
 # How often the lockstep timer looks at the graph (agents gone or back, new state listeners)
 # and at the step deadline.
@@ -138,6 +140,11 @@ class SimNode(Node):
                                    "of every agent) | realtime (a step per 1/rate_hz s) | "
                                    "twin (realtime, positions measured by feddpr_bridge)",
                                    one_of(MODES), constraint=" | ".join(MODES))
+        self.fleet_answers_only = params.declare(
+            "lockstep_channel", "any", "lockstep: where a UAV's answers may come from: any "
+            "(fleet_action, or uav_<j>/action until it is answered on fleet_action) | fleet "
+            "(fleet_action only; uav_<j>/action then only tells a live agent)",
+            one_of(LOCKSTEP_CHANNELS), constraint=" | ".join(LOCKSTEP_CHANNELS)) == "fleet"
         self.rate_hz = float(params.declare(
             "rate_hz", 1.0, "Hz, realtime steps per second", at_least(0.0, " Hz", strict=True),
             live=True, apply=self.set_rate, constraint="> 0 Hz"))
@@ -342,7 +349,8 @@ class SimNode(Node):
         if action.shape != (2,):
             self.drops.drop("non-finite", f"UAV {uav_id} sent {action.tolist()}")
             return
-        if self.mode == "lockstep" and self.answered_on_fleet_action[row]:
+        if self.mode == "lockstep" and (self.fleet_answers_only
+                                        or self.answered_on_fleet_action[row]):
             self.drops.drop("not its agent's channel",
                             f"UAV {uav_id}'s agent answers on {self.fleet_action_topic}")
             return
