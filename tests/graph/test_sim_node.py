@@ -133,13 +133,20 @@ def test_lockstep_graph_matches_core_and_survives_bad_actions(tmp_path):
         assert log.count(f"dropping action ({reason})") == 1, log  # logged once per kind
 
 
-def test_fleet_channel_matches_core_one_message_per_agent_process(tmp_path):
+# Where a forged answer on uav_1/action comes: with lockstep_channel fleet (the launcher's)
+# before UAV 1's first answer on fleet_action; with any, once it has answered there.
+FORGED_AT = {"fleet": (0, 0), "any": (1, 1)}
+
+
+@pytest.mark.parametrize("channel", ["fleet", "any"])
+def test_fleet_channel_matches_core_one_message_per_agent_process(tmp_path, channel):
     """The lockstep training channel steps exactly as the core does, one message per process.
 
     One FleetObservation per step with every UAV's observation, answered by one FleetAction
     per agent process (here UAVs 1-2 in one, 3 in another); malformed, foreign and stale
-    fleet actions, and answers on a UAV's action topic (lockstep_channel fleet; issue 21's
-    injected 1e30), are dropped and logged once per kind; the sim logs its step latency per
+    fleet actions, and answers on a UAV's action topic (lockstep_channel fleet, or any once
+    the UAV answered on fleet_action; issue 21's injected 1e30), are dropped and logged once
+    per kind; the sim logs its step latency per
     episode. The sim polls before it blocks here (lockstep_spin_s), which changes timing,
     never numbers.
     """
@@ -147,7 +154,7 @@ def test_fleet_channel_matches_core_one_message_per_agent_process(tmp_path):
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
     cmd = sim_cmd("-p", "monitoring_every_steps:=0", "-p", "lockstep_spin_s:=0.0005",
-                  "-p", "lockstep_channel:=fleet")
+                  "-p", f"lockstep_channel:={channel}")
     with started_process(cmd, tmp_path / "sim.log") as sim, ros_node("fleet_test_driver") as node:
         qos = QoSProfile(depth=4, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -175,9 +182,8 @@ def test_fleet_channel_matches_core_one_message_per_agent_process(tmp_path):
                     send(episode, step, [1, 2], [0.1, 0.2, 0.3])            # malformed
                     send(episode, step, [9], [0.5, 0.5])                    # not a UAV of the run
                     send(episode, step + 3, [3], [1.0, 1.0])                # stale step
-                if step == 0 and episode == 0:
-                    # lockstep_channel fleet (the launcher's): UAV 1's action topic takes no
-                    # answer, not even before its first answer on fleet_action
+                if (episode, step) == FORGED_AT[channel]:
+                    # UAV 1's action topic takes no answer for it (see FORGED_AT)
                     forged = UavAction(uav_id=1, episode=episode, step=step)
                     forged.acceleration = np.full(2, 1e30, np.float32)
                     alive[0].publish(forged)
