@@ -20,33 +20,52 @@ from ros_testing import REPO, python_cmd
 
 from test_graph_training import GRAPH_S, in_process_hash
 
-# Enough rounds that the stop lands mid-run however late the launcher sees the first one.
 ARGS = ["--uavs", "3", "--rounds", "40", "--set", "env.episode_steps=20",
         "--set", "fl.min_clients=3", "--set", "env.num_ues=30", "--set", "fl.eval_interval=2"]
 
 
-def train(out_dir, log_path, stop_at_round=None) -> tuple[int, str]:
-    """Run scripts/train.py over the graph; SIGTERM it once it reports ``stop_at_round``.
+def rounds_written(out_dir) -> int:
+    """Return the rounds the server has written to metrics.csv (0 before the first)."""
+    try:
+        return len((out_dir / "metrics.csv").read_text().splitlines()) - 1
+    except FileNotFoundError:
+        return 0
 
-    (or any later round: the launcher reports the rounds it sees, not necessarily each)
+
+def train(out_dir, log_path, stop_at_round=None) -> tuple[int, str]:
+    """Run scripts/train.py over the graph; SIGTERM it once ``stop_at_round`` rounds closed.
+
+    The server's files say when, not the launcher's progress lines: the launcher shows the
+    rounds it sees, and one that discovers the server late (a loaded CI machine) first sees
+    a round near the end, when 40 rounds of ~0.15 s are almost done.
     """
     cmd = python_cmd(str(REPO / "scripts" / "train.py"), *ARGS, "--out", str(out_dir),
                      "--domain-id", os.environ["ROS_DOMAIN_ID"])
     with open(log_path, "w") as log:
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=log, text=True,
                                 cwd=REPO, start_new_session=True)
+    done = threading.Event()
+
+    def stop_after_the_round():
+        while not done.is_set() and proc.poll() is None:
+            if rounds_written(out_dir) >= stop_at_round:
+                proc.send_signal(signal.SIGTERM)     # what `timeout` sends
+                return
+            time.sleep(0.005)
+
+    watcher = threading.Thread(target=stop_after_the_round)
+    if stop_at_round is not None:
+        watcher.start()
     lines, deadline = [], time.monotonic() + 3 * GRAPH_S
     try:
         for line in proc.stdout:
             lines.append(line)
-            reported = line.split("/", 1)[0].split()
-            if (stop_at_round is not None and len(reported) == 2 and reported[0] == "round"
-                    and int(reported[1]) >= stop_at_round and proc.poll() is None):
-                proc.send_signal(signal.SIGTERM)     # what `timeout` sends
-                stop_at_round = None
             assert time.monotonic() < deadline, "train.py ran too long:\n" + "".join(lines)
         return proc.wait(timeout=GRAPH_S), "".join(lines)
     finally:
+        done.set()
+        if watcher.is_alive():
+            watcher.join()
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
