@@ -326,6 +326,7 @@ def run_graph(cfg, out_dir: Path, options: GraphOptions | None = None,
 
     from feddpr_msgs.msg import EvaluationMetrics, RoundStatus
     from feddpr_server.metrics import read_summary
+    from feddpr_sim.run_identity import RunFollower
 
     options = resolve_discovery_server(options or GraphOptions())
     out_dir = Path(out_dir).resolve()
@@ -364,15 +365,13 @@ def run_graph(cfg, out_dir: Path, options: GraphOptions | None = None,
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(watcher)
     latest: dict = {"status": None}
-    foreign: set[str] = set()
+    run = RunFollower(run_id)
 
     def on_status(msg) -> None:
-        if msg.run_id == run_id:
+        if run.follows(msg.run_id):
             latest["status"] = msg
-        elif msg.run_id not in foreign:     # another server on this domain: not ours to follow
-            foreign.add(msg.run_id)
-            say(f"ignoring round_status of another run (run id {msg.run_id or 'none'}; this "
-                f"run is {run_id})")
+        elif line := run.refusal(msg.run_id, "round_status"):   # another server: not ours
+            say(line)
 
     watcher.create_subscription(RoundStatus, f"{NAMESPACE}/round_status", on_status,
                                 qos.ROUND_STATUS)

@@ -148,6 +148,7 @@ def train_across_hosts(hosts: HostPair, cfg, out: Path, during=None,
     """
     import feddpr_graph
     from feddpr_graph import GraphOptions, graph_environment, plan_nodes
+    from feddpr_server.metrics import rounds_recorded
     from feddpr_sim.run_identity import new_run_id
 
     out.mkdir()
@@ -179,8 +180,7 @@ def train_across_hosts(hosts: HostPair, cfg, out: Path, during=None,
                 raise RuntimeError(f"the run across hosts {what}:\n"
                                    + "\n".join(n.tail(15) for n in nodes))
             if during is not None:
-                metrics = out / "metrics.csv"
-                during(len(metrics.read_text().splitlines()) - 1 if metrics.exists() else 0)
+                during(rounds_recorded(out))
             time.sleep(0.5)
     finally:
         for node in reversed(nodes):

@@ -15,6 +15,7 @@ import time
 from contextlib import contextmanager
 
 import pytest
+from feddpr_server.metrics import rounds_recorded
 
 from ros_testing import REPO, python_cmd
 
@@ -22,14 +23,6 @@ from test_graph_training import GRAPH_S, in_process_hash
 
 ARGS = ["--uavs", "3", "--rounds", "40", "--set", "env.episode_steps=20",
         "--set", "fl.min_clients=3", "--set", "env.num_ues=30", "--set", "fl.eval_interval=2"]
-
-
-def rounds_written(out_dir) -> int:
-    """Return the rounds the server has written to metrics.csv (0 before the first)."""
-    try:
-        return len((out_dir / "metrics.csv").read_text().splitlines()) - 1
-    except FileNotFoundError:
-        return 0
 
 
 def train(out_dir, log_path, stop_at_round=None) -> tuple[int, str]:
@@ -48,7 +41,7 @@ def train(out_dir, log_path, stop_at_round=None) -> tuple[int, str]:
 
     def stop_after_the_round():
         while not done.is_set() and proc.poll() is None:
-            if rounds_written(out_dir) >= stop_at_round:
+            if rounds_recorded(out_dir) >= stop_at_round:
                 proc.send_signal(signal.SIGTERM)     # what `timeout` sends
                 return
             time.sleep(0.005)
@@ -131,8 +124,7 @@ def test_a_full_disk_stops_the_run_clearly_and_it_resumes_on_the_uninterrupted_h
         def fill_after_three_rounds():
             # rounds take ~0.1 s here: watch the metrics file, not the launcher's progress
             while not stop.is_set():
-                metrics = out / "metrics.csv"
-                if metrics.exists() and len(metrics.read_text().splitlines()) > 3:
+                if rounds_recorded(out) > 3:
                     return fill(disk)
                 time.sleep(0.005)
 

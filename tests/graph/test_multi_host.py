@@ -19,11 +19,16 @@ from test_graph_training import in_process_hash, small_config
 REASON = feddpr_netns.unavailable()
 
 
-@pytest.mark.skipif(REASON is not None, reason=f"no namespaced hosts here: {REASON}")
-def test_training_across_hosts_at_20_percent_loss_ends_on_the_loopback_hash(tmp_path):
+def two_uav_run(tmp_path):
+    """Return the hosts' small configuration and its in-process (loopback) model hash."""
     cfg = small_config(**{"env.num_uavs": 2, "fl.min_clients": 2, "fl.rounds": 3,
                           "fl.eval_interval": 100})
-    expected = in_process_hash(cfg, tmp_path / "in_process")
+    return cfg, in_process_hash(cfg, tmp_path / "in_process")
+
+
+@pytest.mark.skipif(REASON is not None, reason=f"no namespaced hosts here: {REASON}")
+def test_training_across_hosts_at_20_percent_loss_ends_on_the_loopback_hash(tmp_path):
+    cfg, expected = two_uav_run(tmp_path)
     with feddpr_netns.HostPair(loss=0.2) as hosts:
         summary = feddpr_netns.train_across_hosts(hosts, cfg, tmp_path / "graph")
     assert summary["final_model_sha256"] == expected
@@ -31,9 +36,7 @@ def test_training_across_hosts_at_20_percent_loss_ends_on_the_loopback_hash(tmp_
 
 @pytest.mark.skipif(REASON is not None, reason=f"no namespaced hosts here: {REASON}")
 def test_a_partition_on_a_slow_link_delays_training_and_keeps_the_hash(tmp_path):
-    cfg = small_config(**{"env.num_uavs": 2, "fl.min_clients": 2, "fl.rounds": 3,
-                          "fl.eval_interval": 100})
-    expected = in_process_hash(cfg, tmp_path / "in_process")
+    cfg, expected = two_uav_run(tmp_path)
     cut = {}
 
     def partition_after_the_first_round(rounds_closed: int) -> None:
@@ -57,9 +60,7 @@ def test_a_partition_on_a_slow_link_delays_training_and_keeps_the_hash(tmp_path)
 @pytest.mark.skipif(REASON is not None, reason=f"no namespaced hosts here: {REASON}")
 def test_training_across_hosts_through_a_discovery_server_ends_on_the_loopback_hash(tmp_path):
     """No multicast and no static peers: every node is a client of the server on host a."""
-    cfg = small_config(**{"env.num_uavs": 2, "fl.min_clients": 2, "fl.rounds": 3,
-                          "fl.eval_interval": 100})
-    expected = in_process_hash(cfg, tmp_path / "in_process")
+    cfg, expected = two_uav_run(tmp_path)
     with feddpr_netns.HostPair(loss=0.05) as hosts:
         summary = feddpr_netns.train_across_hosts(hosts, cfg, tmp_path / "graph",
                                                   discovery_server=True)

@@ -451,12 +451,10 @@ class ClientGroup:
         if not self.run.follows(response.run_id):
             # another run's server answered (a second server on the domain): ask again
             self.say_foreign(response.run_id, "model replies")
-            if uav_id == self.uav_ids[0] and self.downloaded is None:
-                self.request_model_chunk(delay_s=self.retry_s)
-            else:
-                self.request_shared_copy(uav_id, delay_s=self.retry_s)
+            self.ask_again(uav_id)
             return True
         if response.config_hash and response.config_hash != self.config_hash:
+            # the server's own hash says it (its reply's reason is config_mismatch too)
             self.refuse_configuration(f"config_mismatch: the server runs configuration "
                                       f"{response.config_hash[:12]}, these UAVs "
                                       f"{self.config_hash[:12]}")
@@ -464,9 +462,7 @@ class ClientGroup:
         if response.available:
             return False
         lost = self.last_uploads.get(uav_id)
-        if response.reason.startswith("config_mismatch"):
-            self.refuse_configuration(response.reason)
-        elif response.reason.startswith("finished"):
+        if response.reason.startswith("finished"):
             self.finished = True
             self.drop_calls("download")
             end_run(self.lead, f"UAVs {self.uav_ids}: the server says training is over")
@@ -481,12 +477,16 @@ class ClientGroup:
             self.drop_calls("download")
             self.uploads.update(resend)
             self.send_uploads()
-        elif uav_id == self.uav_ids[0] and self.downloaded is None:
-            # the server is still in an earlier round (or restarting): poll
+        else:
+            self.ask_again(uav_id)  # the server is still in an earlier round (or restarting)
+        return True
+
+    def ask_again(self, uav_id: int) -> None:
+        """Ask again for UAV ``uav_id``'s model after ``retry_s``: its chunk, or its copy."""
+        if uav_id == self.uav_ids[0] and self.downloaded is None:
             self.request_model_chunk(delay_s=self.retry_s)
         else:
             self.request_shared_copy(uav_id, delay_s=self.retry_s)
-        return True
 
     def on_model_chunk(self, response) -> None:
         if self.model_unavailable(self.uav_ids[0], response):

@@ -259,10 +259,9 @@ class RunPaths:
         made for another run (``foreign_run``); signed uploads cover it, so a signature
         cannot be replayed into another run.
         """
-        if not given and keep and self.run_id.exists():
-            text = self.run_id.read_text(encoding="utf-8").strip()
-            if is_run_id(text):
-                return text
+        saved = self.saved_run_id() if keep and not given else ""
+        if saved:
+            return saved
         identity = given or new_run_id()
         self.run_id.write_text(identity + "\n", encoding="utf-8")
         return identity

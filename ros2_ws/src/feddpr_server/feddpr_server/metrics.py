@@ -127,6 +127,18 @@ def read_metrics_csv(path: str | Path) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
+def rounds_recorded(run_dir: str | Path) -> int:
+    """Return the rows of ``<run>/metrics.csv`` so far: the rounds written (0 before any).
+
+    The file is replaced atomically, so a reader never sees half a row. The final
+    evaluation adds a row of its own at the end of the run.
+    """
+    try:
+        return len(read_metrics_csv(Path(run_dir) / "metrics.csv"))
+    except FileNotFoundError:
+        return 0
+
+
 def write_json_atomic(path: str | Path, payload: Mapping[str, Any]) -> None:
     data = (json.dumps(_plain(payload), indent=2, sort_keys=True) + "\n").encode("utf-8")
     atomic_write_bytes(path, lambda fh: fh.write(data))

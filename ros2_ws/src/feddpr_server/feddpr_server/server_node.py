@@ -196,6 +196,17 @@ class ServerNode(Node):
         index = int(uav_id) - 1
         return index if index in self.rounds.expected_clients else None
 
+    def config_mismatch(self, request) -> str:
+        """Return why a request made under another configuration is refused ('' if it is not).
+
+        A request without a config_hash (one made by hand) is not checked.
+        """
+        if not request.config_hash or request.config_hash == self.config_hash:
+            return ""
+        return (f"config_mismatch: the server runs configuration {self.config_hash[:12]}, "
+                f"UAV {request.uav_id} {request.config_hash[:12]} (round_status.config has "
+                "the server's)")
+
     def unknown_uav(self, uav_id: int) -> str:
         return f"unknown_uav: UAV {uav_id} is not a client of this run (1..{self.num_uavs})"
 
@@ -222,12 +233,9 @@ class ServerNode(Node):
         if uav is None:
             response.available, response.reason = False, self.unknown_uav(request.uav_id)
             return response
-        if request.config_hash and request.config_hash != self.config_hash:
-            response.available = False
-            response.reason = (f"config_mismatch: the server runs configuration "
-                               f"{self.config_hash[:12]}, UAV {request.uav_id} "
-                               f"{request.config_hash[:12]} (round_status.config has the "
-                               "server's)")
+        mismatch = self.config_mismatch(request)
+        if mismatch:
+            response.available, response.reason = False, mismatch
             return response
         if self.finished:
             response.available = False
@@ -276,10 +284,8 @@ class ServerNode(Node):
             response.reason = (f"{kind}: upload for round {request.round} but the server is in "
                                f"round {self.rounds.round_index}")
             return response
-        if request.config_hash and request.config_hash != self.config_hash:
-            refusal = (f"config_mismatch: the server runs configuration "
-                       f"{self.config_hash[:12]}, UAV {request.uav_id} "
-                       f"{request.config_hash[:12]}")
+        refusal = self.config_mismatch(request)
+        if refusal:
             self.record_refusal(request, refusal)
             response.accepted, response.reason = False, refusal
             return response
