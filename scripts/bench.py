@@ -308,7 +308,8 @@ def bench_model_rtt(sizes_p: list[int], reps: int) -> dict:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    from feddpr_agents.model_transfer import DEFAULT_CHUNK_SIZE, ChunkAssembler, chunk_message
+    from feddpr_agents.model_chunks import DEFAULT_CHUNK_SIZE, ChunkAssembler
+    from feddpr_agents.model_transfer import chunk_message
     from feddpr_msgs.srv import GetGlobalModel, UploadUpdate
     from feddpr_sim.hashing import param_checksum
 

@@ -27,7 +27,8 @@ def main() -> int:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    from feddpr_agents.model_transfer import DEFAULT_CHUNK_SIZE, ChunkAssembler, chunk_message
+    from feddpr_agents.model_chunks import DEFAULT_CHUNK_SIZE, ChunkAssembler
+    from feddpr_agents.model_transfer import chunk_message
     from feddpr_msgs.srv import GetGlobalModel, UploadUpdate
     from feddpr_sim.hashing import param_checksum
 

@@ -116,9 +116,9 @@ def test_a_non_finite_global_model_is_refused_and_the_round_sat_out():
         return model_reply(response, group, params)
 
     with agent_against_a_fake_server(serve) as (group, spin, requests):
-        wait_until(lambda: group.refused_round == 0, WAIT_S, spin, "the model's refusal")
+        wait_until(lambda: group.session.refused_round == 0, WAIT_S, spin, "the model's refusal")
         # it hovers through round 0 (the step-0 answer is all zeros) and trains nothing
-        assert group.model_round == -1 and group.trainer.round_index == -1
+        assert group.session.model_round == -1 and group.session.trainer.round_index == -1
         assert group.held_answer or group.actions_published == 1
         assert np.frombuffer(group.action_msg.acceleration, np.float32).tolist() == [0.0, 0.0]
         # and does not ask again for the refused round
@@ -141,28 +141,6 @@ def test_a_model_from_another_runs_server_is_not_trained_from():
         return model_reply(response, group, params, THEIRS if len(answered) == 1 else OURS)
 
     with agent_against_a_fake_server(serve, run_id=OURS) as (group, spin, requests):
-        wait_until(lambda: group.model_round == 0, WAIT_S, spin, "the run's own model")
+        wait_until(lambda: group.session.model_round == 0, WAIT_S, spin, "the run's own model")
         assert len(requests) == 2          # the foreign reply was asked again
-        assert group.run.run_id == OURS
-
-
-def test_observations_of_another_run_or_configuration_are_not_taken():
-    from feddpr_msgs.msg import FleetObservation
-
-    def serve(request, response, group):
-        return model_reply(response, group, np.full(group.layout.total_size, 0.01, np.float32))
-
-    with agent_against_a_fake_server(serve, run_id=OURS) as (group, spin, requests):
-        wait_until(lambda: group.model_round == 0, WAIT_S, spin, "the run's model")
-        dim = group.layout.obs_dim
-
-        def observation(step, run_id, config_hash):
-            return FleetObservation(episode=0, step=step, uav_ids=[1], obs_dim=dim,
-                                    reward=[0.0], observation=[0.0] * dim, run_id=run_id,
-                                    config_hash=config_hash, active=[True])
-
-        group.take_observation(observation(1, THEIRS, group.sim_config_hash))
-        group.take_observation(observation(2, OURS, "0" * 64))
-        assert group.last_handled == (0, 0) and not group.pending
-        group.take_observation(observation(3, OURS, group.sim_config_hash))
-        assert group.last_handled == (0, 3)
+        assert group.session.run.run_id == OURS

@@ -1,9 +1,6 @@
-"""Model parameters over ROS: flat float32 vectors in ``ModelParameters`` chunks.
+"""Model parameters over ROS: a chunk of a flat float32 vector as a ``ModelParameters``.
 
-Fast DDS's default shared-memory segment is 512 KB and the paper's model is ~489 KB, so a
-model travels in chunks of at most ``chunk_size`` floats (default 65,536 = 256 KB) whatever its
-size; an 8 MB model is 32 chunks. ``checksum`` (SHA-256 of the whole vector, little-endian
-float32) is checked on arrival after reassembly.
+How a model is cut into chunks and put back together is ROS-free: model_chunks.py.
 """
 
 from __future__ import annotations
@@ -12,13 +9,8 @@ import numpy as np
 
 from feddpr_msgs.msg import ModelParameters
 from feddpr_sim.ros_params import float_array
-from feddpr_sim.hashing import param_checksum
 
-DEFAULT_CHUNK_SIZE = 65_536
-
-
-def num_chunks(num_params: int, chunk_size: int) -> int:
-    return max(1, -(-int(num_params) // int(chunk_size)))
+from .model_chunks import num_chunks
 
 
 def chunk_message(params: np.ndarray, chunk_index: int, chunk_size: int, checksum: str,
@@ -37,49 +29,3 @@ def chunk_message(params: np.ndarray, chunk_index: int, chunk_size: int, checksu
         msg.tensor_ndims = [len(shape) for shape in layout.shapes]
         msg.tensor_shapes = [int(d) for shape in layout.shapes for d in shape]
     return msg
-
-
-class ChunkAssembler:
-    """Collects the chunks of one vector; ``add`` returns (vector or None, error or "")."""
-
-    def __init__(self, expected_size: int):
-        self.expected_size = int(expected_size)
-        self.reset()
-
-    def reset(self) -> None:
-        self.key = None
-        self.buffer = None
-        self.received: set[int] = set()
-
-    def add(self, msg: ModelParameters, key=None,
-            verify_checksum: bool = True) -> tuple[np.ndarray | None, str]:
-        """Add one chunk; chunks with another (key, checksum) start a new vector.
-
-        The server passes verify_checksum=False: its round state machine checks (and
-        refuses) the upload.
-        """
-        if msg.num_parameters != self.expected_size:
-            return None, (f"wrong_length: model has {msg.num_parameters} parameters, expected "
-                          f"{self.expected_size}")
-        total = num_chunks(self.expected_size, max(len(msg.data), 1)) if msg.num_chunks == 0 \
-            else msg.num_chunks
-        identity = (key, msg.checksum, total)
-        if self.key != identity:
-            self.reset()
-            self.key = identity
-            self.buffer = np.zeros(self.expected_size, dtype=np.float32)
-        data = np.asarray(msg.data, dtype=np.float32)
-        start, end = int(msg.chunk_offset), int(msg.chunk_offset) + data.size
-        if not 0 <= msg.chunk_index < total or end > self.expected_size or data.size == 0:
-            self.reset()
-            return None, (f"bad_chunk: chunk {msg.chunk_index}/{total} covers [{start}, {end}) "
-                          f"of a {self.expected_size}-parameter model")
-        self.buffer[start:end] = data
-        self.received.add(int(msg.chunk_index))
-        if len(self.received) < total:
-            return None, ""
-        vector, checksum = self.buffer, msg.checksum
-        self.reset()
-        if verify_checksum and param_checksum(vector) != checksum:
-            return None, f"bad_checksum: reassembled model does not match checksum {checksum}"
-        return vector, ""

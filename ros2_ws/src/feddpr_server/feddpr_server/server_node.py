@@ -37,8 +37,8 @@ from feddpr_sim.hashing import config_hash
 from feddpr_sim.ros_params import (NodeParameters, at_least, declare_experiment_parameters,
                                    declare_run_id, end_run_on_write_error, run_node)
 
-from feddpr_agents.model_transfer import (DEFAULT_CHUNK_SIZE, ChunkAssembler, chunk_message,
-                                          num_chunks)
+from feddpr_agents.model_chunks import DEFAULT_CHUNK_SIZE, ChunkAssembler, num_chunks
+from feddpr_agents.model_transfer import chunk_message
 
 from feddpr_sim.credentials import CredentialError, load_keyring
 

@@ -15,6 +15,7 @@ node, the in-process trainer and the scripts load the same sections from the sam
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import typing
 from dataclasses import dataclass, field
@@ -408,8 +409,6 @@ def to_nested_dict(cfg: ExperimentConfig) -> dict[str, dict[str, Any]]:
 
 def config_json(cfg: ExperimentConfig) -> str:
     """Return the configuration as JSON with flat dotted keys (round_status.config)."""
-    import json
-
     return json.dumps({k: list(v) if isinstance(v, tuple) else v
                        for k, v in to_flat_dict(cfg).items()}, sort_keys=True)
 
@@ -427,6 +426,22 @@ def config_differences(cfg: ExperimentConfig, other: Mapping[str, Any],
     return [f"{key}: {mine.get(key, '(none)')!r} here, {theirs.get(key, '(none)')!r} at "
             f"{other_name}" for key in sorted(set(mine) | set(theirs))
             if mine.get(key) != theirs.get(key)]
+
+
+def server_config_refusal(cfg: ExperimentConfig, server_config: str,
+                          sections: Iterable[str]) -> str:
+    """Return why a node configured as ``cfg`` cannot join the server's run ('' = it can).
+
+    ``server_config`` is the server's configuration as round_status.config carries it (JSON
+    of the dotted keys); '' (a status that does not say) refuses nothing.
+    """
+    if not server_config:
+        return ""
+    differences = config_differences(cfg, json.loads(server_config), sections)
+    if not differences:
+        return ""
+    return ("this node was started with another configuration than the server's: "
+            + "; ".join(differences) + " (start every node with the same parameters)")
 
 
 def to_flat_dict(cfg: ExperimentConfig) -> dict[str, Any]:

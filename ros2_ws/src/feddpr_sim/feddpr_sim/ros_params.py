@@ -284,17 +284,11 @@ def check_server_config(node, cfg, msg, sections) -> bool:
 
     On a difference, end the run with exit code 2 naming every differing key; return False.
     """
-    import json
+    from .config import server_config_refusal
 
-    from .config import config_differences
-
-    if not msg.config:
-        return True                         # a server that does not say (a hand-made status)
-    differences = config_differences(cfg, json.loads(msg.config), sections)
-    if differences:
-        end_run(node, "this node was started with another configuration than the server's: "
-                + "; ".join(differences) + " (start every node with the same parameters)",
-                code=2)
+    refusal = server_config_refusal(cfg, msg.config, sections)
+    if refusal:
+        end_run(node, refusal, code=2)
         return False
     return True
 

@@ -59,18 +59,15 @@ from __future__ import annotations
 
 import collections
 import json
-import math
 import statistics
 import sys
 import time
 
 import numpy as np
-from geometry_msgs.msg import Point
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
-from std_msgs.msg import ColorRGBA
-from visualization_msgs.msg import Marker, MarkerArray
+from visualization_msgs.msg import MarkerArray
 
 from feddpr_msgs.msg import (AoiReport, EpisodeMetrics, FleetAction, FleetObservation,
                              FleetState, RoundStatus, UavAction, UavState)
@@ -84,6 +81,7 @@ from . import qos
 from .lockstep import LockstepBarrier
 from .hashing import OBSERVATION_SECTIONS, config_hash
 from .run_identity import RunFollower
+from .sim_messages import FleetMessages, uav_namespace
 from .twin import MeasuredFleet
 from .world import FleetWorld, episode_seed
 
@@ -94,10 +92,6 @@ LOCKSTEP_CHANNELS = ("any", "fleet")
 # How often the lockstep timer looks at the graph (agents gone or back, new state listeners)
 # and at the step deadline.
 LOCKSTEP_TIMER_S = 0.05
-
-
-def uav_namespace(uav_id: int) -> str:
-    return f"uav_{uav_id}"
 
 
 def first_episode_of_round(status) -> int | None:
@@ -181,11 +175,8 @@ class SimNode(Node):
         env = self.cfg.env
         self.world = FleetWorld(env)
         self.uav_ids = [int(u) for u in self.world.uav_ids]
-        columns = math.ceil(math.sqrt(env.num_uavs))
-        # Task areas tile the world frame east then north, so RViz shows them side by side.
-        self.area_origins = np.array([[(i % columns) * env.map_size_m,
-                                       (i // columns) * env.map_size_m]
-                                      for i in range(env.num_uavs)])
+        self.messages = FleetMessages(self.cfg, self.world, self.uav_ids, self.world_frame,
+                                      self.altitude_m)
         self.drops = DropCounter(self.get_logger())
 
         self.fleet_pub = self.create_publisher(FleetState, "fleet_state", qos.COMMAND)
@@ -624,20 +615,8 @@ class SimNode(Node):
                 fh.write(json.dumps(timing) + "\n")
 
     def publish_episode_metrics(self) -> None:
-        metrics = self.world.episode_metrics()
-        fleet, per_uav = metrics.fleet, metrics.per_uav
-        msg = EpisodeMetrics(episode=self.episode,
-                             energy_efficiency=float(fleet.energy_efficiency_kbits_per_j),
-                             average_aoi=float(fleet.avg_aoi_s),
-                             average_aoi_all=float(fleet.avg_aoi_all_s),
-                             cumulative_reward=float(fleet.cumulative_reward),
-                             uav_ids=self.uav_ids, uav_active=self.active.tolist(),
-                             uav_energy_efficiency=per_uav.energy_efficiency_kbits_per_j.tolist(),
-                             uav_average_aoi=per_uav.avg_aoi_s.tolist(),
-                             uav_cumulative_reward=per_uav.cumulative_reward.tolist())
-        msg.header.stamp = self.get_clock().now().to_msg()
-        msg.header.frame_id = self.world_frame
-        self.episode_pub.publish(msg)
+        self.episode_pub.publish(self.messages.episode_metrics(
+            self.episode, self.active, self.get_clock().now().to_msg()))
 
     # ------------------------------------------------------------------ publishing
     def publish_state(self) -> None:
@@ -714,123 +693,26 @@ class SimNode(Node):
                    (self.odom_pubs[row], self.aoi_pubs[row], self.marker_pubs[row]))
 
     def uav_state(self, row: int, stamp) -> UavState:
-        world, info, env = self.world, self.last_info, self.cfg.env
-        hw = world.hardware
-        state = UavState(uav_id=self.uav_ids[row], episode=self.episode, step=world.step_index,
-                         done=world.done, active=bool(self.active[row]),
-                         area_size=env.map_size_m,
-                         rotor_area=float(hw.rotor_area_m2[row]),
-                         coverage_radius=float(hw.coverage_radius_m[row]),
-                         max_acceleration=float(hw.max_accel_mps2[row]),
-                         reward=float(self.last_reward[row]))
-        state.header.stamp, state.header.frame_id = stamp, self.world_frame
-        ox, oy = self.area_origins[row]
-        position, velocity = world.position_m, world.velocity_mps
-        state.area_origin = Point(x=float(ox), y=float(oy), z=0.0)
-        state.position = Point(x=float(ox + position[row, 0]), y=float(oy + position[row, 1]),
-                               z=self.altitude_m)
-        state.velocity.x, state.velocity.y = float(velocity[row, 0]), float(velocity[row, 1])
-        if info is not None:
-            state.energy = float(info.energy_j[row])
-            state.power = state.energy / env.step_s
-            state.data_processed = float(info.data_kb[row]) * 1000.0
-            state.num_served = int(info.num_served[row])
-            state.mean_aoi_served = float(info.aoi_served_mean_s[row])
-            state.mean_aoi_all = float(info.aoi_all_mean_s[row])
-            state.collision = bool(info.collision[row])
-        state.observation = float_array(self.obs[row], "f")
-        return state
+        return self.messages.uav_state(row, stamp, self.episode, self.active, self.last_reward,
+                                       self.obs, self.last_info)
 
     def publish_monitoring(self, states: dict) -> None:
         """Publish odometry, AoI report and markers of the UAV rows in ``states``.
 
         ``states`` maps row -> UavState; each topic is published only if it has a subscriber.
         """
-        world = self.world
-        ue_positions, aoi = world.ue_positions_m, world.ue_aoi_s
-        served_now = (self.last_info.served_ue_mask if self.last_info is not None
-                      else np.zeros_like(aoi, dtype=bool))
-        ever = world.ue_served_ever
-        horizon_s = self.cfg.env.episode_steps * self.cfg.env.step_s
         for row, state in states.items():
-            uav_id = state.uav_id
             if self.odom_pubs[row].get_subscription_count():
-                odom = Odometry()
-                odom.header = state.header
-                odom.child_frame_id = f"{uav_namespace(uav_id)}/base_link"
-                odom.pose.pose.position = state.position
-                odom.pose.pose.orientation.w = 1.0
-                odom.twist.twist.linear = state.velocity  # REP 105: twist in the child frame;
-                # the body does not rotate here (heading fixed to east), so the two coincide.
-                self.odom_pubs[row].publish(odom)
+                self.odom_pubs[row].publish(self.messages.odometry(state))
             want_aoi = self.aoi_pubs[row].get_subscription_count() > 0
             want_markers = self.marker_pubs[row].get_subscription_count() > 0
             if not (want_aoi or want_markers):
                 continue
-
-            ox, oy = self.area_origins[row]
-            report = AoiReport(uav_id=uav_id, episode=self.episode, step=state.step,
-                               mean_aoi_served=state.mean_aoi_served,
-                               mean_aoi_all=state.mean_aoi_all)
-            report.header = state.header
-            report.ue_positions = [Point(x=float(ox + p[0]), y=float(oy + p[1]), z=0.0)
-                                   for p in ue_positions[row]]
-            report.aoi = aoi[row].astype(float).tolist()
-            report.served = served_now[row].tolist()
-            report.ever_served = ever[row].tolist()
+            report = self.messages.aoi_report(row, state, self.last_info)
             if want_aoi:
                 self.aoi_pubs[row].publish(report)
             if want_markers:
-                self.marker_pubs[row].publish(self.markers(row, state, report, horizon_s))
-
-    def markers(self, row: int, state: UavState, report: AoiReport,
-                horizon_s: float) -> MarkerArray:
-        ns = uav_namespace(state.uav_id)
-        out = MarkerArray()
-
-        def marker(mid: int, kind: int, what: str) -> Marker:
-            m = Marker(id=mid, type=kind, action=Marker.ADD, ns=f"{ns}/{what}")
-            m.header = state.header
-            m.pose.orientation.w = 1.0
-            return m
-
-        uav = marker(0, Marker.SPHERE, "uav")
-        uav.pose.position = state.position
-        uav.scale.x = uav.scale.y = uav.scale.z = 6.0
-        uav.color = ColorRGBA(r=0.1, g=0.3, b=1.0, a=1.0)
-        out.markers.append(uav)
-
-        disc = marker(1, Marker.CYLINDER, "coverage")
-        disc.pose.position = Point(x=state.position.x, y=state.position.y, z=0.5)
-        disc.scale.x = disc.scale.y = 2.0 * state.coverage_radius
-        disc.scale.z = 0.5
-        disc.color = ColorRGBA(r=0.1, g=0.3, b=1.0, a=0.25)
-        out.markers.append(disc)
-
-        ues = marker(2, Marker.SPHERE_LIST, "ues")
-        ues.scale.x = ues.scale.y = ues.scale.z = 3.0
-        ues.points = report.ue_positions
-        # Green when just served, red when as old as an episode.
-        ues.colors = [ColorRGBA(r=min(a / horizon_s, 1.0), g=1.0 - min(a / horizon_s, 1.0),
-                                b=0.0, a=1.0) for a in report.aoi]
-        out.markers.append(ues)
-
-        centers, radii = self.world.obstacles(row)
-        ox, oy = self.area_origins[row]
-        for k, (center, radius) in enumerate(zip(centers, radii)):
-            zone = marker(10 + k, Marker.CYLINDER, "no_fly_zones")
-            zone.pose.position = Point(x=float(ox + center[0]), y=float(oy + center[1]),
-                                       z=self.altitude_m / 2)
-            zone.scale.x = zone.scale.y = 2.0 * float(radius)
-            zone.scale.z = self.altitude_m
-            zone.color = ColorRGBA(r=0.8, g=0.1, b=0.1, a=0.4)
-            out.markers.append(zone)
-        # Remove zones left over from an episode that had more of them.
-        for k in range(len(radii), self.cfg.env.obstacles_max):
-            stale = marker(10 + k, Marker.CYLINDER, "no_fly_zones")
-            stale.action = Marker.DELETE
-            out.markers.append(stale)
-        return out
+                self.marker_pubs[row].publish(self.messages.markers(row, state, report))
 
 
 def main(args=None) -> int:
