@@ -39,7 +39,7 @@ from feddpr_sim.credentials import CredentialError, load_uav_key
 from feddpr_sim.ros_params import (NodeParameters, SubscriptionWaiter, at_least,
                                    declare_experiment_parameters, declare_lockstep_spin,
                                    declare_run_id, end_run, end_run_on_write_error, float_array,
-                                   run_node, without_qos_events)
+                                   log_at, run_node, without_qos_events)
 
 from .model_chunks import DEFAULT_CHUNK_SIZE
 from .model_guard import DEFAULT_MAX_CHANGE
@@ -247,7 +247,7 @@ class ClientGroup:
             elif isinstance(effect, Forget):
                 self.forget_reply(effect.call)
             elif isinstance(effect, Log):
-                getattr(self.logger, effect.level)(effect.text)
+                log_at(self.logger, effect.level, effect.text)
             elif isinstance(effect, EndOnWriteError):
                 end_run_on_write_error(self.lead, effect.what, effect.error)
             else:

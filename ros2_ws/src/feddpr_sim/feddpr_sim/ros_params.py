@@ -279,18 +279,20 @@ def float_array(values, typecode: str = "f"):
     return array.array(typecode, np.ascontiguousarray(values, dtype=dtype).tobytes())
 
 
-def check_server_config(node, cfg, msg, sections) -> bool:
-    """Compare this node's configuration with the server's (round_status.config).
+def log_at(logger, level: str, text: str) -> None:
+    """Log ``text`` at ``level`` ("info", "warning" or "error") for a ROS-free core.
 
-    On a difference, end the run with exit code 2 naming every differing key; return False.
+    One call site per severity: rclpy remembers each call site's severity and raises
+    "Logger severity cannot be changed between calls" when one site logs at two.
     """
-    from .config import server_config_refusal
-
-    refusal = server_config_refusal(cfg, msg.config, sections)
-    if refusal:
-        end_run(node, refusal, code=2)
-        return False
-    return True
+    if level == "info":
+        logger.info(text)
+    elif level == "warning":
+        logger.warning(text)
+    elif level == "error":
+        logger.error(text)
+    else:
+        raise ValueError(f"log level must be info, warning or error, got {level!r}")
 
 
 def require(condition: bool, name: str, message: str) -> None:
@@ -322,7 +324,7 @@ def declare_run_id(params: NodeParameters, server: bool = False) -> str:
 
 def end_run(node, message: str, code: int = 0) -> None:
     """Say why and end the process's spin with exit ``code`` (0: the node's work is done)."""
-    (node.get_logger().info if code == 0 else node.get_logger().error)(message)
+    log_at(node.get_logger(), "info" if code == 0 else "error", message)
     future = getattr(node, "run_complete", None)
     if future is not None and not future.done():
         future.set_result(code)

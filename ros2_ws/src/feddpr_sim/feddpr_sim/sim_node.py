@@ -1,4 +1,4 @@
-"""The simulation node: a thin ROS adapter around ``feddpr_sim.world.FleetWorld``.
+"""The simulation node: a thin ROS adapter over ``episode_loop.EpisodeLoop``.
 
 Topics (relative names; the node lives in the ``/feddpr`` namespace by default):
   publishes  fleet_observation      feddpr_msgs/FleetObservation reliable, transient-local,
@@ -46,7 +46,14 @@ Modes:
             state from ``uav_<j>/measured_odom`` (task-area frame) instead of the world's
             kinematics; UEs, AoI, coverage, energy and rewards are the model's (twin.py).
             A vehicle not heard from within ``measured_deadline_s`` stays put and is
-            reported inactive.
+            reported inactive. ``twin_pacing:=agents``: agents train online with the
+            vehicles in the loop (a tick steps once every live agent answered; the server's
+            round_status is followed as in lockstep); ``clock`` (default): every tick steps.
+
+What is flown and when it steps (the modes above, the deadline, the end of a run) is the
+ROS-free ``EpisodeLoop``; this node hands it the actions, measured states, round_status, the
+graph's liveness and its timers' ticks, and publishes what it asks (``SimOutputs``; the
+messages themselves are built in sim_messages.py).
 
 End of a run: in lockstep mode the node exits 0 once the server's round_status says
 training is complete (the agents exit too); with ``max_episodes`` it exits 0 after that many.
@@ -59,7 +66,6 @@ from __future__ import annotations
 
 import collections
 import json
-import statistics
 import sys
 import time
 
@@ -74,39 +80,21 @@ from feddpr_msgs.msg import (AoiReport, EpisodeMetrics, FleetAction, FleetObserv
 from feddpr_msgs.srv import ResetEpisode
 
 from .ros_params import (PUMP_SLICE_S, NodeParameters, SubscriptionWaiter,
-                         at_least, check_server_config, declare_experiment_parameters,
+                         at_least, declare_experiment_parameters,
                          declare_lockstep_spin, declare_run_id,
-                         end_run, float_array, one_of, run_node, without_qos_events)
+                         end_run, float_array, log_at, one_of, run_node,
+                         without_qos_events)
 from . import qos
-from .lockstep import LockstepBarrier
+from .episode_loop import MODES, TWIN_PACINGS, EpisodeLoop
 from .hashing import OBSERVATION_SECTIONS, config_hash
-from .run_identity import RunFollower
 from .sim_messages import FleetMessages, uav_namespace
-from .twin import MeasuredFleet
-from .world import FleetWorld, episode_seed
 
 DEFAULT_NAMESPACE = "feddpr"
-MODES = ("lockstep", "realtime", "twin")
 LOCKSTEP_CHANNELS = ("any", "fleet")
 
 # How often the lockstep timer looks at the graph (agents gone or back, new state listeners)
 # and at the step deadline.
 LOCKSTEP_TIMER_S = 0.05
-
-
-def first_episode_of_round(status) -> int | None:
-    """Return the first episode of the server's round ``status.round``, from its config.
-
-    A round trains fl.local_iterations x ppo.episodes_per_iteration episodes (the sim does not
-    declare the ppo section, so it reads both from round_status.config). None if the status
-    carries no configuration (a status published by hand).
-    """
-    try:
-        config = json.loads(status.config)
-        return int(status.round) * (int(config["fl.local_iterations"])
-                                    * int(config["ppo.episodes_per_iteration"]))
-    except (ValueError, KeyError, TypeError):
-        return None
 
 
 class DropCounter:
@@ -155,7 +143,7 @@ class SimNode(Node):
             "monitoring_every_steps", 1, "steps between fleet_state/odom/aoi/markers messages "
             "(0 = only at reset and end)", at_least(0), live=True,
             apply=lambda v: setattr(self, "monitoring_every", int(v)), constraint=">= 0"))
-        self.max_episodes = int(params.declare(
+        max_episodes = int(params.declare(
             "max_episodes", 0, "episodes to run before the node exits 0 (0 = unlimited)",
             at_least(0), constraint=">= 0"))
         self.stall_warning_s = float(params.declare(
@@ -163,38 +151,50 @@ class SimNode(Node):
             "whom it waits for", at_least(0.0, " s", strict=True), live=True,
             apply=lambda v: setattr(self, "stall_warning_s", float(v)), constraint="> 0 s"))
         self.lockstep_spin_s = declare_lockstep_spin(params)
-        self.run = RunFollower(declare_run_id(params))
+        run_id = declare_run_id(params)
         measured_deadline_s = params.declare(
             "measured_deadline_s", 1.0, "s, twin: a vehicle's measured state older than "
             "this leaves it in place, inactive", at_least(0.0, " s", strict=True),
             constraint="> 0 s")
+        twin_pacing = params.declare(
+            "twin_pacing", "clock", "twin: clock (every tick steps, each vehicle holding its "
+            "last action: a trained model flies) | agents (a tick steps once every live agent "
+            "answered: agents train online with the vehicles in the loop)",
+            one_of(TWIN_PACINGS), constraint=" | ".join(TWIN_PACINGS))
         self.step_timing_file = params.declare(
             "step_timing_file", "", "lockstep: append each episode's step timing to this "
             "file as a JSON line ('' = the log line only)")
 
         env = self.cfg.env
-        self.world = FleetWorld(env)
-        self.uav_ids = [int(u) for u in self.world.uav_ids]
+        self.drops = DropCounter(self.get_logger())
+        # the episodes, the world and the rules of stepping (ROS-free, tested alone)
+        self.loop = EpisodeLoop(self.cfg, self.mode, self, run_id=run_id,
+                                max_episodes=max_episodes,
+                                fleet_answers_only=self.fleet_answers_only,
+                                measured_deadline_s=measured_deadline_s,
+                                twin_pacing=twin_pacing)
+        self.world, self.run = self.loop.world, self.loop.run
+        self.uav_ids = self.loop.uav_ids
+        self.uav_id_tuple = tuple(self.uav_ids)
         self.messages = FleetMessages(self.cfg, self.world, self.uav_ids, self.world_frame,
                                       self.altitude_m)
-        self.drops = DropCounter(self.get_logger())
 
+        lockstep = self.loop.lockstep      # training, or a twin paced by training agents
         self.fleet_pub = self.create_publisher(FleetState, "fleet_state", qos.COMMAND)
         self.fleet_obs_pub = self.create_publisher(FleetObservation, "fleet_observation",
                                                    qos.LOCKSTEP_OBSERVATION)
         # One message object for every step (publish copies it out): only the step's fields
-        # change. Built below, once the world (and so obs_dim) exists.
-        self.fleet_obs_msg = None
-        self.row_of = {uav_id: row for row, uav_id in enumerate(self.uav_ids)}
-        self.rows_for: dict[tuple, np.ndarray] = {}   # uav_ids of a FleetAction -> rows
-        # Lockstep: UAVs answered on fleet_action (an agent process) take no answer on their
-        # uav_<j>/action topic from then on, so another publisher there cannot inject one.
-        self.answered_on_fleet_action = np.zeros(len(self.uav_ids), dtype=bool)
+        # change.
+        self.fleet_obs_msg = FleetObservation(
+            obs_dim=self.world.obs_dim, uav_ids=list(self.uav_ids),
+            config_hash=config_hash(self.cfg, OBSERVATION_SECTIONS))
+        self.fleet_obs_msg.header.frame_id = self.world_frame
         self.episode_pub = self.create_publisher(EpisodeMetrics, "episode_metrics",
                                                  qos.EPISODE_METRICS)
         self.state_pubs, self.odom_pubs, self.aoi_pubs, self.marker_pubs = [], [], [], []
         quiet = without_qos_events()
         pub, sub = quiet["publisher"], quiet["subscription"]
+        action_qos = qos.COMMAND if lockstep else qos_profile_sensor_data
         for row, uav_id in enumerate(self.uav_ids):
             ns = uav_namespace(uav_id)
             self.state_pubs.append(self.create_publisher(UavState, f"{ns}/state",
@@ -205,92 +205,57 @@ class SimNode(Node):
                                                        qos_profile_sensor_data, **pub))
             self.marker_pubs.append(self.create_publisher(MarkerArray, f"{ns}/markers",
                                                           qos_profile_sensor_data, **pub))
-            self.create_subscription(UavAction, f"{ns}/action",
-                                     lambda msg, row=row: self.on_action(row, msg),
-                                     qos.COMMAND if self.mode == "lockstep"
-                                     else qos_profile_sensor_data, **sub)
-        self.action_topics = [self.resolve_topic_name(f"{uav_namespace(u)}/action")
-                              for u in self.uav_ids]
-        fleet_action_sub = self.create_subscription(
-            FleetAction, "fleet_action", self.on_fleet_action,
-            qos.COMMAND if self.mode == "lockstep" else qos_profile_sensor_data, **sub)
-        self.fleet_action_topic = fleet_action_sub.topic_name
+            self.create_subscription(
+                UavAction, f"{ns}/action",
+                lambda msg, row=row: self.loop.take_uav_action(row, msg.uav_id, msg.episode,
+                                                               msg.step, msg.acceleration),
+                action_qos, **sub)
+        self.action_topics = self.loop.action_topics = [
+            self.resolve_topic_name(f"{uav_namespace(u)}/action") for u in self.uav_ids]
+        fleet_action_sub = self.create_subscription(FleetAction, "fleet_action",
+                                                    self.on_fleet_action, action_qos, **sub)
+        self.loop.fleet_action_topic = fleet_action_sub.topic_name
         self.fleet_waiter = SubscriptionWaiter(self, fleet_action_sub, self.lockstep_spin_s)
         # sim_with_agents: the agent groups (ClientGroup) sharing this node's thread, their
         # UAV ids (as in their FleetAction) and the answers they handed over directly
         self.colocated_groups: list = []
         self.colocated_ids: set[tuple] = set()
-        self.uav_id_tuple = tuple(self.uav_ids)
         self.colocated_answers: collections.deque = collections.deque()
         self.colocated_wake = self.create_guard_condition(self.pump)
         self._driving = False
         self.state_listeners = np.zeros(len(self.uav_ids), dtype=int)
-        # publish of a step -> its last action, this episode
-        self.step_latency_s: list[float] = []
-        self.step_period_s: list[float] = []    # publish of step k -> publish of step k+1 (k >= 1)
+        self.stamp = None        # the header stamp of the step being published
         self.create_service(ResetEpisode, "reset_episode", self.on_reset)
-        self.measured, self.awaiting_vehicles = None, False
         if self.mode == "twin":
-            self.measured = MeasuredFleet(env.num_uavs, measured_deadline_s)
             for row, uav_id in enumerate(self.uav_ids):
                 self.create_subscription(
                     Odometry, f"{uav_namespace(uav_id)}/measured_odom",
                     lambda msg, row=row: self.on_measured(row, msg), qos_profile_sensor_data)
 
-        j = env.num_uavs
-        # When to step: the actions of the open step and who is live (ROS-free, tested alone)
-        self.barrier = LockstepBarrier(j, lockstep=self.mode == "lockstep", now=time.monotonic())
-        self.active = np.ones(j, dtype=bool)
-        self.last_reward = np.zeros(j)
-        self.last_info = None
-        self.episode = 0
-        self.episodes_started = 0
-        self.finished = False
-        self.reset_episode(0)
+        self.loop.reset_episode(0)
         if self.mode == "lockstep":
             # Liveness, listeners, deadlines: the steps themselves are driven by the actions.
             self.step_timer = self.create_timer(LOCKSTEP_TIMER_S, self.on_lockstep_timer)
-            self.create_subscription(RoundStatus, "round_status", self.on_round_status,
-                                     qos.ROUND_STATUS)
         else:
             self.step_timer = self.create_timer(1.0 / self.rate_hz, self.on_realtime_timer)
+        if lockstep:   # the server's rounds: where a resumed run starts, when training ends
+            self.create_subscription(
+                RoundStatus, "round_status",
+                lambda msg: self.loop.take_round_status(msg.run_id, msg.config, msg.finished,
+                                                        msg.round, msg.method),
+                qos.ROUND_STATUS)
         self.get_logger().info(
-            f"{self.mode} simulation of {j} UAVs, {env.map_size_m:.0f} m areas, "
+            f"{self.mode} simulation of {env.num_uavs} UAVs, {env.map_size_m:.0f} m areas, "
             f"{env.episode_steps} steps per episode, seed {self.cfg.fl.seed}")
 
-    # ------------------------------------------------------------------ episode control
-    def reset_episode(self, episode: int) -> None:
-        self.episode = episode
-        self.episodes_started += 1
-        self.obs = self.world.reset(episode_seed(self.cfg.fl.seed, episode))
-        self.last_reward[:] = 0.0
-        self.last_info = None
-        self.barrier.reset()   # hover-free start: no held action from the last episode
-        if self.measured is not None:
-            self.awaiting_vehicles = True   # twin: step 0 is where every vehicle is heard
-            return
-        self.publish_state()
+    @property
+    def finished(self) -> bool:
+        return self.loop.finished
 
+    # ------------------------------------------------------------------ inputs
     def on_measured(self, row: int, msg: Odometry) -> None:
         p, v = msg.pose.pose.position, msg.twist.twist.linear
-        if not self.measured.update(row, time.monotonic(), p.x, p.y, v.x, v.y):
-            self.drops.drop("non-finite measured state", f"UAV {self.uav_ids[row]}")
-
-    def place_measured_vehicles(self) -> bool:
-        """Twin: start the episode where the vehicles are, once each is heard from.
-
-        The episode's no-fly zones are drawn clear of them. Returns False while some vehicle
-        has not reported yet (the episode waits).
-        """
-        position, velocity, fresh = self.measured.for_step(self.world.position_m,
-                                                           time.monotonic())
-        if not fresh.all():
-            return False
-        self.world.reset(episode_seed(self.cfg.fl.seed, self.episode), start_m=position)
-        speed = np.maximum(np.hypot(velocity[:, 0], velocity[:, 1]), 1e-12)
-        velocity *= np.minimum(1.0, self.cfg.env.max_speed_mps / speed)[:, None]
-        self.obs = self.world.set_state(velocity_mps=velocity)
-        return True
+        self.loop.take_measured(row, p.x, p.y, v.x, v.y)
 
     def set_rate(self, rate_hz: float) -> None:
         """Apply a live ``rate_hz``: realtime steps at the new rate from now on."""
@@ -299,55 +264,10 @@ class SimNode(Node):
             self.destroy_timer(self.step_timer)
             self.step_timer = self.create_timer(1.0 / self.rate_hz, self.on_realtime_timer)
 
-    def on_round_status(self, msg: RoundStatus) -> None:
-        """Lockstep: end the run once the server says training is complete.
-
-        Nothing will step the world again (the agents exit too): the sim exits 0. Only the
-        run's own server counts (RunFollower).
-        """
-        if not self.run.follows(msg.run_id):
-            line = self.run.refusal(msg.run_id, "round_status")
-            if line:
-                self.get_logger().warning(line)
-            return
-        if not check_server_config(self, self.cfg, msg, ("env", "fl")):
-            self.finished = True
-            return
-        if msg.finished:
-            end_run(self, f"training complete ({msg.method}, {msg.round} rounds): "
-                          "the simulation ends")
-            return
-        first = first_episode_of_round(msg)
-        if first is not None and self.world.step_index == 0 and self.episode < first:
-            # A resumed server is at round r: its episodes are the ones to fly, as they
-            # would have been without the interruption (same seeds, same hash).
-            self.get_logger().info(f"the server is at round {msg.round}: starting at its "
-                                   f"first episode, {first}")
-            self.reset_episode(first)
-
     def on_reset(self, request, response):
-        self.reset_episode(int(request.episode))
+        self.loop.reset_episode(int(request.episode))
         response.success, response.message = True, "ok"
         return response
-
-    # ------------------------------------------------------------------ actions
-    def on_action(self, row: int, msg: UavAction) -> None:
-        uav_id = self.uav_ids[row]
-        if msg.uav_id != uav_id:
-            self.drops.drop("wrong uav id", f"uav_id {msg.uav_id} on {self.action_topics[row]}")
-            return
-        action = np.asarray(msg.acceleration, dtype=np.float32)
-        if action.shape != (2,):
-            self.drops.drop("non-finite", f"UAV {uav_id} sent {action.tolist()}")
-            return
-        if self.mode == "lockstep" and (self.fleet_answers_only
-                                        or self.answered_on_fleet_action[row]):
-            self.drops.drop("not its agent's channel",
-                            f"UAV {uav_id}'s agent answers on {self.fleet_action_topic}")
-            return
-        if self.accept_actions(np.array([row]), msg.episode, msg.step, action[None]):
-            if self.mode == "lockstep":
-                self.try_advance()
 
     def on_fleet_action(self, msg: FleetAction) -> None:
         """Take the actions of one agent process for one step (the lockstep training channel)."""
@@ -357,6 +277,48 @@ class SimNode(Node):
         if self.mode == "lockstep":
             self.pump()
 
+    def handle_fleet_action(self, msg: FleetAction) -> None:
+        self.loop.take_fleet_action(tuple(msg.uav_ids), msg.episode, msg.step,
+                                    np.frombuffer(msg.acceleration, dtype=np.float32))
+
+    def on_lockstep_timer(self) -> None:
+        if self.finished:
+            return
+        self.refresh_agents()
+        self.refresh_listeners()
+        self.loop.lockstep_tick(self.step_deadline_s, self.stall_warning_s)
+
+    def on_realtime_timer(self) -> None:
+        if self.finished:
+            return
+        if self.loop.lockstep:
+            self.refresh_agents()
+        self.refresh_listeners()
+        self.loop.realtime_tick(self.step_deadline_s)
+
+    def refresh_agents(self) -> None:
+        """Tell the loop which agents are on the graph (a publisher on their action topic).
+
+        Queried from the timer, not per action: ten graph queries per incoming action cost
+        milliseconds.
+        """
+        self.loop.set_alive(np.array([self.count_publishers(t) > 0 for t in self.action_topics]))
+
+    def refresh_listeners(self) -> None:
+        """Give each new listener of uav_<j>/state the current step at once.
+
+        uav_<j>/state is published every step only while someone listens (counted here, from
+        the timer, not per step).
+        """
+        listeners = np.array([p.get_subscription_count() for p in self.state_pubs])
+        new = np.flatnonzero(listeners > self.state_listeners)
+        self.state_listeners = listeners
+        if new.size:
+            now = self.get_clock().now().to_msg()
+            for row in new:
+                self.state_pubs[row].publish(self.uav_state(row, now))
+
+    # ------------------------------------------------------------------ composed agents
     def add_colocated(self, group) -> None:
         """Compose an agent group (feddpr_agents ClientGroup) onto this node's thread.
 
@@ -379,50 +341,6 @@ class SimNode(Node):
         if not self._driving:
             self.colocated_wake.trigger()
 
-    def handle_fleet_action(self, msg: FleetAction) -> None:
-        ids = tuple(msg.uav_ids)
-        actions = np.frombuffer(msg.acceleration, dtype=np.float32)
-        if actions.size != 2 * len(ids):
-            self.drops.drop("malformed", f"{len(ids)} UAV ids but {actions.size} acceleration "
-                            f"values on {self.fleet_action_topic}")
-            return
-        rows = self.rows_for.get(ids)
-        if rows is None:
-            known = [uav_id in self.row_of for uav_id in ids]
-            for uav_id, ok in zip(ids, known):
-                if not ok:
-                    self.drops.drop("wrong uav id",
-                                    f"uav_id {uav_id} on {self.fleet_action_topic}")
-            if not all(known):
-                actions = actions.reshape(-1, 2)[np.array(known, dtype=bool)].ravel()
-                ids = tuple(u for u, ok in zip(ids, known) if ok)
-            rows = np.array([self.row_of[u] for u in ids], dtype=int)
-            if all(known):
-                self.rows_for[ids] = rows
-        if rows.size and self.accept_actions(rows, msg.episode, msg.step,
-                                             actions.reshape(-1, 2)):
-            self.answered_on_fleet_action[rows] = True
-            if self.mode == "lockstep":
-                self.try_advance()
-
-    def accept_actions(self, rows: np.ndarray, episode: int, step: int,
-                       actions: np.ndarray) -> bool:
-        """Hand the actions (n, 2) of UAV rows ``rows`` for (episode, step) to the barrier.
-
-        Realtime: the episode and step fields are not checked; a UAV holds its last command,
-        as an autopilot holds its last setpoint (driven from `ros2 topic pub`).
-        """
-        refused, stale = self.barrier.accept(rows, episode, step, actions)
-        if stale:
-            self.drops.drop(stale, f"UAVs {[self.uav_ids[r] for r in rows]} answered "
-                            f"episode {episode} step {step}, current is episode "
-                            f"{self.episode} step {self.world.step_index}")
-            return False
-        for r in refused:
-            self.drops.drop("non-finite", f"UAV {self.uav_ids[r]} sent "
-                            f"{actions[list(rows).index(r)].tolist()}")
-        return len(refused) < len(rows)
-
     def pump(self) -> None:
         """After a step, take the answers on ``fleet_action`` directly until the episode ends.
 
@@ -431,15 +349,14 @@ class SimNode(Node):
         if self.colocated_groups:
             self.drive_colocated()
             return
-        self.fleet_waiter.pump(self.handle_fleet_action,
-                               lambda: not self.finished and not self.world.done)
+        self.fleet_waiter.pump(self.handle_fleet_action, self.loop.can_step)
 
     def drive_colocated(self) -> None:
         """Lockstep with agent groups in this process and on this thread (sim_with_agents).
 
         This works as rclcpp's intra-process delivery works for composed nodes: each step is
-        handed to the groups directly (publish_state -> ClientGroup.accept_observation), they
-        answer (``process``) and hand their answers back (accept_colocated), and so on,
+        handed to the groups directly (publish_observations -> ClientGroup.accept_observation),
+        they answer (``process``) and hand their answers back (accept_colocated), and so on,
         without waits, thread switches or DDS. The topics carry the same messages whenever
         anyone else listens (and every episode start), so what a ROS user sees and the numbers
         are those of any other layout. Hands back to the executor when nobody can answer (an
@@ -452,7 +369,7 @@ class SimNode(Node):
         self._driving = True
         try:
             until = time.monotonic() + PUMP_SLICE_S
-            while not self.finished and not self.world.done and time.monotonic() < until:
+            while self.loop.can_step() and time.monotonic() < until:
                 for group in self.colocated_groups:
                     group.process()
                 if self.colocated_answers:
@@ -469,196 +386,70 @@ class SimNode(Node):
         if self.colocated_answers or any(g.can_answer() for g in self.colocated_groups):
             self.colocated_wake.trigger()
 
-    def refresh_agents(self) -> np.ndarray:
-        """Return which agents are on the graph (a publisher on their action topic).
+    # ------------------------------------------------------------------ SimOutputs
+    def log(self, level: str, text: str) -> None:
+        log_at(self.get_logger(), level, text)
 
-        Queried from the timer, not per action: ten graph queries per incoming action cost
-        milliseconds.
-        """
-        alive = np.array([self.count_publishers(t) > 0 for t in self.action_topics])
-        back, gone = self.barrier.set_alive(alive)
-        for row in back:
-            self.get_logger().info(f"UAV {self.uav_ids[row]}'s agent is back on the graph")
-        for row in gone:
-            self.get_logger().warning(f"UAV {self.uav_ids[row]}'s agent is gone from the graph: "
-                                      "the UAV hovers, reported inactive")
-        return alive
+    def drop(self, reason: str, detail: str) -> None:
+        self.drops.drop(reason, detail)
 
-    def refresh_listeners(self) -> None:
-        """Give each new listener of uav_<j>/state the current step at once.
+    def end(self, text: str, code: int = 0) -> None:
+        end_run(self, text, code=code)
 
-        uav_<j>/state is published every step only while someone listens (counted here, from
-        the timer, not per step).
-        """
-        listeners = np.array([p.get_subscription_count() for p in self.state_pubs])
-        new = np.flatnonzero(listeners > self.state_listeners)
-        self.state_listeners = listeners
-        if new.size:
-            now = self.get_clock().now().to_msg()
-            for row in new:
-                self.state_pubs[row].publish(self.uav_state(row, now))
-
-    def try_advance(self, deadline_passed: bool = False) -> None:
-        if self.finished or self.world.done:
+    def episode_done(self, timing: dict | None) -> None:
+        """Publish the episode's metrics; log its lockstep step timing (and the bench's line)."""
+        loop = self.loop
+        self.episode_pub.publish(self.messages.episode_metrics(
+            loop.episode, loop.active, self.get_clock().now().to_msg()))
+        if timing is None:
             return
-        decision = self.barrier.decide(deadline_passed)
-        if decision is None:
-            return
-        if decision.late.size:
-            self.get_logger().warning(
-                f"step deadline: UAVs {[self.uav_ids[r] for r in decision.late]} "
-                "hover this step")
-        if self.world.step_index > 0:
-            self.step_latency_s.append(time.monotonic() - self.barrier.opened_at)
-        self.advance(active=decision.active)
-
-    def on_lockstep_timer(self) -> None:
-        if self.finished:
-            return
-        self.refresh_agents()
-        self.refresh_listeners()
-        if self.world.done:
-            self.next_episode()
-            return
-        # At step 0 agents may be training or waiting on the server: only a step in the
-        # middle of an episode has a deadline; a lost agent is seen on the graph at once.
-        self.try_advance(deadline_passed=self.barrier.deadline_passed(
-            self.world.step_index, time.monotonic(), self.step_deadline_s))
-        self.warn_if_stalled()
-
-    def warn_if_stalled(self) -> None:
-        """Say whom the lockstep waits for once it has waited stall_warning_s.
-
-        And again every stall_warning_s after: a step without a deadline (step 0, or before
-        the start) can wait for ever, and the log is where a user looks.
-        """
-        if self.finished or self.world.done:
-            return
-        stall = self.barrier.stall(time.monotonic(), self.stall_warning_s)
-        if stall is None:
-            return
-        uavs = [self.uav_ids[r] for r in stall.rows]
-        if stall.appearing:
-            self.get_logger().warning(f"waited {stall.waited_s:.0f} s for the agents of UAVs "
-                                      f"{uavs} to appear on the graph (no publisher on their "
-                                      "action topic); the first episode starts with every "
-                                      "agent")
-        else:
-            self.get_logger().warning(
-                f"episode {self.episode} step {self.world.step_index} has waited "
-                f"{stall.waited_s:.0f} s for UAVs {uavs}: their agents are on the graph but "
-                "have not answered (at an episode start an agent may be waiting on the server)")
-
-    def on_realtime_timer(self) -> None:
-        self.refresh_listeners()
-        if self.awaiting_vehicles:
-            if self.place_measured_vehicles():
-                self.awaiting_vehicles = False
-                self.publish_state()
-            else:
-                silent = [u for u, ok in zip(self.uav_ids, self.measured.fresh(time.monotonic()))
-                          if not ok]
-                self.get_logger().info(f"twin: episode {self.episode} waits for the measured "
-                                       f"state of UAVs {silent}", throttle_duration_sec=10.0)
-            return
-        if self.world.done:
-            self.next_episode()
-            return
-        self.advance(active=np.ones(len(self.uav_ids), dtype=bool))
-
-    def next_episode(self) -> None:
-        if self.max_episodes and self.episodes_started >= self.max_episodes:
-            if not self.finished:
-                end_run(self, f"{self.max_episodes} episodes done")
-            self.finished = True
-            return
-        self.reset_episode(self.episode + 1)
-
-    def advance(self, active: np.ndarray) -> None:
-        if self.measured is not None:
-            position, velocity, active = self.measured.for_step(self.world.position_m,
-                                                                time.monotonic())
-            result = self.world.step_measured(position, velocity, active=active)
-        else:
-            result = self.world.step(self.barrier.taken(), active=active)
-        self.active = active
-        self.obs, self.last_reward, self.last_info = result.obs, result.reward, result.info
-        self.publish_state()
-        if result.done:
-            self.publish_episode_metrics()
-            self.log_step_latency()
-            if self.mode == "lockstep":
-                self.next_episode()   # the next episode starts at once, not on the next timer
-
-    def log_step_latency(self) -> None:
-        """Log the sim-side lockstep timing of the episode; also a JSON line (the bench's).
-
-        latency = from publishing step k's observations to having every action for it
-        (k >= 1: step 0 waits for downloads and updates); period = from publishing step k to
-        publishing step k + 1 (k >= 1), i.e. latency + the world step + publishing.
-        """
-        lat, self.step_latency_s = self.step_latency_s, []
-        period, self.step_period_s = self.step_period_s, []
-        if self.mode != "lockstep" or not lat or not period:
-            return
-        ms = sorted(x * 1e3 for x in lat)
-        timing = {"episode": self.episode, "steps": len(ms),
-                  "latency_ms": {"median": statistics.median(ms),
-                                 "p90": ms[int(0.9 * (len(ms) - 1))], "max": ms[-1]},
-                  "period_ms": {"median": statistics.median(period) * 1e3}}
+        lat = timing["latency_ms"]
         self.get_logger().info(
-            f"episode {self.episode} step latency: median {timing['latency_ms']['median']:.3f}"
-            f" ms, p90 {timing['latency_ms']['p90']:.3f} ms, max {ms[-1]:.3f} ms over "
-            f"{len(ms)} steps; step period: median {timing['period_ms']['median']:.3f} ms")
+            f"episode {timing['episode']} step latency: median {lat['median']:.3f} ms, p90 "
+            f"{lat['p90']:.3f} ms, max {lat['max']:.3f} ms over {timing['steps']} steps; "
+            f"step period: median {timing['period_ms']['median']:.3f} ms")
         if self.step_timing_file:
             with open(self.step_timing_file, "a", encoding="utf-8") as fh:
                 fh.write(json.dumps(timing) + "\n")
 
-    def publish_episode_metrics(self) -> None:
-        self.episode_pub.publish(self.messages.episode_metrics(
-            self.episode, self.active, self.get_clock().now().to_msg()))
+    def publish_observations(self) -> None:
+        """Publish the lockstep channel: one message with every UAV's observation and reward.
 
-    # ------------------------------------------------------------------ publishing
-    def publish_state(self) -> None:
-        world, env = self.world, self.cfg.env
+        Agent groups on this thread get it directly (as rclcpp's intra-process delivery
+        does); it goes through DDS where anyone else may need it: without such groups, while
+        others listen, and at every episode start, so the transient-local history always
+        holds the latest one for an agent that joins later.
+        """
+        loop, world = self.loop, self.world
         step, done = world.step_index, world.done
-        # The lockstep channel first: one message with every UAV's observation and reward.
-        # Agent groups on this thread get it directly (as rclcpp's intra-process delivery
-        # does); it goes through DDS where anyone else may need it: without such groups,
-        # while others listen, and at every episode start, so the transient-local history
-        # always holds the latest one for an agent that joins later.
         groups = self.colocated_groups
+        self.stamp = None
         if not groups or step == 0 or \
                 self.fleet_obs_pub.get_subscription_count() > len(groups):
-            now = self.get_clock().now().to_msg()
-            lockstep = self.fleet_obs_msg
-            if lockstep is None:
-                lockstep = self.fleet_obs_msg = FleetObservation(
-                    obs_dim=int(self.obs.shape[1]), uav_ids=list(self.uav_ids),
-                    config_hash=config_hash(self.cfg, OBSERVATION_SECTIONS))
-                lockstep.header.frame_id = self.world_frame
-            lockstep.episode, lockstep.step, lockstep.done = self.episode, step, done
-            lockstep.run_id = self.run.run_id
-            lockstep.header.stamp = now
-            lockstep.active = self.active.tolist()
-            lockstep.reward = float_array(self.last_reward, "d")
-            lockstep.observation = float_array(self.obs, "f")
-            self.fleet_obs_pub.publish(lockstep)
-        else:
-            now = None
+            self.stamp = self.get_clock().now().to_msg()
+            msg = self.fleet_obs_msg
+            msg.episode, msg.step, msg.done = loop.episode, step, done
+            msg.run_id = self.run.run_id
+            msg.header.stamp = self.stamp
+            msg.active = loop.active.tolist()
+            msg.reward = float_array(loop.last_reward, "d")
+            msg.observation = float_array(loop.obs, "f")
+            self.fleet_obs_pub.publish(msg)
         if groups:
             # the values the message carries (float32 observations, float64 rewards), copied
-            ids = self.uav_id_tuple
-            rewards = np.array(self.last_reward, dtype=np.float64)
-            obs = np.array(self.obs, dtype=np.float32)
+            rewards = np.array(loop.last_reward, dtype=np.float64)
+            obs = np.array(loop.obs, dtype=np.float32)
             for group in groups:
-                group.accept_observation((self.episode, step), ids, bool(done), rewards, obs)
+                group.accept_observation((loop.episode, step), self.uav_id_tuple, bool(done),
+                                         rewards, obs)
             if not self._driving:
                 self.colocated_wake.trigger()
-        published = time.monotonic()
-        if step >= 2 and self.mode == "lockstep":
-            self.step_period_s.append(published - self.barrier.opened_at)
-        self.barrier.open(self.episode, step, published)
+
+    def publish_monitoring(self) -> None:
+        """Publish the per-UAV states and the monitoring topics of the current step."""
+        world, env = self.world, self.cfg.env
+        step, done = world.step_index, world.done
+        now = self.stamp
         # Then the per-UAV states and the monitoring topics: every step for the UAVs someone
         # listens to, at the monitoring cadence (and at reset and end) for whatever has a
         # subscriber. Nothing is built for topics nobody subscribes to: building the Python
@@ -681,22 +472,24 @@ class SimNode(Node):
                 states[row] = self.uav_state(row, now)
                 self.state_pubs[row].publish(states[row])
         if fleet_listened:
-            fleet = FleetState(episode=self.episode, step=step, episode_steps=env.episode_steps,
-                               step_duration=env.step_s, done=done, uavs=list(states.values()))
+            fleet = FleetState(episode=self.loop.episode, step=step,
+                               episode_steps=env.episode_steps, step_duration=env.step_s,
+                               done=done, uavs=list(states.values()))
             fleet.header.stamp, fleet.header.frame_id = now, self.world_frame
             self.fleet_pub.publish(fleet)
         if watched:
-            self.publish_monitoring({row: states[row] for row in watched})
+            self.publish_watched({row: states[row] for row in watched})
 
     def monitoring_listened(self, row: int) -> bool:
         return any(pub.get_subscription_count() for pub in
                    (self.odom_pubs[row], self.aoi_pubs[row], self.marker_pubs[row]))
 
     def uav_state(self, row: int, stamp) -> UavState:
-        return self.messages.uav_state(row, stamp, self.episode, self.active, self.last_reward,
-                                       self.obs, self.last_info)
+        loop = self.loop
+        return self.messages.uav_state(row, stamp, loop.episode, loop.active, loop.last_reward,
+                                       loop.obs, loop.last_info)
 
-    def publish_monitoring(self, states: dict) -> None:
+    def publish_watched(self, states: dict) -> None:
         """Publish odometry, AoI report and markers of the UAV rows in ``states``.
 
         ``states`` maps row -> UavState; each topic is published only if it has a subscriber.
@@ -708,7 +501,7 @@ class SimNode(Node):
             want_markers = self.marker_pubs[row].get_subscription_count() > 0
             if not (want_aoi or want_markers):
                 continue
-            report = self.messages.aoi_report(row, state, self.last_info)
+            report = self.messages.aoi_report(row, state, self.loop.last_info)
             if want_aoi:
                 self.aoi_pubs[row].publish(report)
             if want_markers:
