@@ -40,6 +40,7 @@ import torch
 from feddpr_sim.config import ExperimentConfig, load_config, save_config
 from feddpr_sim import numerics
 from feddpr_sim.hashing import config_hash, model_hash, param_checksum
+from feddpr_sim.observation import ObservationLayout
 from feddpr_sim.world import FleetWorld
 
 from feddpr_agents.client import LocalTrainer, episode_seeds_for
@@ -166,15 +167,20 @@ def _is_eval_round(cfg: ExperimentConfig, r: int) -> bool:
 
 
 class FederatedRun:
-    """One run directory: set-up, resume, the round loop and the outputs."""
+    """The server's side of one run: its RoundState and its directory (files, resume).
+
+    ``begin`` / ``evaluation_for`` / ``record_round`` / ``finish``, step by step: the ROS
+    server node drives them from its services (the agents train elsewhere), ``InProcessRun``
+    from its own clients. It builds no world and no clients.
+    """
 
     def __init__(self, cfg: ExperimentConfig, out_dir: Path,
                  progress: Callable[[Progress], Any] | None,
-                 checkpoint_interval_s: float = 0.0, poisoning: Any = None) -> None:
+                 checkpoint_interval_s: float = 0.0,
+                 initial_params: np.ndarray | None = None) -> None:
         if not checkpoint_interval_s >= 0.0:
             raise ValueError(f"checkpoint_interval_s must be >= 0, got {checkpoint_interval_s}")
         self.cfg = cfg
-        self.poisoning = poisoning        # attacks.Poisoning: tests the aggregation rules
         self.paths = RunPaths(out_dir)
         self.progress = progress
         # Files (CSV, checkpoint, partial summary) after every round when 0, else at most
@@ -185,12 +191,18 @@ class FederatedRun:
         self.config_hash = config_hash(cfg)
         self.numerics = numerics.fingerprint()   # which machines can give these bits
         self.num_uavs = cfg.env.num_uavs
-        self.world = FleetWorld(cfg.env)
-        self.layout = build_layout(self.world.obs_dim, cfg.ppo)
-        theta0 = initial_parameters(cfg, self.layout)
+        self.layout = build_layout(ObservationLayout(cfg.env).obs_dim, cfg.ppo)
+        # theta^(0): the configuration's initialisation, or a trained model to go on from
+        # (online training with vehicles in the loop starts from the deployed model)
+        if initial_params is None:
+            theta0 = initial_parameters(cfg, self.layout)
+        elif np.shape(initial_params) != (self.layout.total_size,):
+            raise TrainingError(f"the initial model has {np.size(initial_params)} parameters; "
+                                f"this configuration's model has {self.layout.total_size}")
+        else:
+            theta0 = np.asarray(initial_params, dtype=np.float32)
         self.rounds = RoundState.from_config(cfg, theta0, make_schedule(cfg.method))
         self._round_start_global = np.array(self.rounds.global_params)   # theta^(next round)
-        self.clients = LocalTrainer(cfg, self.layout, range(self.num_uavs), cfg.fl.seed)
         self.log = MetricsLog(self.paths.metrics, self.num_uavs)
         self.next_round = 0
         self.local_params: np.ndarray | None = None   # theta_j after the last round trained
@@ -209,7 +221,7 @@ class FederatedRun:
         return {
             "format": CHECKPOINT_FORMAT, "config_hash": self.config_hash,
             "method": self.cfg.method.name, "next_round": self.next_round,
-            "round_state": self.rounds.state_dict(), "clients": self.clients.state_dict(),
+            "round_state": self.rounds.state_dict(),
             "local_params": self.local_params, "metrics_rows": self.log.state(),
             "initial_eval": self.initial_eval, "refused_uploads": self.refused,
             "episodes_done": self.episodes_done, "wall_time_s": self.wall_time_s(),
@@ -225,7 +237,6 @@ class FederatedRun:
                 "directory or resume=False to start over")
         self.rounds.load_state_dict(state["round_state"])
         self._round_start_global = np.array(self.rounds.global_params)
-        self.clients.load_state_dict(state["clients"])
         self.next_round = int(state["next_round"])
         self.local_params = state["local_params"]
         self.log.load_state(state["metrics_rows"])
@@ -271,45 +282,6 @@ class FederatedRun:
             "numerics": self.numerics,
         }
 
-    # ---- one round ------------------------------------------------------------------------
-    def train_round(self, r: int) -> tuple[Any, dict[str, float]]:
-        cfg, rounds, clients = self.cfg, self.rounds, self.clients
-        for uav in range(self.num_uavs):
-            rounds.offer_global(uav)   # counts one model copy down per client
-        # A writable copy: the trainer hands it to torch, which wants writable buffers.
-        clients.start_round(r, np.array(rounds.global_params), rounds.mu_global)
-        episode_metrics = []
-        for iteration in range(cfg.fl.local_iterations):
-            for seed in episode_seeds_for(cfg, r, iteration):
-                obs = self.world.reset(seed)
-                done = False
-                while not done:
-                    step = self.world.step(clients.act(obs))
-                    clients.observe(step.reward, step.done)
-                    obs, done = step.obs, bool(step.done)
-                episode_metrics.append(self.world.episode_metrics().fleet)
-                self.episodes_done += 1
-            clients.update()
-        params, counts = clients.local_params(), clients.num_samples()
-        for uav in range(self.num_uavs):
-            upload, count = params[uav], int(counts[uav])
-            if self.poisoning is not None:
-                upload, count = self.poisoning.apply(uav, upload, count)
-            accepted, reason = rounds.submit(uav, r, count, upload, param_checksum(upload))
-            if not accepted:
-                self.refused.append({"round": r, "uav": uav + 1, "reason": reason})
-        # In process nobody can upload later: an incomplete round is closed at its deadline.
-        deadline = rounds.opened_at_s + rounds.round_deadline_s
-        if not rounds.ready_to_close(deadline):
-            reasons = [f["reason"] for f in self.refused if f["round"] == r]
-            raise TrainingError(f"round {r}: only {len(rounds.uploaded_clients)} uploads "
-                                f"accepted, fl.min_clients is {rounds.min_clients}; refused: "
-                                f"{reasons}")
-        result = rounds.close_round(None if not rounds.missing_clients else deadline)
-        self.local_params = params
-        train = self.train_metrics(episode_metrics)
-        return result, train
-
     @staticmethod
     def train_metrics(episode_metrics: list) -> dict[str, float]:
         """Fleet metrics of a round's local rollouts: the mean over its episodes."""
@@ -334,8 +306,8 @@ class FederatedRun:
             elapsed_s=self.wall_time_s(), eta_s=pace * (self.cfg.fl.rounds - r - 1)))
 
     # ---- the run --------------------------------------------------------------------------
-    # The server side of a run, step by step. ``execute`` drives it in process; the ROS
-    # server node drives the same steps from its services, so both write the same files.
+    # Step by step. ``InProcessRun.execute`` drives it in process; the ROS server node drives
+    # the same steps from its services, so both write the same files.
     def begin(self, resume: bool) -> dict[str, Any] | None:
         """Open the run directory: resume or start over.
 
@@ -439,6 +411,79 @@ class FederatedRun:
         write_summary(self.paths.summary, summary)   # last: complete == true commits the run
         return summary
 
+    def write_models(self) -> None:
+        meta = {"method": self.cfg.method.name, "round": self.cfg.fl.rounds,
+                "config_hash": self.config_hash}
+        save_model(self.paths.global_model(), self.rounds.global_params, self.layout,
+                   kind="global", **meta)
+        if self.local_params is not None:
+            for uav, params in enumerate(self.local_params):
+                save_model(self.paths.uav_model(uav), params, self.layout, kind="uav",
+                           uav=uav, **meta)
+
+
+class InProcessRun(FederatedRun):
+    """Algorithm 1 in one process: a ``FederatedRun`` plus the world and every client.
+
+    The clients (one batched ``LocalTrainer``, ids 0..J-1) fly one ``FleetWorld``; their
+    state (method state, noise generators) goes into the checkpoint with the server's.
+    ``poisoning`` (an ``attacks.Poisoning``) rewrites some UAVs' uploads, to test the
+    aggregation rules.
+    """
+
+    def __init__(self, cfg: ExperimentConfig, out_dir: Path,
+                 progress: Callable[[Progress], Any] | None,
+                 checkpoint_interval_s: float = 0.0, poisoning: Any = None) -> None:
+        super().__init__(cfg, out_dir, progress, checkpoint_interval_s)
+        self.poisoning = poisoning
+        self.world = FleetWorld(cfg.env)
+        self.clients = LocalTrainer(cfg, self.layout, range(self.num_uavs), cfg.fl.seed)
+
+    def checkpoint_state(self) -> dict[str, Any]:
+        return {**super().checkpoint_state(), "clients": self.clients.state_dict()}
+
+    def restore(self, state: dict[str, Any]) -> None:
+        super().restore(state)
+        self.clients.load_state_dict(state["clients"])
+
+    def train_round(self, r: int) -> tuple[Any, dict[str, float]]:
+        cfg, rounds, clients = self.cfg, self.rounds, self.clients
+        for uav in range(self.num_uavs):
+            rounds.offer_global(uav)   # counts one model copy down per client
+        # A writable copy: the trainer hands it to torch, which wants writable buffers.
+        clients.start_round(r, np.array(rounds.global_params), rounds.mu_global)
+        episode_metrics = []
+        for iteration in range(cfg.fl.local_iterations):
+            for seed in episode_seeds_for(cfg, r, iteration):
+                obs = self.world.reset(seed)
+                done = False
+                while not done:
+                    step = self.world.step(clients.act(obs))
+                    clients.observe(step.reward, step.done)
+                    obs, done = step.obs, bool(step.done)
+                episode_metrics.append(self.world.episode_metrics().fleet)
+                self.episodes_done += 1
+            clients.update()
+        params, counts = clients.local_params(), clients.num_samples()
+        for uav in range(self.num_uavs):
+            upload, count = params[uav], int(counts[uav])
+            if self.poisoning is not None:
+                upload, count = self.poisoning.apply(uav, upload, count)
+            accepted, reason = rounds.submit(uav, r, count, upload, param_checksum(upload))
+            if not accepted:
+                self.refused.append({"round": r, "uav": uav + 1, "reason": reason})
+        # In process nobody can upload later: an incomplete round is closed at its deadline.
+        deadline = rounds.opened_at_s + rounds.round_deadline_s
+        if not rounds.ready_to_close(deadline):
+            reasons = [f["reason"] for f in self.refused if f["round"] == r]
+            raise TrainingError(f"round {r}: only {len(rounds.uploaded_clients)} uploads "
+                                f"accepted, fl.min_clients is {rounds.min_clients}; refused: "
+                                f"{reasons}")
+        result = rounds.close_round(None if not rounds.missing_clients else deadline)
+        self.local_params = params
+        train = self.train_metrics(episode_metrics)
+        return result, train
+
     def execute(self, resume: bool) -> dict[str, Any]:
         finished = self.begin(resume)
         if finished is not None:
@@ -453,16 +498,6 @@ class FederatedRun:
                 return self.summary(False, None)
         self.write_files()   # the checkpoint after the last round, as with every-round files
         return self.finish()
-
-    def write_models(self) -> None:
-        meta = {"method": self.cfg.method.name, "round": self.cfg.fl.rounds,
-                "config_hash": self.config_hash}
-        save_model(self.paths.global_model(), self.rounds.global_params, self.layout,
-                   kind="global", **meta)
-        if self.local_params is not None:
-            for uav, params in enumerate(self.local_params):
-                save_model(self.paths.uav_model(uav), params, self.layout, kind="uav",
-                           uav=uav, **meta)
 
 
 # In process a round takes ~0.3 s, so the files are brought up to date every 10 s: a run
@@ -487,7 +522,7 @@ def run_training(cfg: ExperimentConfig, out_dir: str | Path, resume: bool = True
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(1)   # one thread: reproducible sums and no oversubscription
     try:
-        return FederatedRun(cfg, Path(out_dir), progress, checkpoint_interval_s,
+        return InProcessRun(cfg, Path(out_dir), progress, checkpoint_interval_s,
                             poisoning).execute(resume)
     finally:
         unlock_run_directory(Path(out_dir))
