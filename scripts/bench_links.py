@@ -32,11 +32,11 @@ SMALL = {"env.episode_steps": 20, "env.num_ues": 30, "fl.eval_interval": 1000}
 
 
 def round_seconds(out: Path) -> list[float]:
-    """Return the wall seconds between the server's closed rounds, from its log's stamps."""
-    stamps = []
-    for line in (out / "logs" / "fl_server.log").read_text().splitlines():
-        if " aggregated from UAVs " in line:
-            stamps.append(float(line.split("[", 2)[2].split("]", 1)[0]))
+    """Return the wall seconds between the server's closed rounds (its round_timing.jsonl)."""
+    from feddpr_server.checkpoint import RunPaths
+
+    lines = RunPaths(out).round_timing.read_text(encoding="utf-8").splitlines()
+    stamps = [json.loads(line)["closed_at_unix_s"] for line in lines if line.strip()]
     return [b - a for a, b in zip(stamps, stamps[1:])]
 
 

@@ -3,6 +3,7 @@
 Every graph here runs on this test run's own ROS_DOMAIN_ID with localhost discovery, waits
 on the graph (never on fixed sleeps) and ends only the processes it started.
 """
+import json
 import os
 import signal
 import sys
@@ -95,6 +96,12 @@ def test_graph_run_equals_in_process_run_file_for_file(tmp_path, agents_per_proc
     for name in ("metrics.csv", "models/global.npz", "models/uav0.npz"):
         assert (tmp_path / "graph" / name).read_bytes() == \
             (tmp_path / "inproc" / name).read_bytes(), name
+    # the wall-clock times metrics.csv leaves out: one line per closed round, in order
+    timing = [json.loads(line) for line in
+              (tmp_path / "graph" / "round_timing.jsonl").read_text().splitlines()]
+    assert [t["round"] for t in timing] == list(range(cfg.fl.rounds))
+    assert all(t["uav_ids"] == [1, 2, 3] and t["duration_s"] > 0 for t in timing)
+    assert all(a["closed_at_unix_s"] < b["closed_at_unix_s"] for a, b in zip(timing, timing[1:]))
     assert_all_stopped(opts.processes)
 
 

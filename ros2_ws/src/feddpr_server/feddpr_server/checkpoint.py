@@ -244,6 +244,15 @@ class RunPaths:
         return self.root / "checkpoint.npz"
 
     @property
+    def round_timing(self) -> Path:
+        """JSON lines, one per closed round of the graph's server: when, how long, who.
+
+        Wall-clock times are kept out of metrics.csv (it is byte-identical between runs of
+        the same numbers); this is where a tool finds them instead of the server's log.
+        """
+        return self.root / "round_timing.jsonl"
+
+    @property
     def models(self) -> Path:
         return self.root / "models"
 

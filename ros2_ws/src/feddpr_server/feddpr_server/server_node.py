@@ -21,6 +21,7 @@ launch (feddpr_server's train.launch.py) then stops the server.
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from pathlib import Path
@@ -43,6 +44,7 @@ from feddpr_agents.model_transfer import chunk_message
 from feddpr_sim.credentials import CredentialError, load_keyring
 
 from .authentication import UploadAuthenticator
+from .checkpoint import CheckpointError, load_model
 from .trainer import FederatedRun, TrainingError, default_run_dir
 
 DEFAULT_NAMESPACE = "feddpr"
@@ -66,9 +68,15 @@ class ServerNode(Node):
                                  "(scripts/feddpr keys); '' = uploads need no signature")
         keys = load_keyring(keyring) if keyring else None     # CredentialError: exit 2
         run_id = declare_run_id(params, server=True)
+        initial_model = params.declare(
+            "initial_model", "", "theta^(0) from this model file (models/global.npz of a run "
+            "with the same model configuration); '' = the configuration's initialisation")
+        if initial_model and not Path(initial_model).is_file():
+            raise ConfigError(f"invalid parameter 'initial_model': no model file {initial_model}")
+        initial = load_model(initial_model)[0] if initial_model else None  # CheckpointError
         self.get_logger().info(f"run directory: {Path(out_dir).resolve()}")
 
-        self.run = FederatedRun(self.cfg, Path(out_dir), progress=None)
+        self.run = FederatedRun(self.cfg, Path(out_dir), progress=None, initial_params=initial)
         self.rounds = self.run.rounds
         self.num_uavs = self.cfg.env.num_uavs
         self.episodes_per_round = (self.cfg.fl.local_iterations
@@ -165,6 +173,13 @@ class ServerNode(Node):
         except OSError as exc:
             return self.stop_on_write_error(exc)
         duration = now - self.round_opened_wall
+        try:
+            with open(self.run.paths.round_timing, "a", encoding="utf-8") as fh:
+                fh.write(json.dumps({"round": r, "closed_at_unix_s": time.time(),
+                                     "duration_s": duration,
+                                     "uav_ids": [u + 1 for u in result.participants]}) + "\n")
+        except OSError as exc:
+            return self.stop_on_write_error(exc)
         self.get_logger().info(
             f"round {r + 1}/{self.cfg.fl.rounds} aggregated from UAVs "
             f"{[u + 1 for u in result.participants]}, mu_global {result.mu_global:.2e}, "
@@ -368,7 +383,7 @@ class ServerNode(Node):
 
 def main(args=None) -> int:
     return run_node(ServerNode, "fl_server", args,
-                    errors=(ConfigError, TrainingError, CredentialError))
+                    errors=(ConfigError, TrainingError, CredentialError, CheckpointError))
 
 
 if __name__ == "__main__":
