@@ -13,6 +13,14 @@ bridges of real vehicles start disabled: enable each with
 per step, the bridges' modes and safety interventions. After the last episode it evaluates the
 same model on the same episodes in the sim alone (same layouts, same starts) and prints both
 side by side; ``<out>/deploy.json`` has them. Ctrl-C stops everything.
+
+    scripts/feddpr deploy --model RUN_DIR/models/global.npz --emulate --train 5
+
+trains online with the vehicles in the loop instead: a federated server starting from the
+model (``initial_model``), the agents of every UAV in place of the pilot, and the twin paced
+by them (``twin_pacing:=agents``: a step once every agent answered, at most one per step_s).
+The run (metrics.csv, models/, round_timing.jsonl) is written to ``<out>/run``; the script
+prints each round's training EE, AoI and reward, measured on the vehicles.
 """
 
 from __future__ import annotations
@@ -50,7 +58,12 @@ def parse_args(argv=None):
     parser.add_argument("--action", choices=("mean", "sample"), default="mean")
     parser.add_argument("--out", type=Path, default=REPO / "logs" / "deploy")
     parser.add_argument("--domain-id", type=int, default=None)
+    parser.add_argument("--train", type=int, default=0, metavar="ROUNDS",
+                        help="train online for ROUNDS federated rounds from the model, the "
+                             "vehicles in the loop (0: fly the model, inference only)")
     args = parser.parse_args(argv)
+    if args.train < 0:
+        parser.error("--train takes a number of rounds >= 1 (0: no training)")
     if args.emulate and args.stack == "px4":
         parser.error("--emulate emulates the standard-message stacks only (px4_msgs is not "
                      "on PyPI): use --stack mavros, ardupilot or as2")
@@ -67,10 +80,14 @@ def model_config(args):
     if not args.model.is_file():
         raise SystemExit(f"[deploy] no model file {args.model}")
     overrides = {} if args.steps is None else {"env.episode_steps": args.steps}
+    if args.train:
+        overrides["fl.rounds"] = args.train
     return load_config(config if config.is_file() else None, overrides), config
 
 
 def plan(cfg, config: Path, args, params: Path) -> list[NodeProcess]:
+    from feddpr_sim.run_identity import ros_argument
+
     j, logs = cfg.env.num_uavs, args.out / "logs"
     ros = ["--ros-args", "--params-file", str(params)]
     nodes = []
@@ -85,14 +102,25 @@ def plan(cfg, config: Path, args, params: Path) -> list[NodeProcess]:
         str(executable("feddpr_bridge", "bridges")), "--count", str(j), "--vehicle-namespace",
         args.vehicle_namespace, *ros, "-p", f"stack:={args.stack}",
         "-p", f"enable_on_start:={str(args.emulate).lower()}"], logs / "bridges.log"))
-    nodes.append(NodeProcess("pilot", [
-        str(executable("feddpr_bridge", "pilot_node")), "--ros-args",
-        "-p", f"model:={args.model}", "-p", f"config_file:={config}",
-        "-p", f"action:={args.action}"], logs / "pilot.log"))
-    nodes.append(NodeProcess("sim", [
-        str(executable("feddpr_sim", "sim_node")), *ros, "-p", "mode:=twin",
-        "-p", f"rate_hz:={1.0 / cfg.env.step_s}", "-p", f"max_episodes:={args.episodes}"],
-        logs / "sim.log"))
+    twin = ["-p", "mode:=twin", "-p", f"rate_hz:={1.0 / cfg.env.step_s}"]
+    if args.train:
+        # the server goes on from the model; the agents fly and learn; the twin waits for them
+        run = ["-p", ros_argument(args.run_id)]
+        nodes.append(NodeProcess("fl_server", [
+            str(executable("feddpr_server", "server_node")), *ros, *run,
+            "-p", f"out_dir:={args.out / 'run'}", "-p", "resume:=false",
+            "-p", f"initial_model:={args.model.resolve()}"], logs / "fl_server.log"))
+        nodes.append(NodeProcess("agents", [
+            str(executable("feddpr_agents", "agents")), *ros, *run], logs / "agents.log"))
+        twin += [*run, "-p", "twin_pacing:=agents"]
+    else:
+        nodes.append(NodeProcess("pilot", [
+            str(executable("feddpr_bridge", "pilot_node")), "--ros-args",
+            "-p", f"model:={args.model}", "-p", f"config_file:={config}",
+            "-p", f"action:={args.action}"], logs / "pilot.log"))
+        twin += ["-p", f"max_episodes:={args.episodes}"]
+    nodes.append(NodeProcess("sim", [str(executable("feddpr_sim", "sim_node")), *ros, *twin],
+                             logs / "sim.log"))
     return nodes
 
 
@@ -187,12 +215,39 @@ def sim_only(cfg, args, episode: int, starts: np.ndarray | None) -> dict:
             "same_starts": starts is not None}
 
 
+def training_report(args) -> dict:
+    """Print and return each round's training metrics, measured on the vehicles."""
+    import csv
+
+    from feddpr_server.checkpoint import RunPaths
+
+    paths = RunPaths(args.out / "run")
+    with open(paths.metrics, newline="", encoding="utf-8") as fh:
+        # (the last row, R, is the final model's evaluation: nothing was trained in it)
+        rounds = [{"round": int(row["round"]), "train_ee": float(row["train_ee"]),
+                   "train_aoi": float(row["train_aoi"]),
+                   "train_reward": float(row["train_reward"])}
+                  for row in csv.DictReader(fh) if row["train_ee"]]
+    summary = json.loads(paths.summary.read_text(encoding="utf-8"))
+    print("\n| round | EE on the vehicles (Kbits/J) | AoI (s) | reward |")
+    print("|---|---|---|---|")
+    for row in rounds:
+        print(f"| {row['round']} | {row['train_ee']:.2f} | {row['train_aoi']:.1f} | "
+              f"{row['train_reward']:.0f} |")
+    return {"run": str(paths.root), "rounds": rounds, "complete": bool(summary.get("complete")),
+            "final_model": str(paths.models / "global.npz"),
+            "final_model_sha256": summary.get("final_model_sha256")}
+
+
 def _terminated(signum, frame):
     raise KeyboardInterrupt     # SIGTERM stops the deployment as Ctrl-C does
 
 
 def main(argv=None) -> int:
+    from feddpr_sim.run_identity import new_run_id
+
     args = parse_args(argv)
+    args.run_id = new_run_id()
     cfg, config = model_config(args)
     args.out.mkdir(parents=True, exist_ok=True)
     params = write_params_file(cfg, args.out)
@@ -208,8 +263,11 @@ def main(argv=None) -> int:
     monitor = Monitor(cfg.env.num_uavs)
     sim = nodes[-1]
     code = 0
+    episodes = (f"{args.train} round(s) of online training, "
+                f"{cfg.fl.local_iterations * cfg.ppo.episodes_per_iteration} episodes each,"
+                if args.train else f"{args.episodes} episode(s)")
     print(f"[deploy] {cfg.env.num_uavs} {'emulated ' if args.emulate else ''}{args.stack} "
-          f"vehicles, {args.episodes} episode(s) of {cfg.env.episode_steps} steps in real "
+          f"vehicles, {episodes} of {cfg.env.episode_steps} steps in real "
           f"time ({cfg.env.episode_steps * cfg.env.step_s:.0f} s each), domain "
           f"{env['ROS_DOMAIN_ID']}; logs in {args.out / 'logs'}", flush=True)
     if not args.emulate:
@@ -232,7 +290,8 @@ def main(argv=None) -> int:
         while sim.alive():
             monitor.spin(1.0)
             for node in nodes[:-1]:
-                if not node.alive():
+                # training over, the agents exit 0 (the server stays up, idle, till stopped)
+                if not node.alive() and not (args.train and node.proc.returncode == 0):
                     raise GraphError(f"{node.name} exited ({node.proc.returncode}); its log "
                                      f"{node.log_path}:\n{node.tail()}")
             if time.monotonic() - last_print >= 10.0:
@@ -254,6 +313,15 @@ def main(argv=None) -> int:
         monitor.close()
     if code:
         return code
+    if args.train:
+        training = training_report(args)
+        (args.out / "deploy.json").write_text(json.dumps({
+            "model": str(args.model), "stack": args.stack, "emulate": args.emulate,
+            "steps": cfg.env.episode_steps, "training": training,
+            "bridge_interventions": monitor.interventions()}, indent=1))
+        print(f"[deploy] done: {len(training['rounds'])} round(s) trained on the vehicles; "
+              f"the model is {training['final_model']}; {args.out / 'deploy.json'}")
+        return 0 if training["complete"] else 1
     rows = []
     for metrics in monitor.episodes:
         alone = sim_only(cfg, args, metrics.episode, monitor.starts.get(metrics.episode))

@@ -7,6 +7,7 @@ ends only the groups it started.
 
 from __future__ import annotations
 
+import json
 import signal
 import time
 from pathlib import Path
@@ -290,3 +291,21 @@ def test_launch_deploy_flies_a_model_and_ends(cli_env, tmp_path):
         assert_clean_exit(launch, 0, timeout_s=180)
     assert "1 episodes done" in launch.output()
     assert "flying 10 UAVs" in launch.output()
+
+
+def test_launch_deploy_trains_online_and_ends(cli_env, tmp_path):
+    """``deploy.launch.py train_rounds:=1``: the agents train on the twin, then it ends.
+
+    A server going on from the committed model, the agents of the 10 UAVs, the twin paced by
+    them; the launch ends with exit 0 once training is complete, the run in ``run_dir``.
+    """
+    model = (REPO / "results" / "runs" / "feddpr-learner-k10-L300-a0.03-s0-6b40a754"
+             / "models" / "global.npz")
+    run_dir = tmp_path / "run"
+    with started(["ros2", "launch", "feddpr_bridge", "deploy.launch.py", f"model:={model}",
+                  "emulate:=true", "steps:=3", "train_rounds:=1", f"run_dir:={run_dir}"],
+                 tmp_path / "launch.log") as launch:
+        assert_clean_exit(launch, 0, timeout_s=240)
+    assert "training complete" in launch.output()
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["complete"] and summary["rounds_completed"] == 1

@@ -31,3 +31,28 @@ def test_deploy_emulated_fleet_end_to_end(tmp_path):
     assert twin["ee"] > 5.0
     for name in ("sim", "pilot", "bridges", "emulator"):
         assert (out / "logs" / f"{name}.log").is_file()
+
+
+def test_deploy_trains_online_with_the_emulated_vehicles_in_the_loop(tmp_path):
+    """--train: the server goes on from the model, the agents fly and learn on the twin."""
+    import numpy as np
+
+    from feddpr_server.checkpoint import load_model
+
+    out = tmp_path / "deploy"
+    proc = subprocess.run([sys.executable, "scripts/deploy.py", "--model", str(MODEL),
+                           "--emulate", "--steps", "3", "--train", "1", "--out", str(out)],
+                          cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    training = json.loads((out / "deploy.json").read_text())["training"]
+    assert training["complete"]
+    (trained,) = training["rounds"]
+    assert trained["round"] == 0 and trained["train_ee"] > 5.0     # flown by the vehicles
+    assert f"| 0 | {trained['train_ee']:.2f} |" in proc.stdout
+    # every vehicle's agent took part, and the model moved on from the deployed one
+    (closed,) = [json.loads(line) for line in (out / "run" / "round_timing.jsonl").open()]
+    assert closed["uav_ids"] == list(range(1, 11))
+    initial, final = load_model(MODEL)[0], load_model(training["final_model"])[0]
+    assert initial.shape == final.shape and not np.array_equal(initial, final)
+    for name in ("sim", "fl_server", "agents", "bridges", "emulator"):
+        assert (out / "logs" / f"{name}.log").is_file()

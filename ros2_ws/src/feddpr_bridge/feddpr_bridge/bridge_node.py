@@ -1,7 +1,8 @@
 r"""The bridge node: one vehicle's autopilot on one side, a feddpr policy on the other.
 
 A thin adapter over ``BridgeCore``. It reads the vehicle's state from its stack's topics,
-takes the policy's ``/feddpr/uav_<j>/action``, and sends safe velocity setpoints at
+takes the policy's ``/feddpr/uav_<j>/action`` (a pilot) or its row of ``/feddpr/fleet_action``
+(agents training online), and sends safe velocity setpoints at
 ``rate_hz``; it publishes the vehicle's state in its task area on
 ``/feddpr/uav_<j>/measured_odom`` (for the digital twin) and its own status on
 ``/feddpr/uav_<j>/bridge_status``. Setpoints go out only after ``~/enable`` (std_srvs/SetBool)
@@ -16,7 +17,7 @@ from __future__ import annotations
 
 import time
 
-from feddpr_msgs.msg import BridgeStatus, UavAction
+from feddpr_msgs.msg import BridgeStatus, FleetAction, UavAction
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
@@ -109,6 +110,10 @@ class BridgeNode(Node):
 
         uav = f"{feddpr_ns.rstrip('/')}/uav_{self.uav_id}"
         self.create_subscription(UavAction, f"{uav}/action", self.on_action, COMMAND)
+        # agents training online answer the whole fleet in one message (the lockstep channel)
+        self.fleet_row: dict[tuple, int | None] = {}    # uav_ids of a message -> our row
+        self.create_subscription(FleetAction, f"{feddpr_ns.rstrip('/')}/fleet_action",
+                                 self.on_fleet_action, COMMAND)
         self.measured_pub = self.create_publisher(Odometry, f"{uav}/measured_odom",
                                                   qos_profile_sensor_data)
         self.status_pub = self.create_publisher(BridgeStatus, f"{uav}/bridge_status", 10)
@@ -185,6 +190,14 @@ class BridgeNode(Node):
         if msg.uav_id != self.uav_id:
             return
         self.core.on_action(time.monotonic(), tuple(msg.acceleration))
+
+    def on_fleet_action(self, msg: FleetAction) -> None:
+        ids = tuple(msg.uav_ids)
+        if ids not in self.fleet_row:
+            self.fleet_row[ids] = ids.index(self.uav_id) if self.uav_id in ids else None
+        row = self.fleet_row[ids]
+        if row is not None and len(msg.acceleration) >= 2 * len(ids):
+            self.core.on_action(time.monotonic(), tuple(msg.acceleration[2 * row:2 * row + 2]))
 
     def on_enable(self, request, response):
         response.message = self.core.set_enabled(request.data)

@@ -3,6 +3,8 @@
     ros2 launch feddpr_bridge deploy.launch.py model:=RUN_DIR/models/global.npz emulate:=true
     ros2 launch feddpr_bridge deploy.launch.py model:=RUN_DIR/models/global.npz \
         stack:=mavros vehicle_namespace:=/uav{j}/mavros
+    ros2 launch feddpr_bridge deploy.launch.py model:=RUN_DIR/models/global.npz \
+        emulate:=true train_rounds:=5 run_dir:=runs/online
 
 The same graph as ``scripts/feddpr deploy`` (which also reports progress and the sim-only
 comparison), for system-ROS users. Arguments (``--show-args``):
@@ -15,7 +17,11 @@ comparison), for system-ROS users. Arguments (``--show-args``):
   episodes           episodes before the launch ends (0 = until stopped; default 1)
   steps              steps per episode ('' = the model's env.episode_steps)
   domain_id          ROS_DOMAIN_ID ('' = inherit the caller's)
-The launch ends when the sim has flown its episodes.
+  train_rounds       0 (default): fly the model (the pilot); N: train online for N rounds
+                     with the vehicles in the loop: a server going on from the model, the
+                     agents of every UAV, the twin paced by them (twin_pacing:=agents)
+  run_dir            train_rounds: the run's directory ('' = the server's default)
+The launch ends when the sim has flown its episodes, or when training is complete.
 """
 
 from pathlib import Path
@@ -30,7 +36,7 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 ARGS = ("model", "stack", "vehicle_namespace", "emulate", "action", "episodes", "steps",
-        "domain_id")
+        "domain_id", "train_rounds", "run_dir")
 
 
 def _deploy(context):
@@ -44,7 +50,12 @@ def _deploy(context):
     config = RunPaths.of_model(model).config
     cfg = load_config(config if config.is_file() else None)
     j, emulate = cfg.env.num_uavs, arg["emulate"].lower() == "true"
+    rounds = int(arg["train_rounds"] or 0)
     common = {"config_file": str(config) if config.is_file() else ""}
+    if rounds:   # training: every node's configuration must be the server's
+        common["fl.rounds"] = rounds
+        if arg["steps"]:
+            common["env.episode_steps"] = int(arg["steps"])
     actions = []
     if arg["domain_id"]:
         actions.append(SetEnvironmentVariable("ROS_DOMAIN_ID", arg["domain_id"]))
@@ -55,13 +66,24 @@ def _deploy(context):
                           "vehicle_namespace": arg["vehicle_namespace"], "namespace": "feddpr",
                           "layout": "one_process", "config_file": common["config_file"],
                           "emulate": str(emulate).lower()}.items()))
-    actions.append(Node(package="feddpr_bridge", executable="pilot_node", namespace="feddpr",
-                        parameters=[{**common, "model": str(model), "action": arg["action"]}],
-                        output="screen"))
-    sim_params = {**common, "mode": "twin", "rate_hz": 1.0 / cfg.env.step_s,
-                  "max_episodes": int(arg["episodes"])}
-    if arg["steps"]:
-        sim_params["env.episode_steps"] = int(arg["steps"])
+    sim_params = {**common, "mode": "twin", "rate_hz": 1.0 / cfg.env.step_s}
+    if rounds:
+        server = {**common, "initial_model": str(model), "resume": False}
+        if arg["run_dir"]:
+            server["out_dir"] = str(Path(arg["run_dir"]).expanduser().resolve())
+        actions.append(Node(package="feddpr_server", executable="server_node",
+                            namespace="feddpr", parameters=[server], output="screen"))
+        actions.append(Node(package="feddpr_agents", executable="agents",
+                            parameters=[common], output="screen"))
+        sim_params["twin_pacing"] = "agents"
+    else:
+        actions.append(Node(package="feddpr_bridge", executable="pilot_node",
+                            namespace="feddpr", output="screen",
+                            parameters=[{**common, "model": str(model),
+                                         "action": arg["action"]}]))
+        sim_params["max_episodes"] = int(arg["episodes"])
+        if arg["steps"]:
+            sim_params["env.episode_steps"] = int(arg["steps"])
     sim = Node(package="feddpr_sim", executable="sim_node", namespace="feddpr",
                parameters=[sim_params], output="screen")
     actions += [sim, RegisterEventHandler(OnProcessExit(
@@ -85,5 +107,9 @@ def generate_launch_description():
                               description="steps per episode ('' = the model's)"),
         DeclareLaunchArgument("domain_id", default_value="",
                               description="ROS_DOMAIN_ID ('' = inherit)"),
+        DeclareLaunchArgument("train_rounds", default_value="0",
+                              description="0: fly the model; N: train online N rounds"),
+        DeclareLaunchArgument("run_dir", default_value="",
+                              description="train_rounds: the run directory ('' = default)"),
         OpaqueFunction(function=_deploy),
     ])
