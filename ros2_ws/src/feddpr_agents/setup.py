@@ -22,9 +22,9 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "agent_node = feddpr_agents.agent_node:main",
-            "agents = feddpr_agents.agent_node:main_fleet",
-            "sim_with_agents = feddpr_agents.agent_node:main_sim_with_agents",
+            "agent_node = feddpr_sim.executables:agent_node",
+            "agents = feddpr_sim.executables:agents",
+            "sim_with_agents = feddpr_sim.executables:sim_with_agents",
         ],
     },
 )

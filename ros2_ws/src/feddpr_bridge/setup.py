@@ -23,10 +23,10 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "bridge_node = feddpr_bridge.bridge_node:main",
-            "bridges = feddpr_bridge.bridge_node:main_fleet",
-            "emulator_node = feddpr_bridge.emulator_node:main",
-            "pilot_node = feddpr_bridge.pilot_node:main",
+            "bridge_node = feddpr_sim.executables:bridge_node",
+            "bridges = feddpr_sim.executables:bridges",
+            "emulator_node = feddpr_sim.executables:emulator_node",
+            "pilot_node = feddpr_sim.executables:pilot_node",
         ],
     },
 )

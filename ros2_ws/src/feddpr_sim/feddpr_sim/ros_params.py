@@ -491,12 +491,16 @@ def run_node(make_nodes, label: str, args=None, errors=(ConfigError,)) -> int:
 
     from rclpy.signals import SignalHandlerOptions
 
+    from .executables import signalled_early
+
     _die_with_launcher()
     # Our handlers, not rclpy's: rclpy's shuts the context down inside the signal, and the
     # nodes are then destroyed after their rmw is gone. With a ros2 daemon on the domain that
     # crashed the sim in Fast DDS's DataWriter deletion 2 times in 60 SIGINTs (measured, 0 in
     # 60 with ours). Ours end the spin; the nodes go, then the context, in that order.
     _STOP.install()
+    if signalled_early():   # held by the entry point (executables.py) while importing
+        return 0
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     try:
         nodes = make_nodes()

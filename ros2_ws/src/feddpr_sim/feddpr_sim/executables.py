@@ -1,0 +1,91 @@
+"""Every feddpr executable's entry point: SIGINT and SIGTERM are held from the first moment.
+
+A node's module imports rclpy, numpy and torch before it can install any handler: 0.4 s for
+the sim, 1.1 s for the agents and the server (their packages pin torch's BLAS mode when
+imported). A Ctrl-C or SIGTERM in that time ended the process with a KeyboardInterrupt
+traceback and exit code -2. These entry points live here because importing feddpr_sim takes
+about a millisecond: they hold both signals before the node's module is imported, and a
+signal held by then ends the process with exit code 0 before any node is built. From there
+``ros_params.run_node``'s handlers take over, and ask ``signalled_early`` once they are in
+place, so no signal falls between the two. A signal the parent process set to be ignored
+(a shell's background job ignores SIGINT) stays ignored.
+
+The console scripts of every package (``setup.py``) name a function below.
+"""
+
+from __future__ import annotations
+
+import importlib
+import signal
+
+# executable -> "module:function" of its main
+TARGETS = {
+    "sim_node": "feddpr_sim.sim_node:main",
+    "agent_node": "feddpr_agents.agent_node:main",
+    "agents": "feddpr_agents.agent_node:main_fleet",
+    "sim_with_agents": "feddpr_agents.agent_node:main_sim_with_agents",
+    "server_node": "feddpr_server.server_node:main",
+    "bridge_node": "feddpr_bridge.bridge_node:main",
+    "bridges": "feddpr_bridge.bridge_node:main_fleet",
+    "emulator_node": "feddpr_bridge.emulator_node:main",
+    "pilot_node": "feddpr_bridge.pilot_node:main",
+}
+
+_held: list[int] = []
+
+
+def _hold(signum, frame) -> None:
+    _held.append(signum)
+
+
+def signalled_early() -> bool:
+    """Answer whether a SIGINT or SIGTERM came before the node's own handlers."""
+    return bool(_held)
+
+
+def run(name: str) -> int:
+    """Run executable ``name``: hold the signals, import its module, then call its main."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        if signal.getsignal(sig) is not signal.SIG_IGN:
+            signal.signal(sig, _hold)
+    module, _, function = TARGETS[name].partition(":")
+    main = getattr(importlib.import_module(module), function)
+    if _held:
+        return 0            # stopped while starting: nothing was built, nothing to undo
+    return main()
+
+
+def sim_node() -> int:
+    return run("sim_node")
+
+
+def agent_node() -> int:
+    return run("agent_node")
+
+
+def agents() -> int:
+    return run("agents")
+
+
+def sim_with_agents() -> int:
+    return run("sim_with_agents")
+
+
+def server_node() -> int:
+    return run("server_node")
+
+
+def bridge_node() -> int:
+    return run("bridge_node")
+
+
+def bridges() -> int:
+    return run("bridges")
+
+
+def emulator_node() -> int:
+    return run("emulator_node")
+
+
+def pilot_node() -> int:
+    return run("pilot_node")
