@@ -36,7 +36,8 @@ from feddpr_msgs.srv import GetGlobalModel, UploadUpdate
 from feddpr_sim import qos
 from feddpr_sim.config import ConfigError
 from feddpr_sim.credentials import CredentialError, load_uav_key
-from feddpr_sim.ros_params import (NodeParameters, SubscriptionWaiter, at_least,
+from feddpr_sim.lean_wait import SubscriptionWaiter
+from feddpr_sim.ros_params import (NodeParameters, at_least,
                                    declare_experiment_parameters, declare_lockstep_spin,
                                    declare_run_id, end_run, end_run_on_write_error, float_array,
                                    log_at, run_node, without_qos_events)
