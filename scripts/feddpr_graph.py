@@ -261,13 +261,17 @@ def _terminated(signum, frame):
 
 
 def format_progress(status, started_at: float, rounds_at_start: int) -> str:
+    """Return a RoundStatus as the run's one progress line (trainer.Progress.line)."""
+    from feddpr_server.trainer import Progress
+
     done = status.round - rounds_at_start
     elapsed = time.monotonic() - started_at
     eta = elapsed / done * (status.total_rounds - status.round) if done > 0 else float("nan")
-    return (f"round {status.round}/{status.total_rounds} mu_global {status.mu_global:.2e} | "
-            f"train EE {status.train_energy_efficiency:.3f} Kbit/J AoI "
-            f"{status.train_average_aoi:.2f} s reward {status.train_cumulative_reward:.1f} | "
-            f"{elapsed:.0f} s, ETA {eta:.0f} s")
+    return Progress(round=status.round - 1, rounds_total=status.total_rounds,
+                    mu_global=status.mu_global, ee=status.train_energy_efficiency,
+                    aoi=status.train_average_aoi, reward=status.train_cumulative_reward,
+                    eval_ee=None, eval_aoi=None, eval_reward=None, elapsed_s=elapsed,
+                    eta_s=eta).line()
 
 
 def watchdog_limit(cfg, options: GraphOptions, longest_round_s: float) -> float:

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
-import math
 import sys
 import time
 from pathlib import Path
@@ -94,15 +93,6 @@ def build_config(args):
     return cfg
 
 
-def print_progress(p) -> None:
-    evaluation = "" if p.eval_reward is None else (
-        f" | eval EE {p.eval_ee:.3f} AoI {p.eval_aoi:.2f} s R {p.eval_reward:.1f}")
-    eta = "" if math.isnan(p.eta_s) else f", ETA {p.eta_s:.0f} s"
-    print(f"round {p.round + 1}/{p.rounds_total} mu_global {p.mu_global:.2e} | train EE "
-          f"{p.ee:.3f} Kbit/J AoI {p.aoi:.2f} s R {p.reward:.1f}{evaluation} | "
-          f"{p.elapsed_s:.0f} s{eta}", flush=True)
-
-
 CURVE_FLOORS = ("hover", "densest_hover")   # the plain and the strongest scripted floor
 
 
@@ -147,7 +137,7 @@ def main(argv=None) -> int:
     start = time.monotonic()
     try:
         if args.in_process:
-            from feddpr_server.trainer import TrainingError, run_training
+            from feddpr_server.trainer import TrainingError, print_progress, run_training
             try:
                 summary = run_training(cfg, out_dir, resume=not args.fresh,
                                        progress=print_progress)

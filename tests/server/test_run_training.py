@@ -214,3 +214,29 @@ def test_a_server_without_out_dir_writes_under_ros_home_not_the_working_director
     from feddpr_server.trainer import default_run_dir
     assert default_run_dir({"ROS_HOME": str(tmp_path / "rh")}) == tmp_path / "rh/feddpr/runs/graph"
     assert default_run_dir({"HOME": str(tmp_path)}) == tmp_path / ".ros/feddpr/runs/graph"
+
+
+def test_one_progress_line_in_process_and_over_the_graph():
+    """The in-process run and the graph's launcher print the same line for the same round."""
+    import math
+    import sys
+    import time
+    from pathlib import Path
+    from types import SimpleNamespace
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "scripts"))
+    import feddpr_graph
+
+    p = Progress(round=2, rounds_total=10, mu_global=4.9e-3, ee=21.5, aoi=1.25, reward=396.2,
+                 eval_ee=None, eval_aoi=None, eval_reward=None, elapsed_s=12.0, eta_s=28.0)
+    assert p.line() == ("round 3/10 mu_global 4.90e-03 | train EE 21.500 Kbit/J AoI 1.25 s "
+                        "reward 396.2 | 12 s, ETA 28 s")
+    evaluated = Progress(**{**p.__dict__, "eval_ee": 14.3, "eval_aoi": 0.16,
+                            "eval_reward": 401.0, "eta_s": math.nan})
+    assert evaluated.line().endswith("| eval EE 14.300 Kbit/J AoI 0.16 s reward 401.0 | 12 s")
+    status = SimpleNamespace(round=3, total_rounds=10, mu_global=4.9e-3,
+                             train_energy_efficiency=21.5, train_average_aoi=1.25,
+                             train_cumulative_reward=396.2)
+    line = feddpr_graph.format_progress(status, started_at=time.monotonic() - 12.0,
+                                        rounds_at_start=0)
+    assert line.startswith(p.line().split(" | 12 s")[0])

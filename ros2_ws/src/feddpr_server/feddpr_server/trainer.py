@@ -26,6 +26,7 @@ final-model hash and byte-identical metrics CSV as an uninterrupted one.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import shutil
 import sys
@@ -78,7 +79,17 @@ class Progress:
     eval_aoi: float | None
     eval_reward: float | None
     elapsed_s: float            # wall time of the whole run so far (all sessions)
-    eta_s: float                # estimated wall time left, from this session's pace
+    eta_s: float                # estimated wall time left, from this session's pace (nan: none)
+
+    def line(self) -> str:
+        """Return the one progress line of a run, in process or over the graph."""
+        evaluation = "" if self.eval_reward is None else (
+            f" | eval EE {self.eval_ee:.3f} Kbit/J AoI {self.eval_aoi:.2f} s reward "
+            f"{self.eval_reward:.1f}")
+        eta = "" if not math.isfinite(self.eta_s) else f", ETA {self.eta_s:.0f} s"
+        return (f"round {self.round + 1}/{self.rounds_total} mu_global {self.mu_global:.2e} | "
+                f"train EE {self.ee:.3f} Kbit/J AoI {self.aoi:.2f} s reward {self.reward:.1f}"
+                f"{evaluation} | {self.elapsed_s:.0f} s{eta}")
 
 
 def default_run_dir(environ: Mapping[str, str] | None = None) -> Path:
@@ -529,12 +540,8 @@ def run_training(cfg: ExperimentConfig, out_dir: str | Path, resume: bool = True
         torch.set_num_threads(previous_threads)
 
 
-def _print_progress(p: Progress) -> None:
-    evaluation = "" if p.eval_reward is None else (
-        f" | eval EE {p.eval_ee:.3f} AoI {p.eval_aoi:.2f} R {p.eval_reward:.1f}")
-    print(f"round {p.round + 1}/{p.rounds_total} mu {p.mu_global:.2e} | train EE {p.ee:.3f} "
-          f"AoI {p.aoi:.2f} R {p.reward:.1f}{evaluation} | {p.elapsed_s:.0f}s, "
-          f"ETA {p.eta_s:.0f}s", flush=True)
+def print_progress(p: Progress) -> None:
+    print(p.line(), flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -546,7 +553,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-resume", action="store_true", help="start over in --out")
     args = parser.parse_args(argv)
     cfg = load_config(args.config, args.overrides)
-    summary = run_training(cfg, args.out, resume=not args.no_resume, progress=_print_progress)
+    summary = run_training(cfg, args.out, resume=not args.no_resume, progress=print_progress)
     print(f"{'complete' if summary['complete'] else 'stopped'}: final model "
           f"{summary['final_model_sha256']}, {summary['bytes_total']} bytes, "
           f"{summary['wall_time_s']:.1f}s", flush=True)
