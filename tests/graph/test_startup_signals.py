@@ -41,9 +41,10 @@ def test_every_executable_starts_through_the_signal_holding_entry_points():
     ours = {e.name: e.value for e in entry_points(group="console_scripts")
             if e.value.split(".")[0] in ("feddpr_sim", "feddpr_agents", "feddpr_server",
                                          "feddpr_bridge")}
-    from feddpr_sim.executables import TARGETS
+    from feddpr_sim import executables
 
-    assert set(ours) == set(TARGETS)
+    assert set(ours) == set(executables.TARGETS)
+    assert all(getattr(executables, name).__name__ == name for name in ours)
     assert all(value == f"feddpr_sim.executables:{name}" for name, value in ours.items())
 
 

@@ -55,37 +55,21 @@ def run(name: str) -> int:
     return main()
 
 
-def sim_node() -> int:
-    return run("sim_node")
+def _entry_point(name: str):
+    """Return the console script ``name``'s function (setup.py names it)."""
+    def main() -> int:
+        return run(name)
+
+    main.__name__ = main.__qualname__ = name
+    return main
 
 
-def agent_node() -> int:
-    return run("agent_node")
-
-
-def agents() -> int:
-    return run("agents")
-
-
-def sim_with_agents() -> int:
-    return run("sim_with_agents")
-
-
-def server_node() -> int:
-    return run("server_node")
-
-
-def bridge_node() -> int:
-    return run("bridge_node")
-
-
-def bridges() -> int:
-    return run("bridges")
-
-
-def emulator_node() -> int:
-    return run("emulator_node")
-
-
-def pilot_node() -> int:
-    return run("pilot_node")
+sim_node = _entry_point("sim_node")
+agent_node = _entry_point("agent_node")
+agents = _entry_point("agents")
+sim_with_agents = _entry_point("sim_with_agents")
+server_node = _entry_point("server_node")
+bridge_node = _entry_point("bridge_node")
+bridges = _entry_point("bridges")
+emulator_node = _entry_point("emulator_node")
+pilot_node = _entry_point("pilot_node")
