@@ -26,15 +26,30 @@ def main():
 """
 
 
-@pytest.mark.parametrize("name", ["SIGINT", "SIGTERM"])
-def test_a_signal_during_the_import_ends_the_process_with_exit_0(tmp_path, name):
+def run_slow_node(tmp_path, name: str, sigint):
+    """Run executables.run on a module that signals itself mid-import; SIGINT set to ``sigint``.
+
+    SIG_DFL is what a terminal's foreground job has; a shell's background job (``cmd &``, as
+    a CI runner may start this suite) inherits SIG_IGN.
+    """
     (tmp_path / "slow_node.py").write_text(SLOW_NODE.format(name=name))
     code = ("import sys; sys.path.insert(0, sys.argv[1]); from feddpr_sim import executables; "
             "executables.TARGETS['slow'] = 'slow_node:main'; sys.exit(executables.run('slow'))")
-    proc = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True,
-                          text=True, timeout=60)
+    return subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True,
+                          text=True, timeout=60,
+                          preexec_fn=lambda: signal.signal(signal.SIGINT, sigint))
+
+
+@pytest.mark.parametrize("name", ["SIGINT", "SIGTERM"])
+def test_a_signal_during_the_import_ends_the_process_with_exit_0(tmp_path, name):
+    proc = run_slow_node(tmp_path, name, signal.SIG_DFL)
     assert proc.returncode == 0, proc.stderr
     assert "Traceback" not in proc.stderr and "main ran" not in proc.stdout
+
+
+def test_a_sigint_the_parent_ignores_stays_ignored(tmp_path):
+    proc = run_slow_node(tmp_path, "SIGINT", signal.SIG_IGN)
+    assert (proc.returncode, proc.stdout.strip()) == (5, "main ran"), proc.stderr
 
 
 def test_every_executable_starts_through_the_signal_holding_entry_points():
