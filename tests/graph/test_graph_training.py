@@ -297,11 +297,20 @@ def test_killed_agent_hovers_round_closes_at_deadline_and_restarted_agent_rejoin
             steps = watch_steps(node)
             wait_until(lambda: steps and 0 < steps[-1] <= cfg.env.episode_steps // 4, GRAPH_S,
                        node.spin_once, "a step early in an episode")
+            # Only rounds after the kill count: under load a round before it can close at its
+            # deadline too (seen once: a service reply Fast DDS could not send in time left
+            # UAV 3 out of round 0).
+            killed_after = max(s.round for s in statuses)
             graph.kill("uav_2/agent")
-            wait_until(lambda: any(s.partial for s in statuses), GRAPH_S, node.spin_once,
-                       "a round closed at its deadline without UAV 2")
+
+            def after_kill():
+                return [s for s in statuses if s.round > killed_after]
+
+            wait_until(lambda: any(s.partial and 2 not in s.participants for s in after_kill()),
+                       GRAPH_S, node.spin_once, "a round closed at its deadline without UAV 2")
             graph.restart("uav_2/agent")
-            partial_round = next(s.round for s in statuses if s.partial)
+            partial_round = next(s.round for s in after_kill()
+                                 if s.partial and 2 not in s.participants)
             wait_until(lambda: any(s.round > partial_round and list(s.participants) == [1, 2, 3]
                                    for s in statuses), GRAPH_S, node.spin_once,
                        "UAV 2 back among the participants")
@@ -313,8 +322,8 @@ def test_killed_agent_hovers_round_closes_at_deadline_and_restarted_agent_rejoin
             graph.stop_all()
     finally:
         graph.stop_all()
-    partial = [s for s in statuses if s.partial]
-    assert partial and all(2 not in s.participants for s in partial)
+    # every round closed between the kill and that one went without UAV 2
+    assert all(2 not in s.participants for s in after_kill() if s.round <= partial_round)
     sim_log = graph.nodes["uav_mec_sim"].log_path.read_text()
     assert "hover" in sim_log or "inactive" in sim_log
     server_log = graph.nodes["fl_server"].log_path.read_text()
