@@ -217,18 +217,15 @@ def sim_only(cfg, args, episode: int, starts: np.ndarray | None) -> dict:
 
 def training_report(args) -> dict:
     """Print and return each round's training metrics, measured on the vehicles."""
-    import csv
-
     from feddpr_server.checkpoint import RunPaths
+    from feddpr_server.metrics import read_metrics_csv, read_summary
 
     paths = RunPaths(args.out / "run")
-    with open(paths.metrics, newline="", encoding="utf-8") as fh:
-        # (the last row, R, is the final model's evaluation: nothing was trained in it)
-        rounds = [{"round": int(row["round"]), "train_ee": float(row["train_ee"]),
-                   "train_aoi": float(row["train_aoi"]),
-                   "train_reward": float(row["train_reward"])}
-                  for row in csv.DictReader(fh) if row["train_ee"]]
-    summary = json.loads(paths.summary.read_text(encoding="utf-8"))
+    # (the last row, R, is the final model's evaluation: nothing was trained in it)
+    rounds = [{"round": int(row["round"]), "train_ee": float(row["train_ee"]),
+               "train_aoi": float(row["train_aoi"]), "train_reward": float(row["train_reward"])}
+              for row in read_metrics_csv(paths.metrics) if row["train_ee"]]
+    summary = read_summary(paths.summary)
     print("\n| round | EE on the vehicles (Kbits/J) | AoI (s) | reward |")
     print("|---|---|---|---|")
     for row in rounds:
