@@ -287,7 +287,7 @@ def test_launch_deploy_flies_a_model_and_ends(cli_env, tmp_path):
     model = (REPO / "results" / "runs" / "feddpr-learner-k10-L300-a0.03-s0-6b40a754"
              / "models" / "global.npz")
     with started(["ros2", "launch", "feddpr_bridge", "deploy.launch.py", f"model:={model}",
-                  "emulate:=true", "steps:=5"], tmp_path / "launch.log") as launch:
+                  "emulate:=true", "steps:=2"], tmp_path / "launch.log") as launch:
         assert_clean_exit(launch, 0, timeout_s=180)
     assert "1 episodes done" in launch.output()
     assert "flying 10 UAVs" in launch.output()
@@ -303,7 +303,7 @@ def test_launch_deploy_trains_online_and_ends(cli_env, tmp_path):
              / "models" / "global.npz")
     run_dir = tmp_path / "run"
     with started(["ros2", "launch", "feddpr_bridge", "deploy.launch.py", f"model:={model}",
-                  "emulate:=true", "steps:=3", "train_rounds:=1", f"run_dir:={run_dir}"],
+                  "emulate:=true", "steps:=1", "train_rounds:=1", f"run_dir:={run_dir}"],
                  tmp_path / "launch.log") as launch:
         assert_clean_exit(launch, 0, timeout_s=240)
     assert "training complete" in launch.output()

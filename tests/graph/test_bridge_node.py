@@ -63,13 +63,17 @@ def test_bridge_flies_an_emulated_vehicle_and_stops_it_at_the_fence(stack, tmp_p
 
         # Full acceleration east, one action per second as the sim's steps give them: the
         # vehicle flies, then the geofence stops it before the area's edge less the margin.
+        # The flight ends once the fence has stopped it for a whole second (at most 14 s).
         xs = []
         for _ in range(14):
             send((1.0, 0.0))
             count = len(measured)
             wait_until(lambda: len(measured) > count + 20, 5.0, node.spin_once,
                        "a second of odometry")
-            xs += [m.pose.pose.position.x for m in measured[count:]]
+            second = [m.pose.pose.position.x for m in measured[count:]]
+            xs += second
+            if "geofence" in status[-1].reasons and max(second) - min(second) < 0.5:
+                break
         assert max(xs) > start_x + 20.0                        # it flew
         assert max(xs) <= AREA_M - MARGIN_M + 1.0               # and stopped at the fence
         assert "geofence" in status[-1].reasons and status[-1].interventions > 0

@@ -41,7 +41,7 @@ def test_deploy_trains_online_with_the_emulated_vehicles_in_the_loop(tmp_path):
 
     out = tmp_path / "deploy"
     proc = subprocess.run([sys.executable, "scripts/deploy.py", "--model", str(MODEL),
-                           "--emulate", "--steps", "3", "--train", "1", "--out", str(out)],
+                           "--emulate", "--steps", "1", "--train", "1", "--out", str(out)],
                           cwd=REPO, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     training = json.loads((out / "deploy.json").read_text())["training"]

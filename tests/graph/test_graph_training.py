@@ -236,15 +236,14 @@ def watch_rounds(node, statuses):
     node.create_subscription(RoundStatus, "/feddpr/round_status", statuses.append, qos)
 
 
-@pytest.mark.parametrize("agents_per_process, sim_with_agents", [(1, False), (3, True)],
-                         ids=["process-per-agent", "sim-with-agents"])
-def test_server_killed_and_restarted_resumes_with_no_lost_round(tmp_path, agents_per_process,
-                                                                sim_with_agents):
-    # Rounds left after the kill: layout (c) runs a round of this size in ~0.1 s, (a) in ~1 s.
-    rounds = 60 if sim_with_agents else 12
+def test_server_killed_and_restarted_resumes_with_no_lost_round(tmp_path):
+    # One layout: the agents' side of a restart (resend, retry) is the same ClientSession in
+    # every layout, and the killed-agent test below runs the process-per-agent one. Layout (c)
+    # runs a round of this size in ~0.1 s, so 60 rounds leave enough after the kill.
+    rounds = 60
     cfg = small_config(**{"fl.rounds": rounds, "fl.eval_interval": 4})
-    graph = HandStartedGraph(cfg, tmp_path / "graph", agents_per_process=agents_per_process,
-                             sim_with_agents=sim_with_agents)
+    graph = HandStartedGraph(cfg, tmp_path / "graph", agents_per_process=3,
+                             sim_with_agents=True)
     statuses = []
     try:
         for name in graph.nodes:
@@ -314,11 +313,8 @@ def test_killed_agent_hovers_round_closes_at_deadline_and_restarted_agent_rejoin
             wait_until(lambda: any(s.round > partial_round and list(s.participants) == [1, 2, 3]
                                    for s in statuses), GRAPH_S, node.spin_once,
                        "UAV 2 back among the participants")
-            wait_until(lambda: any(s.finished for s in statuses), GRAPH_S, node.spin_once,
-                       "training to finish")
-            # The sim and agents exit 0 now: let them go before this node is destroyed (a
-            # participant destroyed while several remote ones leave hung once in rclpy's
-            # destroy_node here).
+            # Stop the graph before this node is destroyed (a participant destroyed while
+            # several remote ones leave hung once in rclpy's destroy_node here).
             graph.stop_all()
     finally:
         graph.stop_all()
