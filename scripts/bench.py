@@ -308,10 +308,10 @@ def bench_model_rtt(sizes_p: list[int], reps: int) -> dict:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    from feddpr_agents.model_chunks import DEFAULT_CHUNK_SIZE, ChunkAssembler
-    from feddpr_agents.model_transfer import chunk_message
+    from feddpr_core.model_chunks import DEFAULT_CHUNK_SIZE, ChunkAssembler
+    from feddpr_core.model_transfer import chunk_message
     from feddpr_msgs.srv import GetGlobalModel, UploadUpdate
-    from feddpr_sim.hashing import param_checksum
+    from feddpr_core.hashing import param_checksum
 
     domain = 150 + os.getpid() % 60
     ns = f"/feddpr_bench_{os.getpid()}"
@@ -578,8 +578,8 @@ def graph_run(cfg, out_dir: Path, agents_per_process: int, say,
 INPROC_CHILD = r"""
 import json, resource, sys, time
 sys.path.insert(0, sys.argv[1])
-from feddpr_sim.config import load_config
-from feddpr_server.trainer import run_training
+# load_config as the tree's own trainer imports it (before feddpr_core, from feddpr_sim)
+from feddpr_server.trainer import load_config, run_training
 cfg = load_config(overrides=json.loads(sys.argv[2]))
 marks = []
 t0 = time.perf_counter()
@@ -621,7 +621,7 @@ def graph_plain_round_s(g: dict) -> list[float]:
     Not an eval round, not round 0, not the last (round_status.round counts rounds completed:
     round r has round = r + 1).
     """
-    from feddpr_sim.config import load_config
+    from feddpr_core.config import load_config
 
     eval_interval = load_config().fl.eval_interval
     last = g["rounds"] - 1
@@ -631,7 +631,7 @@ def graph_plain_round_s(g: dict) -> list[float]:
 
 def target_pair(rounds: int, out_dir: Path, say) -> dict:
     """One in-process run and one run on the target layout, back to back, same rounds."""
-    from feddpr_sim.config import load_config
+    from feddpr_core.config import load_config
 
     ip = inprocess_run({"fl.rounds": rounds}, out_dir / "inproc")
     gcfg = load_config(overrides={"fl.rounds": rounds})
@@ -649,7 +649,7 @@ def service_pair(rounds: int, out_dir: Path, say) -> dict:
     ratio says what answering ``ros2 param`` costs the lockstep.
     """
     from feddpr_agents.agent_node import PARAMETER_SERVICES_ENV
-    from feddpr_sim.config import load_config
+    from feddpr_core.config import load_config
 
     gcfg = load_config(overrides={"fl.rounds": rounds})
     runs = {}
@@ -899,7 +899,7 @@ def main(argv=None) -> int:
 
     import torch
     torch.set_num_threads(1)
-    from feddpr_sim.config import load_config
+    from feddpr_core.config import load_config
 
     def say(msg):
         print(f"[bench] {msg}", file=sys.stderr, flush=True)

@@ -31,7 +31,6 @@ from pathlib import Path
 
 SCRIPTS = Path(__file__).resolve().parent
 REPO = SCRIPTS.parent
-CORES = ("feddpr_sim", "feddpr_agents", "feddpr_server")
 if str(SCRIPTS) not in sys.path:
     sys.path.insert(0, str(SCRIPTS))
 
@@ -40,7 +39,8 @@ from bench import inprocess_run, plain_round_s  # noqa: E402
 
 def tree_env(tree: Path, extra: dict[str, str] | None = None) -> dict[str, str]:
     env = {**os.environ, **(extra or {})}
-    paths = [str(tree / "ros2_ws" / "src" / pkg) for pkg in CORES]
+    # the tree's own packages, whatever it has (an older commit may lack feddpr_core)
+    paths = [str(p.parent) for p in sorted((tree / "ros2_ws" / "src").glob("*/setup.py"))]
     env["PYTHONPATH"] = os.pathsep.join(paths + [env.get("PYTHONPATH", "")])
     return env
 

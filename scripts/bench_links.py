@@ -42,7 +42,7 @@ def round_seconds(out: Path) -> list[float]:
 
 def measure(num_uavs: int, loss: float, rounds: int, domain_id: int) -> dict:
     import feddpr_netns
-    from feddpr_sim.config import load_config
+    from feddpr_core.config import load_config
 
     cfg = load_config(overrides={**SMALL, "env.num_uavs": num_uavs,
                                  "fl.min_clients": num_uavs, "fl.rounds": rounds})

@@ -74,7 +74,7 @@ def parse_args(argv=None):
 
 def model_config(args):
     from feddpr_server.checkpoint import RunPaths
-    from feddpr_sim.config import load_config
+    from feddpr_core.config import load_config
 
     config = RunPaths.of_model(args.model).config
     if not args.model.is_file():
@@ -86,7 +86,7 @@ def model_config(args):
 
 
 def plan(cfg, config: Path, args, params: Path) -> list[NodeProcess]:
-    from feddpr_sim.run_identity import ros_argument
+    from feddpr_core.run_identity import ros_argument
 
     j, logs = cfg.env.num_uavs, args.out / "logs"
     ros = ["--ros-args", "--params-file", str(params)]
@@ -132,7 +132,7 @@ class Monitor:
         from feddpr_msgs.msg import BridgeStatus, EpisodeMetrics, FleetState
         from rclpy.executors import SingleThreadedExecutor
 
-        from feddpr_sim import qos
+        from feddpr_core import qos
 
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
@@ -241,7 +241,7 @@ def _terminated(signum, frame):
 
 
 def main(argv=None) -> int:
-    from feddpr_sim.run_identity import new_run_id
+    from feddpr_core.run_identity import new_run_id
 
     args = parse_args(argv)
     args.run_id = new_run_id()

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Service peer for scripts/bench.py: GetGlobalModel / UploadUpdate for a model of P floats.
 
-It serves them chunked exactly as the server node does (feddpr_agents.model_transfer), so
+It serves them chunked exactly as the server node does (feddpr_core.model_transfer), so
 the bench can time one download + upload between two processes over DDS.
 
     python scripts/feddpr_bench_peer.py --params 47340 --namespace /feddpr_bench_1234
@@ -27,10 +27,10 @@ def main() -> int:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    from feddpr_agents.model_chunks import DEFAULT_CHUNK_SIZE, ChunkAssembler
-    from feddpr_agents.model_transfer import chunk_message
+    from feddpr_core.model_chunks import DEFAULT_CHUNK_SIZE, ChunkAssembler
+    from feddpr_core.model_transfer import chunk_message
     from feddpr_msgs.srv import GetGlobalModel, UploadUpdate
-    from feddpr_sim.hashing import param_checksum
+    from feddpr_core.hashing import param_checksum
 
     rclpy.init()
     node = rclpy.create_node("bench_peer", namespace=args.namespace)

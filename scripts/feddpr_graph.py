@@ -177,7 +177,7 @@ def graph_environment(options: GraphOptions) -> dict:
 
 def write_params_file(cfg, out_dir: Path) -> Path:
     """One ROS parameters file for every node: the config's dotted keys under /**."""
-    from feddpr_sim.config import to_nested_dict
+    from feddpr_core.config import to_nested_dict
 
     path = out_dir / "graph_params.yaml"
     path.write_text(yaml.safe_dump({"/**": {"ros__parameters": to_nested_dict(cfg)}},
@@ -192,7 +192,7 @@ def plan_nodes(cfg, out_dir: Path, params: Path, options: GraphOptions,
     ``run_id`` '' lets each node follow the first server heard; uploads are signed with the
     keys in ``keys_dir`` (default ``options.keys_dir``; None: unsigned).
     """
-    from feddpr_sim.run_identity import ros_argument
+    from feddpr_core.run_identity import ros_argument
 
     logs = out_dir / "logs"
     ros = ["--ros-args", "--params-file", str(params)]
@@ -210,7 +210,7 @@ def plan_nodes(cfg, out_dir: Path, params: Path, options: GraphOptions,
     server_args, agent_args = [], ["-p", f"state_dir:={out_dir / 'agent_state'}"]
     keys_dir = options.keys_dir if keys_dir is None else keys_dir
     if keys_dir is not None:
-        from feddpr_sim.credentials import KEYRING_FILE
+        from feddpr_core.credentials import KEYRING_FILE
 
         keys = Path(keys_dir).resolve()
         server_args = ["-p", f"keyring:={keys / KEYRING_FILE}"]
@@ -295,7 +295,7 @@ def graph_run_id(out_dir: Path) -> str:
     """
     from feddpr_server.checkpoint import RunPaths
     from feddpr_server.metrics import read_summary
-    from feddpr_sim.run_identity import new_run_id
+    from feddpr_core.run_identity import new_run_id
 
     paths = RunPaths(out_dir)
     going_on = paths.checkpoint.exists() or (
@@ -309,8 +309,8 @@ def run_keys(out_dir: Path, num_uavs: int) -> Path:
     The launcher starts every node, so it can give each its key: a node it did not start
     (another on the domain) has none, and its uploads are refused. A resumed run keeps them.
     """
-    from feddpr_sim.credentials import (KEYRING_FILE, CredentialError, generate_keys,
-                                        load_keyring, write_keys)
+    from feddpr_core.credentials import (KEYRING_FILE, CredentialError, generate_keys,
+                                         load_keyring, write_keys)
 
     keys_dir = out_dir / "keys"
     try:
@@ -326,11 +326,11 @@ def run_graph(cfg, out_dir: Path, options: GraphOptions | None = None,
               say: Callable[[str], None] = print) -> dict:
     """Train cfg over the node graph into out_dir; returns the server's summary."""
     import rclpy
-    from feddpr_sim import qos
+    from feddpr_core import qos
 
     from feddpr_msgs.msg import EvaluationMetrics, RoundStatus
     from feddpr_server.metrics import read_summary
-    from feddpr_sim.run_identity import RunFollower
+    from feddpr_core.run_identity import RunFollower
 
     options = resolve_discovery_server(options or GraphOptions())
     out_dir = Path(out_dir).resolve()

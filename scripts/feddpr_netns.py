@@ -149,7 +149,7 @@ def train_across_hosts(hosts: HostPair, cfg, out: Path, during=None,
     import feddpr_graph
     from feddpr_graph import GraphOptions, graph_environment, plan_nodes
     from feddpr_server.metrics import rounds_recorded
-    from feddpr_sim.run_identity import new_run_id
+    from feddpr_core.run_identity import new_run_id
 
     out.mkdir()
     if discovery_server:

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from feddpr_sim.config import load_config, preset_path
+from feddpr_core.config import load_config, preset_path
 from feddpr_sim.scripted import (WAYPOINT_TIME_S, _safe_action, approach_velocity,
                                  make_policy)
 from feddpr_sim.world import FleetWorld

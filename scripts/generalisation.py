@@ -34,7 +34,7 @@ METRICS = (("ee", "EE (Kbits/J)"), ("aoi", "AoI (s)"), ("reward", "reward"))
 
 def evaluation_config(run_dir: str, layout_mode: str, episodes: int):
     """Return the configuration of ``run_dir`` evaluated on ``episodes`` held-out episodes."""
-    from feddpr_sim.config import load_config
+    from feddpr_core.config import load_config
 
     return load_config(Path(run_dir) / "config.yaml", {"fl.eval_episodes": episodes,
                                                        "env.ue_layout": layout_mode})

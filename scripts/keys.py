@@ -10,7 +10,7 @@ each vehicle its own key file and the server the keyring; then
     scripts/feddpr train --keys keys/
 
 signs every upload and the server refuses unsigned ones, or ones signed with another UAV's
-key (feddpr_sim/credentials.py). Existing keys are kept unless --replace is given.
+key (feddpr_core/credentials.py). Existing keys are kept unless --replace is given.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from pathlib import Path
 
 
 def main(argv: list[str] | None = None) -> int:
-    from feddpr_sim.credentials import KEYRING_FILE, generate_keys, write_keys
+    from feddpr_core.credentials import KEYRING_FILE, generate_keys, write_keys
 
     parser = argparse.ArgumentParser(prog="scripts/feddpr keys",
                                      description=__doc__.split("\n\n")[0])

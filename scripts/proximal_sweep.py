@@ -64,7 +64,7 @@ def one_run(label: str, overrides: dict, seed: int, rounds: int, eval_episodes: 
     from feddpr_agents.networks import build_layout
     from feddpr_server.checkpoint import load_model
     from feddpr_server.trainer import RunPaths, evaluate_global, run_training
-    from feddpr_sim.config import load_config
+    from feddpr_core.config import load_config
     from feddpr_sim.observation import ObservationLayout
 
     cfg = load_config(overrides={**overrides, "fl.seed": seed, "fl.rounds": rounds,

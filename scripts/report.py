@@ -38,7 +38,7 @@ import numpy as np  # noqa: E402
 
 import feddpr_plots as plots  # noqa: E402
 import feddpr_stats as st  # noqa: E402
-from feddpr_sim import numerics  # noqa: E402
+from feddpr_core import numerics  # noqa: E402
 from feddpr_results import (METRICS, RunData, atomic_write_text, last_window,  # noqa: E402
                             load_run, window_means)
 
@@ -885,7 +885,7 @@ def section_learner(res: Results, tables: Path, figures: Path,
     return [
         "## The learner preset (ours) against the floors",
         "",
-        "`feddpr_sim/presets/learner.yaml` is the best learner measured (docs/learning.md has "
+        "`feddpr_core/presets/learner.yaml` is the best learner measured (docs/learning.md has "
         "the ablation of each option): Adam, PPO-Clip, two episodes per local iteration, the "
         "policy's output read as a velocity command, and the obstacle shield, which replaces a "
         "move into an observed no-fly disc by the nearest clear one from the UAV's own "

@@ -10,7 +10,7 @@ What runs (docs/experiments.md has the sizes and the time it takes):
 - ablation: FedDPR without the local term (mu_local = 0), without annealing (constant
   mu_global), with the variance-adaptive schedule; heterogeneity: alpha in {0, 0.03, 0.06} for
   FedDPR and FedProx; seeds --seeds;
-- learner: FedDPR and FedAvg under the learner preset (ours, feddpr_sim/presets/learner.yaml:
+- learner: FedDPR and FedAvg under the learner preset (ours, feddpr_core/presets/learner.yaml:
   Adam, PPO-Clip, velocity commands, the obstacle shield; evaluated on ten held-out layouts),
   seeds --seeds;
 - floors: the scripted policies of feddpr_sim.scripted (hover, uniform random acceleration,
@@ -55,8 +55,8 @@ def _ensure_cores_importable() -> None:
         return
     except ImportError:
         pass
-    for pkg in ("feddpr_sim", "feddpr_agents", "feddpr_server"):
-        path = str(REPO / "ros2_ws" / "src" / pkg)
+    for setup_py in sorted((REPO / "ros2_ws" / "src").glob("*/setup.py")):
+        path = str(setup_py.parent)
         if path not in sys.path:
             sys.path.insert(0, path)
 
@@ -64,9 +64,9 @@ def _ensure_cores_importable() -> None:
 _ensure_cores_importable()
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-from feddpr_sim.config import (ConfigError, ExperimentConfig, load_config,  # noqa: E402
-                               preset_overrides)
-from feddpr_sim.hashing import config_hash  # noqa: E402
+from feddpr_core.config import (ConfigError, ExperimentConfig, load_config,  # noqa: E402
+                                preset_overrides)
+from feddpr_core.hashing import config_hash  # noqa: E402
 from feddpr_sim.scripted import POLICIES as SCRIPTED_POLICIES  # noqa: E402
 
 import feddpr_results as results  # noqa: E402
@@ -243,10 +243,11 @@ def run_floor(cfg: ExperimentConfig, policy: str) -> dict[str, Any]:
     The result carries the numeric fingerprint of the machine that evaluated it.
     """
     import feddpr_agents  # noqa: F401 -- the fingerprint's MKL mode is the workers'
-    from feddpr_sim import numerics
+    from feddpr_core import numerics
+    from feddpr_sim import native
     from feddpr_sim.scripted import evaluate_floor
 
-    return {**evaluate_floor(cfg, policy), "numerics": numerics.fingerprint()}
+    return {**evaluate_floor(cfg, policy), "numerics": numerics.fingerprint(native.step_kind())}
 
 
 # ------------------------------------------------------------------------------- workers
@@ -333,10 +334,12 @@ def machine_info() -> dict[str, Any]:
     try:
         import torch
         import feddpr_agents  # noqa: F401 -- pins MKL's reproducible mode, as the workers do
-        from feddpr_sim import numerics
+        from feddpr_core import numerics
+        from feddpr_sim import native
 
         info["torch"] = torch.__version__
-        info["numerics"] = numerics.fingerprint()   # which runs can be bit-identical to these
+        # which runs can be bit-identical to these
+        info["numerics"] = numerics.fingerprint(native.step_kind())
     except ImportError:
         pass
     return info
@@ -380,7 +383,7 @@ def write_manifest(out: Path, *, argv: list[str], sizes: Sizes, methods: Sequenc
 
 # ------------------------------------------------------------------------------- CLI
 def _parse_set(items: Sequence[str]) -> dict:
-    from feddpr_sim.config import parse_override
+    from feddpr_core.config import parse_override
 
     return dict(parse_override(text) for text in items)
 

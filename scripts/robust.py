@@ -32,7 +32,7 @@ REPO = SCRIPTS.parent
 if str(SCRIPTS) not in sys.path:
     sys.path.insert(0, str(SCRIPTS))
 
-PRESET = REPO / "ros2_ws/src/feddpr_sim/feddpr_sim/presets/learner.yaml"
+PRESET = REPO / "ros2_ws/src/feddpr_core/feddpr_core/presets/learner.yaml"
 NUM_UAVS = 10
 
 
@@ -42,7 +42,7 @@ def run_config(rounds: int, rule: str, attack: str | None, poisoned: int):
     Each rule is told how many UAVs are poisoned, as its guarantees assume: Krum's f and
     the trimmed share are at least that many.
     """
-    from feddpr_sim.config import load_config
+    from feddpr_core.config import load_config
 
     # The server refuses inflated counts, so those rounds close without the attackers.
     min_clients = NUM_UAVS - poisoned if attack == "inflate_samples" else NUM_UAVS

@@ -64,7 +64,7 @@ def parse_args(argv):
                         help="start over even if --out holds a run")
     args = parser.parse_args(argv)
     if args.keys is not None:
-        from feddpr_sim.credentials import KEYRING_FILE
+        from feddpr_core.credentials import KEYRING_FILE
         if args.in_process:
             parser.error("--keys signs uploads over the node graph; in process there are none")
         if not (args.keys / KEYRING_FILE).is_file():
@@ -75,7 +75,7 @@ def parse_args(argv):
 
 def build_config(args):
     from feddpr_agents.methods.registry import get_method
-    from feddpr_sim.config import load_config
+    from feddpr_core.config import load_config
 
     overrides = list(args.overrides)
     if args.method:
@@ -121,7 +121,7 @@ def make_plots(out_dir: Path, method: str, cfg=None) -> list[Path]:
 
 def main(argv=None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
-    from feddpr_sim.config import ConfigError
+    from feddpr_core.config import ConfigError
 
     try:
         cfg = build_config(args)

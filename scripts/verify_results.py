@@ -37,7 +37,7 @@ if str(SCRIPTS) not in sys.path:
     sys.path.insert(0, str(SCRIPTS))
 
 import feddpr_results as results  # noqa: E402
-from feddpr_sim import numerics  # noqa: E402
+from feddpr_core import numerics  # noqa: E402
 from reproduce import FLOOR_FILE  # noqa: E402
 
 VERIFICATION_FILE = "verification.json"

@@ -4,8 +4,11 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-for pkg in ("feddpr_sim", "feddpr_agents", "feddpr_server", "feddpr_bridge"):
-    path = str(REPO / "ros2_ws" / "src" / pkg)
+sys.path.insert(0, str(REPO / "tests"))
+from workspace_packages import PYTHON_PACKAGES, SRC  # noqa: E402
+
+for pkg in PYTHON_PACKAGES:
+    path = str(SRC / pkg)
     if path not in sys.path:
         sys.path.insert(0, path)
 
@@ -21,4 +24,3 @@ except ImportError:  # the workspace tests run without torch
 # `scripts/feddpr test` sets ROS_DOMAIN_ID per run; plain `pytest` gets one from its PID.
 os.environ.setdefault("ROS_DOMAIN_ID", str(10 + os.getpid() % 90))
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-sys.path.insert(0, str(REPO / "tests"))

@@ -1,6 +1,6 @@
 """Shared helpers for the agents tests: configs and a tiny training loop on the toy task."""
 
-from feddpr_sim.config import load_config
+from feddpr_core.config import load_config
 from feddpr_agents.client import LocalTrainer
 from feddpr_agents.networks import build_layout, init_parameters
 from feddpr_agents.toy_env import PointMassFleet

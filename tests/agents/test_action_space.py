@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from feddpr_sim.config import ConfigError, load_config
+from feddpr_core.config import ConfigError, load_config
 from feddpr_sim.world import FleetWorld
 from feddpr_agents.action_space import ActionAdapter
 

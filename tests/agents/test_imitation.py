@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import torch
 
-from feddpr_sim.config import load_config
+from feddpr_core.config import load_config
 from feddpr_sim.world import FleetWorld
 from feddpr_agents.imitation import demonstrations, initial_parameters
 from feddpr_agents.networks import BatchedModel, build_layout, init_parameters

@@ -57,7 +57,7 @@ def test_same_machine_promises_hold_on_another_kernel_path(variables):
 
 def test_fingerprint_tells_the_kernel_paths_apart():
     # ... and that they compute other bits: else forcing them would test nothing new
-    probe = ("import json, hashlib, feddpr_agents, torch; from feddpr_sim import numerics; "
+    probe = ("import json, hashlib, feddpr_agents, torch; from feddpr_core import numerics; "
              "g = torch.Generator().manual_seed(0); x = torch.randn(64, 223, generator=g); "
              "w = torch.randn(223, 100, generator=g); "
              "bits = hashlib.sha256(torch.tanh(x @ w).sum(0).numpy().tobytes()).hexdigest(); "

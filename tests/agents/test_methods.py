@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from feddpr_sim.config import ConfigError
+from feddpr_core.config import ConfigError
 from feddpr_agents.client import LocalTrainer
 from feddpr_agents.methods import available_methods, get_method
 from feddpr_agents.methods.base import (MinibatchContext, RowBlocks, add_proximal_gradient,

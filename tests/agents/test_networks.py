@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from feddpr_sim.config import PPOConfig
+from feddpr_core.config import PPOConfig
 from feddpr_agents.networks import (BatchedModel, batched_linear, build_layout, init_parameters,
                                     parameter_count)
 

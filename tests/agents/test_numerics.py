@@ -1,8 +1,8 @@
-"""feddpr_sim.numerics: the fingerprint, the class, and the user's check against results."""
+"""feddpr_core.numerics: the fingerprint, the class, and the user's check against results."""
 import json
 
 import feddpr_agents  # noqa: F401 -- pins MKL's mode, as every training process does
-from feddpr_sim import numerics
+from feddpr_core import numerics
 
 
 def test_fingerprint_names_what_decides_the_bits():

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from feddpr_sim.config import PPOConfig
+from feddpr_core.config import PPOConfig
 from feddpr_agents.ppo import (adapt_beta, clip_coefficients, clip_policy_loss, compute_gae,
                                diag_gaussian_kl, gaussian_log_prob, penalty_policy_loss)
 from feddpr_agents.methods.fedkl import adapt_sigma

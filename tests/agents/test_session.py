@@ -8,12 +8,12 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from feddpr_agents.model_chunks import num_chunks
+from feddpr_core.model_chunks import num_chunks
 from feddpr_agents.session import (MODEL_SERVICE, REFUSAL_WAIT_S, UPLOAD_SERVICE, Answer,
                                    ClientSession, End, EndOnWriteError, Forget, Log, Send,
                                    SessionOptions)
-from feddpr_sim.config import config_json, load_config
-from feddpr_sim.hashing import param_checksum
+from feddpr_core.config import config_json, load_config
+from feddpr_core.hashing import param_checksum
 
 OURS, THEIRS = "0123456789abcdef", "fedcba9876543210"
 STEPS = 4          # an episode: steps 0..STEPS-1 answered, STEPS is the done step

@@ -16,7 +16,7 @@ REASON = feddpr_netns.unavailable()
 @pytest.mark.skipif(REASON is not None, reason=f"no namespaced hosts here: {REASON}")
 def test_bench_links_trains_the_in_process_model_and_reports_its_round_times(tmp_path):
     from feddpr_server.trainer import run_training
-    from feddpr_sim.config import load_config
+    from feddpr_core.config import load_config
 
     out = tmp_path / "links.json"
     proc = subprocess.run([sys.executable, "scripts/bench_links.py", "--loss", "0", "0.05",

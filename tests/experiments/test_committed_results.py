@@ -23,8 +23,8 @@ from pathlib import Path
 
 import pytest
 
-from feddpr_sim import numerics
-from feddpr_sim.config import load_config
+from feddpr_core import numerics
+from feddpr_core.config import load_config
 from feddpr_server.trainer import run_training
 
 RESULTS = Path(__file__).resolve().parents[2] / "results"
@@ -115,7 +115,7 @@ def test_tolerance_still_tells_another_seed_apart(tmp_path):
 def test_every_committed_run_keeps_its_configuration_hash():
     # an option added to the configuration must not change the hash of runs recorded before
     # it (their job ids, resume checks and verification match by it): HASH_NEUTRAL_DEFAULTS
-    from feddpr_sim.hashing import config_hash
+    from feddpr_core.hashing import config_hash
 
     runs = [p for p in RUNS.iterdir() if (p / "config.yaml").exists()]
     assert len(runs) >= 195

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from feddpr_server.trainer import StopTraining, run_training
-from feddpr_sim.config import load_config
+from feddpr_core.config import load_config
 
 import feddpr_results
 import reproduce

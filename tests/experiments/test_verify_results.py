@@ -7,7 +7,7 @@ import verify_results
 
 from test_report import job, write_run
 
-# the fingerprint of a machine (feddpr_sim.numerics.fingerprint), and one of another CPU
+# the fingerprint of a machine (feddpr_core.numerics.fingerprint), and one of another CPU
 INTEL = {"cpu": {"vendor": "GenuineIntel", "family": "6", "model": "143",
                  "isa": ["avx2", "avx512f"]}, "torch": "2.13.0+cpu", "mkl": "2024.2",
          "mkl_mode": "AUTO,STRICT", "aten_cpu_capability": "AVX512", "torch_threads": 1,

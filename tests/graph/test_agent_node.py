@@ -99,8 +99,8 @@ def agent_against_a_fake_server(serve, run_id=""):
 
 
 def model_reply(response, group, params, run_id=OURS):
-    from feddpr_agents.model_transfer import chunk_message
-    from feddpr_sim.hashing import param_checksum
+    from feddpr_core.model_transfer import chunk_message
+    from feddpr_core.hashing import param_checksum
 
     response.available, response.reason, response.round = True, "ok", 0
     response.total_rounds, response.run_id = 5, run_id

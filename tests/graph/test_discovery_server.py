@@ -18,7 +18,7 @@ from test_graph_training import GRAPH_S, in_process_hash
 
 def test_a_graph_run_through_a_local_discovery_server_ends_on_the_in_process_hash(tmp_path):
     from feddpr_server.metrics import read_summary
-    from feddpr_sim.config import load_config
+    from feddpr_core.config import load_config
 
     out = tmp_path / "run"
     proc = subprocess.run(

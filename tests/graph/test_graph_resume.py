@@ -66,7 +66,7 @@ def train(out_dir, log_path, stop_at_round=None) -> tuple[int, str]:
 
 def test_sigterm_then_the_same_command_ends_on_the_uninterrupted_hash(tmp_path):
     from feddpr_server.metrics import read_summary
-    from feddpr_sim.config import load_config
+    from feddpr_core.config import load_config
 
     out = tmp_path / "run"
     code, stopped = train(out, tmp_path / "first.log", stop_at_round=2)

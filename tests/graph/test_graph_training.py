@@ -25,7 +25,7 @@ GRAPH_S = 120.0
 
 
 def small_config(**extra):
-    from feddpr_sim.config import load_config
+    from feddpr_core.config import load_config
 
     return load_config(overrides={**SMALL, **extra})
 
@@ -328,8 +328,8 @@ def test_killed_agent_hovers_round_closes_at_deadline_and_restarted_agent_rejoin
 
 def test_bad_uploads_are_refused_with_a_reason_and_change_nothing(tmp_path):
     from feddpr_msgs.srv import GetGlobalModel, UploadUpdate
-    from feddpr_agents.model_transfer import chunk_message
-    from feddpr_sim.hashing import param_checksum
+    from feddpr_core.model_transfer import chunk_message
+    from feddpr_core.hashing import param_checksum
 
     cfg = small_config(**{"env.num_uavs": 2, "fl.min_clients": 2})
     graph = HandStartedGraph(cfg, tmp_path / "graph")

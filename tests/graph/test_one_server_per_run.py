@@ -15,7 +15,7 @@ from test_graph_training import GRAPH_S, HandStartedGraph, options, small_config
 def test_a_run_completes_on_its_hash_beside_a_server_of_a_finished_run(tmp_path):
     from feddpr_msgs.msg import RoundStatus
     from feddpr_server.trainer import run_training
-    from feddpr_sim import qos
+    from feddpr_core import qos
 
     cfg = small_config(**{"fl.rounds": 8})   # long enough for every node to hear both
     finished = run_training(cfg, tmp_path / "finished", resume=False)

@@ -17,7 +17,7 @@ from test_graph_training import GRAPH_S, HandStartedGraph, in_process_hash, smal
 
 
 def make_keys(directory, num_uavs):
-    from feddpr_sim.credentials import generate_keys, write_keys
+    from feddpr_core.credentials import generate_keys, write_keys
 
     keys = generate_keys(num_uavs)
     write_keys(directory, keys)
@@ -39,9 +39,9 @@ def test_a_launched_run_is_signed_by_default_and_ends_on_the_in_process_hash(tmp
 
 def test_only_the_uavs_own_key_over_what_it_claims_is_accepted(tmp_path):
     from feddpr_msgs.srv import GetGlobalModel, UploadUpdate
-    from feddpr_agents.model_transfer import chunk_message
-    from feddpr_sim.credentials import upload_signature
-    from feddpr_sim.hashing import param_checksum
+    from feddpr_core.model_transfer import chunk_message
+    from feddpr_core.credentials import upload_signature
+    from feddpr_core.hashing import param_checksum
 
     cfg = small_config(**{"env.num_uavs": 2, "fl.min_clients": 2})
     keys = make_keys(tmp_path / "keys", 2)

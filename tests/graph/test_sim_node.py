@@ -29,7 +29,7 @@ def sim_cmd(*extra):
 
 def expected_episode(episode):
     """Return the same episode stepped by the ROS-free core."""
-    from feddpr_sim.config import load_config
+    from feddpr_core.config import load_config
     from feddpr_sim.world import FleetWorld, episode_seed
 
     cfg = load_config(overrides={"env.num_uavs": NUM_UAVS, "env.episode_steps": STEPS,

@@ -1,7 +1,7 @@
 """A Ctrl-C or SIGTERM while a node is still starting ends it with exit 0, no traceback.
 
 The nodes' modules take 0.4-1.1 s to import (rclpy, numpy, torch); the entry points
-(feddpr_sim/executables.py) hold the signals from before that import.
+(feddpr_core/executables.py) hold the signals from before that import.
 """
 import os
 import signal
@@ -13,6 +13,7 @@ from importlib.metadata import entry_points
 import pytest
 
 from ros_testing import REPO
+from workspace_packages import PYTHON_PACKAGES
 
 SLOW_NODE = """
 import os, signal, time
@@ -33,7 +34,7 @@ def run_slow_node(tmp_path, name: str, sigint):
     a CI runner may start this suite) inherits SIG_IGN.
     """
     (tmp_path / "slow_node.py").write_text(SLOW_NODE.format(name=name))
-    code = ("import sys; sys.path.insert(0, sys.argv[1]); from feddpr_sim import executables; "
+    code = ("import sys; sys.path.insert(0, sys.argv[1]); from feddpr_core import executables; "
             "executables.TARGETS['slow'] = 'slow_node:main'; sys.exit(executables.run('slow'))")
     return subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True,
                           text=True, timeout=60,
@@ -54,13 +55,12 @@ def test_a_sigint_the_parent_ignores_stays_ignored(tmp_path):
 
 def test_every_executable_starts_through_the_signal_holding_entry_points():
     ours = {e.name: e.value for e in entry_points(group="console_scripts")
-            if e.value.split(".")[0] in ("feddpr_sim", "feddpr_agents", "feddpr_server",
-                                         "feddpr_bridge")}
-    from feddpr_sim import executables
+            if e.value.split(".")[0] in PYTHON_PACKAGES}
+    from feddpr_core import executables
 
     assert set(ours) == set(executables.TARGETS)
     assert all(getattr(executables, name).__name__ == name for name in ours)
-    assert all(value == f"feddpr_sim.executables:{name}" for name, value in ours.items())
+    assert all(value == f"feddpr_core.executables:{name}" for name, value in ours.items())
 
 
 def caught_signals(pid: int) -> int:

@@ -6,8 +6,8 @@ import pytest
 
 from feddpr_server.authentication import UploadAuthenticator
 from feddpr_server.checkpoint import RunPaths
-from feddpr_sim.credentials import (KEYRING_FILE, CredentialError, generate_keys, load_keyring,
-                                    load_uav_key, upload_signature, write_keys)
+from feddpr_core.credentials import (KEYRING_FILE, CredentialError, generate_keys, load_keyring,
+                                     load_uav_key, upload_signature, write_keys)
 
 CHECKSUM = "ab" * 32
 

@@ -1,10 +1,10 @@
-"""feddpr_sim.hashing: the one byte encoding of parameter vectors."""
+"""feddpr_core.hashing: the one byte encoding of parameter vectors."""
 import hashlib
 
 import numpy as np
 
-from feddpr_sim.config import load_config
-from feddpr_sim.hashing import config_hash, model_hash, param_checksum
+from feddpr_core.config import load_config
+from feddpr_core.hashing import config_hash, model_hash, param_checksum
 
 
 def test_model_hash_is_sha256_of_float32_little_endian():

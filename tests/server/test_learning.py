@@ -14,7 +14,7 @@ both round 0 and the stay-put policy, evaluated on the same seeds with the world
 import numpy as np
 
 from feddpr_server.trainer import run_training
-from feddpr_sim.config import load_config
+from feddpr_core.config import load_config
 from feddpr_sim.world import FleetWorld
 
 ROUNDS = 50

@@ -7,8 +7,8 @@ from feddpr_server.aggregation import (AGGREGATION_RULES, AggregationError, Aggr
 from feddpr_server.attacks import INFLATED_SAMPLES, Poisoning
 from feddpr_server.rounds import RoundState
 from feddpr_server.schedules import LinearSchedule
-from feddpr_sim.config import ConfigError, load_config
-from feddpr_sim.hashing import param_checksum
+from feddpr_core.config import ConfigError, load_config
+from feddpr_core.hashing import param_checksum
 
 OPTIONS = AggregationOptions(trim_fraction=0.2, byzantine_clients=1, norm_bound_factor=2.0)
 

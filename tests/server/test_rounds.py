@@ -6,8 +6,8 @@ from feddpr_server.aggregation import weighted_fedavg
 from feddpr_server.rounds import (ACCEPTED, Refusal, RoundError, RoundState,
                                   model_copy_bytes)
 from feddpr_server.schedules import LinearSchedule, VarianceAdaptiveSchedule
-from feddpr_sim.config import load_config
-from feddpr_sim.hashing import model_hash, param_checksum
+from feddpr_core.config import load_config
+from feddpr_core.hashing import model_hash, param_checksum
 
 P = 16
 

@@ -7,8 +7,8 @@ import pytest
 from feddpr_server.checkpoint import load_checkpoint, load_model
 from feddpr_server.metrics import SUMMARY_KEYS, metrics_columns, read_metrics_csv
 from feddpr_server.trainer import Progress, StopTraining, TrainingError, run_training
-from feddpr_sim.config import load_config
-from feddpr_sim.hashing import model_hash
+from feddpr_core.config import load_config
+from feddpr_core.hashing import model_hash
 
 TINY = [
     "env.num_uavs=2", "fl.min_clients=2", "env.num_ues=10", "env.episode_steps=20",

@@ -5,7 +5,7 @@ import pytest
 from feddpr_server.schedules import (ConstantSchedule, LinearSchedule, ScheduleError,
                                      VarianceAdaptiveSchedule, available_schedules,
                                      make_schedule, register_schedule)
-from feddpr_sim.config import ConfigError, MethodConfig, load_config
+from feddpr_core.config import ConfigError, MethodConfig, load_config
 
 
 def test_linear_is_eq_16_with_paper_values():

@@ -5,7 +5,7 @@ import dataclasses
 
 import numpy as np
 
-from feddpr_sim.config import EnvConfig
+from feddpr_core.config import EnvConfig
 from feddpr_sim.world import FleetWorld
 
 FAR_CORNER_M = (1.0, 1.0)  # park UEs here when a test wants them out of coverage

@@ -3,7 +3,7 @@ import math
 
 import pytest
 
-from feddpr_sim.config import ConfigError, key_constraints, key_descriptions, load_config
+from feddpr_core.config import ConfigError, key_constraints, key_descriptions, load_config
 
 
 def test_every_key_has_its_description_and_the_rule_validation_enforces():
@@ -23,7 +23,7 @@ def test_every_key_has_its_description_and_the_rule_validation_enforces():
 
 
 def test_an_override_is_one_dotted_key_and_a_yaml_value():
-    from feddpr_sim.config import parse_override
+    from feddpr_core.config import parse_override
 
     assert parse_override("env.k_max=5") == ("env.k_max", 5)
     assert parse_override(" fl.aggregation = median") == ("fl.aggregation", "median")

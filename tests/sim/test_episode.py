@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from feddpr_sim import world as world_module
-from feddpr_sim.config import EnvConfig, load_config
+from feddpr_core.config import EnvConfig, load_config
 from feddpr_sim.world import FleetWorld, episode_seed
 
 from sim_scenarios import env_config

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from feddpr_sim.config import config_json, load_config
+from feddpr_core.config import config_json, load_config
 from feddpr_sim.episode_loop import EpisodeLoop
 from feddpr_sim.world import FleetWorld, episode_seed
 

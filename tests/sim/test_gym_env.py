@@ -10,7 +10,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import feddpr_sim.gym_env as gym_env
-from feddpr_sim.config import EnvConfig
+from feddpr_core.config import EnvConfig
 from feddpr_sim.world import FleetWorld
 
 from sim_scenarios import env_config
@@ -75,8 +75,9 @@ def test_make_fleet_env_returns_the_vectorized_world():
 
 
 def test_package_import_is_light():
-    code = ("import sys; import feddpr_sim, feddpr_sim.world; "
+    code = ("import sys; import feddpr_core, feddpr_sim, feddpr_sim.world; "
             "heavy = {'gymnasium', 'torch', 'rclpy'} & set(sys.modules); "
             "assert not heavy, heavy")
+    src = PACKAGE_DIR.parent.parent
     subprocess.run([sys.executable, "-c", code], check=True,
-                   env={"PYTHONPATH": str(PACKAGE_DIR.parent)})
+                   env={"PYTHONPATH": f"{PACKAGE_DIR.parent}:{src / 'feddpr_core'}"})

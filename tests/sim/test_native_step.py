@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from feddpr_sim import native
-from feddpr_sim.config import load_config
+from feddpr_core.config import load_config
 from feddpr_sim.world import FleetWorld
 
 
@@ -128,7 +128,7 @@ def test_feddpr_native_0_turns_it_off(tmp_path):
 def test_a_missing_compiler_falls_back_with_a_warning(tmp_path):
     code = ("import warnings, numpy as np\n"
             "from feddpr_sim import native\n"
-            "from feddpr_sim.config import load_config\n"
+            "from feddpr_core.config import load_config\n"
             "from feddpr_sim.world import FleetWorld\n"
             "with warnings.catch_warnings(record=True) as caught:\n"
             "    warnings.simplefilter('always')\n"

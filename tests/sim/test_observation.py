@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from feddpr_sim.config import EnvConfig
+from feddpr_core.config import EnvConfig
 from feddpr_sim.observation import ObservationLayout
 from feddpr_sim.world import FleetWorld
 

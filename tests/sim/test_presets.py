@@ -1,12 +1,12 @@
-"""The presets under feddpr_sim/presets load over paper.yaml and change what they say."""
+"""The presets under feddpr_core/presets load over paper.yaml and change what they say."""
 from pathlib import Path
 
 import pytest
 
-from feddpr_sim.config import ConfigError, load_config, preset_overrides
-from feddpr_sim.hashing import config_hash
+from feddpr_core.config import ConfigError, load_config, preset_overrides
+from feddpr_core.hashing import config_hash
 
-PRESETS = Path(__file__).resolve().parents[2] / "ros2_ws/src/feddpr_sim/feddpr_sim/presets"
+PRESETS = Path(__file__).resolve().parents[2] / "ros2_ws/src/feddpr_core/feddpr_core/presets"
 
 
 @pytest.mark.parametrize("preset", sorted(p.name for p in PRESETS.glob("*.yaml")))

@@ -1,8 +1,8 @@
 """One run, one server: which run's messages a node takes (issue 21, point 3)."""
 import yaml
 
-from feddpr_sim.run_identity import (RunFollower, is_run_id, new_run_id, ros_argument,
-                                     run_id_problem)
+from feddpr_core.run_identity import (RunFollower, is_run_id, new_run_id, ros_argument,
+                                      run_id_problem)
 
 OURS, THEIRS = "0123456789abcdef", "fedcba9876543210"
 

@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from feddpr_sim.config import load_config
+from feddpr_core.config import load_config
 from feddpr_sim.scripted import POLICIES, densest_points, evaluate_floor, make_policy
 from feddpr_sim.world import FleetWorld
 
@@ -69,7 +69,7 @@ def test_every_policy_acts_within_the_action_box_and_unknown_names_are_refused()
 
 
 def test_densest_dash_reaches_the_densest_point_sooner_than_densest_hover():
-    from feddpr_sim.config import load_config
+    from feddpr_core.config import load_config
     from feddpr_sim.scripted import densest_points, make_policy
     from feddpr_sim.world import FleetWorld
     cfg = load_config()

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from feddpr_sim.config import load_config
+from feddpr_core.config import load_config
 from feddpr_sim.world import FleetWorld
 
 J = 3

@@ -4,13 +4,13 @@ import subprocess
 import sys
 from pathlib import Path
 
-SRC = Path(__file__).resolve().parents[2] / "ros2_ws" / "src"
-PACKAGES = ("feddpr_sim", "feddpr_agents", "feddpr_server", "feddpr_bridge")
+from workspace_packages import PYTHON_PACKAGES as PACKAGES, SRC
+
 # The thin adapters, the ROS helpers they share and the message builders (the sim's, a model
 # chunk's): the only modules allowed to use rclpy or the generated interfaces.
-ROS_LAYER = {"feddpr_sim.sim_node", "feddpr_sim.sim_messages", "feddpr_sim.ros_params",
-             "feddpr_sim.lean_wait", "feddpr_sim.qos", "feddpr_agents.agent_node",
-             "feddpr_agents.model_transfer", "feddpr_server.server_node",
+ROS_LAYER = {"feddpr_sim.sim_node", "feddpr_sim.sim_messages", "feddpr_core.ros_params",
+             "feddpr_core.lean_wait", "feddpr_core.qos", "feddpr_agents.agent_node",
+             "feddpr_core.model_transfer", "feddpr_server.server_node",
              "feddpr_bridge.bridge_node", "feddpr_bridge.emulator_node",
              "feddpr_bridge.pilot_node"}
 ROS_ROOTS = {"rclpy", "feddpr_msgs", "std_msgs", "geometry_msgs", "nav_msgs", "builtin_interfaces",

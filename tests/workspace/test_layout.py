@@ -10,15 +10,15 @@ from pathlib import Path
 import pytest
 from catkin_pkg.package import parse_package
 
+from workspace_packages import PYTHON_PACKAGES, SRC
+
 REPO = Path(__file__).resolve().parents[2]
-SRC = REPO / "ros2_ws" / "src"
 INSTALL = REPO / "ros2_ws" / "install"
-PYTHON_PACKAGES = ["feddpr_sim", "feddpr_agents", "feddpr_server", "feddpr_bridge"]
 ALL_PACKAGES = ["feddpr_msgs", *PYTHON_PACKAGES]
 # Python import roots that are ROS packages (a package.xml must name them) or rosdep keys.
 ROS_IMPORTS = {"rclpy", "feddpr_msgs", "std_msgs", "std_srvs", "geometry_msgs", "nav_msgs",
-               "visualization_msgs", "rcl_interfaces", "builtin_interfaces", "feddpr_sim",
-               "feddpr_agents", "feddpr_server", "launch", "launch_ros"}
+               "visualization_msgs", "rcl_interfaces", "builtin_interfaces", "feddpr_core",
+               "feddpr_sim", "feddpr_agents", "feddpr_server", "launch", "launch_ros"}
 ROSDEP_KEYS = {"numpy": "python3-numpy", "yaml": "python3-yaml", "torch": "python3-torch"}
 
 
@@ -51,7 +51,7 @@ def test_package_is_indexed_in_its_install_prefix(pkg):
     assert (prefix / "share" / pkg / "package.xml").is_file()
 
 
-@pytest.mark.parametrize("pkg", PYTHON_PACKAGES)
+@pytest.mark.parametrize("pkg", [p for p in PYTHON_PACKAGES if p != "feddpr_core"])
 def test_every_node_is_an_executable_in_lib_pkg(pkg):
     scripts = console_scripts(pkg)
     assert scripts, f"{pkg} declares no console_scripts"
@@ -85,6 +85,17 @@ def test_package_xml_is_format_3_with_real_dependencies(pkg):
         missing = needed - depends - {"python3-torch", "builtin_interfaces", "rcl_interfaces"}
         assert not missing, f"{pkg}/package.xml lacks dependencies its code imports: {missing}"
         assert package.get_build_type() == "ament_python"
+
+
+def test_the_core_package_depends_on_no_other_feddpr_package():
+    """Dependencies point one way: core <- sim <- agents <- server, the bridge over all."""
+    others = set(PYTHON_PACKAGES) - {"feddpr_core"}
+    assert not imported_roots("feddpr_core") & others
+    package = parse_package(str(SRC / "feddpr_core" / "package.xml"))
+    assert not {d.name for d in package.build_depends + package.exec_depends} & others
+    for pkg in others:
+        assert "feddpr_core" in {d.name for d in parse_package(
+            str(SRC / pkg / "package.xml")).exec_depends}, pkg
 
 
 def imported_roots(pkg: str) -> set[str]:

@@ -12,14 +12,12 @@ from pathlib import Path
 
 import pytest
 
+from workspace_packages import PYTHON_PACKAGES, SRC
+
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / "setup.cfg"
-SRC = REPO / "ros2_ws" / "src"
 TARGETS = {
-    "feddpr_sim": SRC / "feddpr_sim",
-    "feddpr_agents": SRC / "feddpr_agents",
-    "feddpr_server": SRC / "feddpr_server",
-    "feddpr_bridge": SRC / "feddpr_bridge",
+    **{package: SRC / package for package in PYTHON_PACKAGES},
     "scripts": REPO / "scripts",
     "tests": REPO / "tests",
 }

@@ -9,6 +9,7 @@
 
   <depend>rclpy</depend>
   <depend>feddpr_msgs</depend>
+  <depend>feddpr_core</depend>
   <depend>std_msgs</depend>
   <depend>geometry_msgs</depend>
   <depend>feddpr_sim</depend>

@@ -22,9 +22,9 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "agent_node = feddpr_sim.executables:agent_node",
-            "agents = feddpr_sim.executables:agents",
-            "sim_with_agents = feddpr_sim.executables:sim_with_agents",
+            "agent_node = feddpr_core.executables:agent_node",
+            "agents = feddpr_core.executables:agents",
+            "sim_with_agents = feddpr_core.executables:sim_with_agents",
         ],
     },
 )

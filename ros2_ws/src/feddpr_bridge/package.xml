@@ -9,6 +9,7 @@
 
   <depend>rclpy</depend>
   <depend>feddpr_msgs</depend>
+  <depend>feddpr_core</depend>
   <depend>feddpr_sim</depend>
   <depend>feddpr_agents</depend>              <!-- pilot_node: the policy -->
   <depend>feddpr_server</depend>              <!-- pilot_node: the model file -->

@@ -23,10 +23,10 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "bridge_node = feddpr_sim.executables:bridge_node",
-            "bridges = feddpr_sim.executables:bridges",
-            "emulator_node = feddpr_sim.executables:emulator_node",
-            "pilot_node = feddpr_sim.executables:pilot_node",
+            "bridge_node = feddpr_core.executables:bridge_node",
+            "bridges = feddpr_core.executables:bridges",
+            "emulator_node = feddpr_core.executables:emulator_node",
+            "pilot_node = feddpr_core.executables:pilot_node",
         ],
     },
 )

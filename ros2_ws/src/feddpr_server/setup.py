@@ -25,7 +25,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "server_node = feddpr_sim.executables:server_node",
+            "server_node = feddpr_core.executables:server_node",
         ],
     },
 )

@@ -14,7 +14,7 @@ setup(
         ("share/" + package_name + "/config", glob("config/*.yaml")),
         ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
     ],
-    package_data={package_name: ["*.yaml", "presets/*.yaml", "native/*.c"]},
+    package_data={package_name: ["native/*.c"]},
     install_requires=["setuptools"],
     zip_safe=False,
     maintainer="feddpr maintainers",
@@ -24,7 +24,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "sim_node = feddpr_sim.executables:sim_node",
+            "sim_node = feddpr_core.executables:sim_node",
         ],
     },
 )

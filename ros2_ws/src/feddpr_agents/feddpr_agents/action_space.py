@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from feddpr_sim.config import EnvConfig, ExperimentConfig, PPOConfig
+from feddpr_core.config import EnvConfig, ExperimentConfig, PPOConfig
 from feddpr_sim.observation import ObservationLayout
 from feddpr_sim.physics import BASE_COVERAGE_RADIUS_M, BASE_MAX_ACCEL_MPS2
 from feddpr_sim.scripted import (BRAKE_CLEARANCE_M, CANDIDATE_ACTIONS, OBSTACLE_MARGIN_M,

@@ -24,7 +24,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from feddpr_sim.config import ExperimentConfig
+from feddpr_core.config import ExperimentConfig
 
 from feddpr_agents.action_space import ActionAdapter
 from feddpr_agents.loss_head import head_gradients

@@ -15,7 +15,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from feddpr_sim.config import ExperimentConfig
+from feddpr_core.config import ExperimentConfig
 
 from feddpr_agents.action_space import ActionAdapter
 from feddpr_agents.networks import BatchedModel, ModelLayout

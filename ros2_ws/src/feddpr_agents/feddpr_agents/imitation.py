@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from feddpr_sim.config import ExperimentConfig
+from feddpr_core.config import ExperimentConfig
 from feddpr_sim.scripted import POLICIES, make_policy
 from feddpr_sim.world import FleetWorld, episode_seed
 

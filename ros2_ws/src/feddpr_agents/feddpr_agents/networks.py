@@ -23,7 +23,7 @@ from typing import Mapping
 import numpy as np
 import torch
 
-from feddpr_sim.config import PPOConfig
+from feddpr_core.config import PPOConfig
 
 ACTION_DIM = 2
 

@@ -12,7 +12,7 @@ import math
 import numpy as np
 import torch
 
-from feddpr_sim.config import PPOConfig
+from feddpr_core.config import PPOConfig
 
 # The paper's beta rule: adapt when KL leaves [target / 1.1, 1.1 * target]. FedKL's sigma
 # rule (methods/fedkl.py) uses the same band around its norm target.

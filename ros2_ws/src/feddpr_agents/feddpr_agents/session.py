@@ -29,15 +29,15 @@ from typing import Any, Callable
 
 import numpy as np
 
-from feddpr_sim.config import ExperimentConfig, server_config_refusal
-from feddpr_sim.credentials import upload_signature
-from feddpr_sim.hashing import OBSERVATION_SECTIONS, config_hash, param_checksum
+from feddpr_core.config import ExperimentConfig, server_config_refusal
+from feddpr_core.credentials import upload_signature
+from feddpr_core.hashing import OBSERVATION_SECTIONS, config_hash, param_checksum
 from feddpr_sim.observation import ObservationLayout
-from feddpr_sim.run_identity import RunFollower
+from feddpr_core.run_identity import RunFollower
 
 from .client import LocalTrainer
 from .client_state import ClientStateStore
-from .model_chunks import ChunkAssembler
+from feddpr_core.model_chunks import ChunkAssembler
 from .model_guard import DEFAULT_MAX_CHANGE, global_model_fault
 from .networks import build_layout
 from .retry import reply_deadline_s

@@ -25,11 +25,11 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
                        qos_profile_sensor_data)
 from std_srvs.srv import SetBool
 
-from feddpr_sim.config import ConfigError
+from feddpr_core.config import ConfigError
 from feddpr_sim.physics import hardware_profile
-from feddpr_sim.qos import COMMAND
-from feddpr_sim.ros_params import (NodeParameters, at_least, declare_experiment_parameters,
-                                   one_of, run_node)
+from feddpr_core.qos import COMMAND
+from feddpr_core.ros_params import (NodeParameters, at_least, declare_experiment_parameters,
+                                    one_of, run_node)
 
 from .bridge import BridgeCore
 from .frames import AreaFrame

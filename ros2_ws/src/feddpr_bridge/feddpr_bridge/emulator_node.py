@@ -18,9 +18,9 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 
-from feddpr_sim.config import ConfigError
+from feddpr_core.config import ConfigError
 from feddpr_sim.physics import hardware_profile
-from feddpr_sim.ros_params import NodeParameters, at_least, one_of, run_node, within
+from feddpr_core.ros_params import NodeParameters, at_least, one_of, run_node, within
 
 from .emulator import VehicleEmulator
 from .stacks import stack_profile, topic_name

@@ -21,10 +21,10 @@ from rclpy.node import Node
 from feddpr_agents.evaluation import Pilot
 from feddpr_agents.networks import build_layout
 from feddpr_server.checkpoint import CheckpointError, RunPaths, load_model
-from feddpr_sim.config import ConfigError, load_config
+from feddpr_core.config import ConfigError, load_config
 from feddpr_sim.observation import ObservationLayout
-from feddpr_sim.qos import COMMAND, LOCKSTEP_OBSERVATION
-from feddpr_sim.ros_params import NodeParameters, one_of, run_node
+from feddpr_core.qos import COMMAND, LOCKSTEP_OBSERVATION
+from feddpr_core.ros_params import NodeParameters, one_of, run_node
 
 
 class PilotNode(Node):

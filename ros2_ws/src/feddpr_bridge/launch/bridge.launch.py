@@ -46,7 +46,7 @@ def _bridges(context):
               "enable_on_start": emulate}
     emulated = {"stack": arg["stack"], "vehicle_namespaces": vehicles}
     if arg["config_file"]:
-        from feddpr_sim.config import load_config, to_flat_dict
+        from feddpr_core.config import load_config, to_flat_dict
 
         trained = to_flat_dict(load_config(arg["config_file"]))
         common.update({k: list(v) if isinstance(v, tuple) else v for k, v in trained.items()

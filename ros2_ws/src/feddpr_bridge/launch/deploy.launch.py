@@ -41,7 +41,7 @@ ARGS = ("model", "stack", "vehicle_namespace", "emulate", "action", "episodes", 
 
 def _deploy(context):
     from feddpr_server.checkpoint import RunPaths
-    from feddpr_sim.config import load_config
+    from feddpr_core.config import load_config
 
     arg = {name: LaunchConfiguration(name).perform(context) for name in ARGS}
     model = Path(arg["model"]).expanduser().resolve()

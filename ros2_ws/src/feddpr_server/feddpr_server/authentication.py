@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Mapping
 
-from feddpr_sim.credentials import signature_valid
+from feddpr_core.credentials import signature_valid
 
 from .rounds import Refusal
 

@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from feddpr_sim.run_identity import is_run_id, new_run_id
+from feddpr_core.run_identity import is_run_id, new_run_id
 
 FORMAT = "feddpr-checkpoint"
 VERSION = 1
@@ -183,7 +183,7 @@ def save_model(path: str | Path, params: np.ndarray, layout: Any, **meta: Any) -
     Members: ``params`` (P,) float32, ``names`` (str array), ``shapes`` / ``offsets`` (JSON
     in uint8), ``meta`` (JSON in uint8: sha256, obs_dim, action_dim, policy_size and ``meta``).
     """
-    from feddpr_sim.hashing import model_hash
+    from feddpr_core.hashing import model_hash
 
     flat = np.ascontiguousarray(params, dtype=np.float32).reshape(-1)
     if flat.size != layout.total_size:
@@ -205,7 +205,7 @@ def save_model(path: str | Path, params: np.ndarray, layout: Any, **meta: Any) -
 
 def load_model(path: str | Path) -> tuple[np.ndarray, dict[str, Any]]:
     """(params (P,) float32, info) from ``save_model``; info has names, shapes, offsets, meta."""
-    from feddpr_sim.hashing import model_hash
+    from feddpr_core.hashing import model_hash
 
     try:
         with np.load(path, allow_pickle=False) as archive:

@@ -27,7 +27,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from feddpr_sim.hashing import param_checksum
+from feddpr_core.hashing import param_checksum
 
 from .aggregation import AggregationOptions, AggregationRule, aggregation_rule
 from .schedules import MuGlobalSchedule

@@ -32,16 +32,16 @@ from rclpy.node import Node
 
 from feddpr_msgs.msg import EpisodeMetrics, EvaluationMetrics, ModelParameters, RoundStatus
 from feddpr_msgs.srv import GetGlobalModel, UploadUpdate
-from feddpr_sim import qos
-from feddpr_sim.config import ConfigError, config_json
-from feddpr_sim.hashing import config_hash
-from feddpr_sim.ros_params import (NodeParameters, at_least, declare_experiment_parameters,
-                                   declare_run_id, end_run_on_write_error, run_node)
+from feddpr_core import qos
+from feddpr_core.config import ConfigError, config_json
+from feddpr_core.hashing import config_hash
+from feddpr_core.ros_params import (NodeParameters, at_least, declare_experiment_parameters,
+                                    declare_run_id, end_run_on_write_error, run_node)
 
-from feddpr_agents.model_chunks import DEFAULT_CHUNK_SIZE, ChunkAssembler, num_chunks
-from feddpr_agents.model_transfer import chunk_message
+from feddpr_core.model_chunks import DEFAULT_CHUNK_SIZE, ChunkAssembler, num_chunks
+from feddpr_core.model_transfer import chunk_message
 
-from feddpr_sim.credentials import CredentialError, load_keyring
+from feddpr_core.credentials import CredentialError, load_keyring
 
 from .authentication import UploadAuthenticator
 from .checkpoint import CheckpointError, load_model

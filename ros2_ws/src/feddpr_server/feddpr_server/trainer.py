@@ -38,9 +38,10 @@ from typing import Any, Callable, Mapping
 import numpy as np
 import torch
 
-from feddpr_sim.config import ExperimentConfig, load_config, save_config
-from feddpr_sim import numerics
-from feddpr_sim.hashing import config_hash, model_hash, param_checksum
+from feddpr_core import numerics
+from feddpr_core.config import ExperimentConfig, load_config, save_config
+from feddpr_core.hashing import config_hash, model_hash, param_checksum
+from feddpr_sim import native
 from feddpr_sim.observation import ObservationLayout
 from feddpr_sim.world import FleetWorld
 
@@ -200,7 +201,8 @@ class FederatedRun:
         self._files_round = -1                       # last round the files reflect
         self._files_written_at = time.perf_counter()
         self.config_hash = config_hash(cfg)
-        self.numerics = numerics.fingerprint()   # which machines can give these bits
+        # which machines can give these bits
+        self.numerics = numerics.fingerprint(native.step_kind())
         self.num_uavs = cfg.env.num_uavs
         self.layout = build_layout(ObservationLayout(cfg.env).obs_dim, cfg.ppo)
         # theta^(0): the configuration's initialisation, or a trained model to go on from

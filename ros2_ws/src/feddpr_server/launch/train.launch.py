@@ -82,7 +82,7 @@ def _graph(context):
 
 def _num_uavs(params_file: str) -> int:
     """env.num_uavs as the nodes will read it: the params file's, else paper.yaml's."""
-    from feddpr_sim.config import load_config
+    from feddpr_core.config import load_config
 
     import yaml
 

@@ -1,5 +1,5 @@
 # ROS parameters of the real-time sim (ros2 launch feddpr_sim sim.launch.py). The world is
-# the paper's Table 2 (feddpr_sim/paper.yaml); set config keys here as in
+# the paper's Table 2 (feddpr_core/paper.yaml); set config keys here as in
 # feddpr_server/config/train.yaml, e.g.  env: {num_uavs: 2, map_size_m: 200.0}
 /**/uav_mec_sim:
   ros__parameters:

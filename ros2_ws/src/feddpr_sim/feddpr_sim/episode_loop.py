@@ -33,9 +33,9 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from .config import ExperimentConfig, server_config_refusal
+from feddpr_core.config import ExperimentConfig, server_config_refusal
 from .lockstep import LockstepBarrier
-from .run_identity import RunFollower
+from feddpr_core.run_identity import RunFollower
 from .twin import MeasuredFleet
 from .world import FleetWorld, episode_seed
 

@@ -24,7 +24,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from .config import EnvConfig
+from feddpr_core.config import EnvConfig
 from .world import FleetWorld
 
 ENV_ID = "feddpr/UavMec-v0"

@@ -18,8 +18,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from feddpr_msgs.msg import AoiReport, EpisodeMetrics, UavState
 
-from .config import ExperimentConfig
-from .ros_params import float_array
+from feddpr_core.config import ExperimentConfig
+from feddpr_core.ros_params import float_array
 from .world import FleetWorld
 
 

@@ -79,13 +79,15 @@ from feddpr_msgs.msg import (AoiReport, EpisodeMetrics, FleetAction, FleetObserv
                              FleetState, RoundStatus, UavAction, UavState)
 from feddpr_msgs.srv import ResetEpisode
 
-from .lean_wait import PUMP_SLICE_S, SubscriptionWaiter
-from .ros_params import (NodeParameters, at_least, declare_experiment_parameters,
-                         declare_lockstep_spin, declare_run_id, end_run, float_array, log_at,
-                         one_of, run_node, without_qos_events)
-from . import qos
+from feddpr_core import qos
+from feddpr_core.hashing import OBSERVATION_SECTIONS, config_hash
+from feddpr_core.lean_wait import PUMP_SLICE_S, SubscriptionWaiter
+from feddpr_core.ros_params import (NodeParameters, at_least, declare_experiment_parameters,
+                                    declare_lockstep_spin, declare_run_id, end_run,
+                                    float_array, log_at, one_of, run_node,
+                                    without_qos_events)
+
 from .episode_loop import MODES, TWIN_PACINGS, EpisodeLoop
-from .hashing import OBSERVATION_SECTIONS, config_hash
 from .sim_messages import FleetMessages, uav_namespace
 
 DEFAULT_NAMESPACE = "feddpr"

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from feddpr_sim.config import ExperimentConfig
+from feddpr_core.config import ExperimentConfig
 
 
 @dataclass

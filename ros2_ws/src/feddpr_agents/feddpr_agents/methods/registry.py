@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from feddpr_sim.config import ConfigError
+from feddpr_core.config import ConfigError
 
 from feddpr_agents.methods.base import FLMethod
 from feddpr_agents.methods.feddpr import FedDPR

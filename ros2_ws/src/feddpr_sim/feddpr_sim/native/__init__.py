@@ -83,6 +83,11 @@ def _import(path: Path) -> ModuleType:
     return module
 
 
+def step_kind() -> str:
+    """Say how the fleet steps in this process: "c" (the compiled step) or "numpy"."""
+    return "c" if load() is not None else "numpy"
+
+
 def load() -> ModuleType | None:
     """Return the compiled module (built now if not cached), or None.
 

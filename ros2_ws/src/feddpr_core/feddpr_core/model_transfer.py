@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from feddpr_msgs.msg import ModelParameters
-from feddpr_sim.ros_params import float_array
+from feddpr_core.ros_params import float_array
 
 from .model_chunks import num_chunks
 

@@ -1,5 +1,5 @@
 # The best learner measured so far (ours), merged over paper.yaml:
-#   scripts/feddpr train --config ros2_ws/src/feddpr_sim/feddpr_sim/presets/learner.yaml
+#   scripts/feddpr train --config ros2_ws/src/feddpr_core/feddpr_core/presets/learner.yaml
 # and the "learner" experiment of scripts/feddpr reproduce. Each key is an option of ours;
 # docs/learning.md ("What the policy's output means") gives what each buys, measured.
 method:

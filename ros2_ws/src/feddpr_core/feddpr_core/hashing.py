@@ -1,6 +1,6 @@
 """Digests shared by every package: model hashes, upload checksums, config hashes.
 
-They live in ``feddpr_sim`` because it is the root of the dependency chain: the clients
+They live in ``feddpr_core`` because it is the root of the dependency chain: the clients
 (``feddpr_agents``) compute the checksum they upload and the server (``feddpr_server``)
 recomputes it, and neither may import the other. Defining the byte encoding once here is
 what makes an in-process run and a node-graph run report the same final-model hash.
@@ -51,7 +51,7 @@ def config_hash(cfg: Any, sections: Sequence[str] | None = None) -> str:
     ``config.HASH_NEUTRAL_DEFAULTS`` are left out while they hold their neutral value.
     ``sections`` hashes those sections only (the sim's env and fl, on its observations).
     """
-    from feddpr_sim.config import HASH_NEUTRAL_DEFAULTS, to_nested_dict  # config is optional
+    from feddpr_core.config import HASH_NEUTRAL_DEFAULTS, to_nested_dict  # config is optional
 
     if not isinstance(cfg, Mapping):
         cfg = to_nested_dict(cfg)

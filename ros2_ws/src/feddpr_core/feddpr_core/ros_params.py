@@ -1,4 +1,4 @@
-"""Declare the typed config (``feddpr_sim.config``) as ROS parameters of a node.
+"""Declare the typed config (``feddpr_core.config``) as ROS parameters of a node.
 
 Every node of the graph takes the same dotted keys as the YAML (``env.k_max``,
 ``fl.seed``, ...), so one file serves the in-process trainer and ``--params-file``:

@@ -132,13 +132,12 @@ def _mkl_version() -> str | None:
 def fingerprint(native_step: str | None = None) -> dict[str, Any]:
     """Return this process's numeric fingerprint.
 
-    ``native_step`` is "c" or "numpy" (default: what the simulator would use here).
+    ``native_step`` is how the simulator steps, "c" or "numpy"
+    (``feddpr_sim.native.step_kind()``; None: not recorded). It is not part of the class:
+    both steppers give the same bits.
     """
     import numpy as np
     import torch
-    if native_step is None:
-        from feddpr_sim import native
-        native_step = "c" if native.load() is not None else "numpy"
     return {
         "format": FORMAT, "version": VERSION,
         "cpu": cpu(),
@@ -184,7 +183,7 @@ def describe(fp: Mapping[str, Any]) -> str:
     return (f"{cpu_part.get('model_name')} ({cpu_part.get('vendor')}, {isa}), "
             f"torch {fp.get('torch')} ATen {fp.get('aten_cpu_capability')}, "
             f"MKL {fp.get('mkl')} {fp.get('mkl_mode')}, numpy {fp.get('numpy')}, "
-            f"step {fp.get('native_step')}, class {numeric_class(fp)}")
+            f"step {fp.get('native_step') or 'not recorded'}, class {numeric_class(fp)}")
 
 
 def recorded_fingerprints(results: Path) -> list[dict | None]:
@@ -207,11 +206,11 @@ def recorded_fingerprints(results: Path) -> list[dict | None]:
 def main(argv: list[str] | None = None) -> int:
     """Print this machine's numeric class and the promise between it and each recorded run.
 
-    ``python -m feddpr_sim.numerics [RESULTS_DIR]``: this machine's numeric class, and
+    ``python -m feddpr_core.numerics [RESULTS_DIR]``: this machine's numeric class, and
     which promise applies between it and each run recorded in RESULTS_DIR/runs.
     """
     import argparse
-    parser = argparse.ArgumentParser(prog="python -m feddpr_sim.numerics",
+    parser = argparse.ArgumentParser(prog="python -m feddpr_core.numerics",
                                      description=main.__doc__.split("\n")[0])
     parser.add_argument("results", nargs="?", type=Path,
                         help="a results directory (its runs/) to compare with")

@@ -12,7 +12,7 @@ sample count; a second upload for the same round is refused as a duplicate. Keys
 - ``<dir>/server_keyring.json``: every UAV's key, for the server node (``keyring`` param);
 - ``<dir>/uav_<j>.key``: UAV j's key alone, for the agent that flies it (``keys_dir``).
 
-Both are written owner-only (0600). This lives beside ``hashing`` in ``feddpr_sim``, the
+Both are written owner-only (0600). This lives beside ``hashing`` in ``feddpr_core``, the
 package every other one imports, because agents sign and the server verifies.
 """
 

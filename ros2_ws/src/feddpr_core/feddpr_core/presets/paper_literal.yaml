@@ -1,5 +1,5 @@
 # The paper's literal learning settings (Table 2 and the text), merged over paper.yaml:
-#   load_config("ros2_ws/src/feddpr_sim/feddpr_sim/presets/paper_literal.yaml")
+#   load_config("ros2_ws/src/feddpr_core/feddpr_core/presets/paper_literal.yaml")
 #   python -m feddpr_server.trainer --config .../presets/paper_literal.yaml --out DIR
 # Only the ppo/method keys whose defaults deviate from the paper are listed.
 # Measured (docs/learning.md): with these the policy does not learn on FleetWorld.

@@ -3,7 +3,7 @@
 A node's module imports rclpy, numpy and torch before it can install any handler: 0.4 s for
 the sim, 1.1 s for the agents and the server (their packages pin torch's BLAS mode when
 imported). A Ctrl-C or SIGTERM in that time ended the process with a KeyboardInterrupt
-traceback and exit code -2. These entry points live here because importing feddpr_sim takes
+traceback and exit code -2. These entry points live here because importing feddpr_core takes
 about a millisecond: they hold both signals before the node's module is imported, and a
 signal held by then ends the process with exit code 0 before any node is built. From there
 ``ros_params.run_node``'s handlers take over, and ask ``signalled_early`` once they are in

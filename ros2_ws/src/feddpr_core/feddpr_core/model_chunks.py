@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from feddpr_sim.hashing import param_checksum
+from feddpr_core.hashing import param_checksum
 
 DEFAULT_CHUNK_SIZE = 65_536
 

@@ -1,8 +1,8 @@
 """Typed configuration: the paper's Table 2 as one YAML, loaded into frozen dataclasses.
 
-This is the single source of truth for every setting of feddpr. It lives in ``feddpr_sim``
-because that package is the root of the dependency chain (sim <- agents <- server), so every
-node, the in-process trainer and the scripts load the same sections from the same file.
+This is the single source of truth for every setting of feddpr. It lives in ``feddpr_core``,
+the package every other one depends on (core <- sim <- agents <- server), so every node, the
+in-process trainer and the scripts load the same sections from the same file.
 
 - ``load_config(path=None, overrides=())`` reads the packaged defaults (``paper.yaml``),
   merges an optional user YAML and ``section.key=value`` overrides, and validates.
