@@ -61,7 +61,7 @@ def train_and_evaluate(rounds: int, rule: str, attack: str | None, poisoned: int
 
     cfg = run_config(rounds, rule, attack, poisoned)
     poisoning = None if attack is None else Poisoning(
-        attack, tuple(range(NUM_UAVS - poisoned, NUM_UAVS)))
+        attack, tuple(range(NUM_UAVS - poisoned + 1, NUM_UAVS + 1)))   # the last UAVs
     started = time.monotonic()
     row = {"rule": rule, "attack": attack or "none", "poisoned": poisoned if attack else 0}
     with tempfile.TemporaryDirectory(prefix="feddpr-robust-") as out:

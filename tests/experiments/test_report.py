@@ -38,7 +38,7 @@ def write_run(root, job_id, method, seed, complete=True, final_eval=None):
     rounds = R if complete else 3
     for r in range(rounds):
         ee, aoi = train_ee(method, seed, r), AOI[method] + AOI_OFFSET[method][seed]
-        row = {"round": r, "mu_global": 1e-3, "participants": [0, 1, 2],
+        row = {"round": r, "mu_global": 1e-3, "participants": [1, 2, 3],
                "bytes_down": J * 4 * P, "bytes_up": J * 4 * P, "train_ee": ee,
                "train_aoi": aoi, "train_reward": 10.0 * ee}
         if r % EVAL_INTERVAL == 0:

@@ -93,7 +93,7 @@ def test_graph_run_equals_in_process_run_file_for_file(tmp_path, agents_per_proc
     summary = feddpr_graph.run_graph(cfg, tmp_path / "graph", opts, say=lambda _: None)
     assert summary["complete"]
     assert summary["final_model_sha256"] == in_process_hash(cfg, tmp_path / "inproc")
-    for name in ("metrics.csv", "models/global.npz", "models/uav0.npz"):
+    for name in ("metrics.csv", "models/global.npz", "models/uav1.npz"):
         assert (tmp_path / "graph" / name).read_bytes() == \
             (tmp_path / "inproc" / name).read_bytes(), name
     # the wall-clock times metrics.csv leaves out: one line per closed round, in order

@@ -86,3 +86,19 @@ def test_unsupported_values_and_missing_file(tmp_path):
     np.savez(tmp_path / "other.npz", x=np.ones(2))
     with pytest.raises(CheckpointError, match="not a feddpr checkpoint"):
         load_checkpoint(tmp_path / "other.npz")
+
+
+def test_a_version_1_checkpoint_resumes_with_its_rows_named_by_uav_id(tmp_path, monkeypatch):
+    """Version 1 named UAVs by 0-based row in its metric rows; they load 1-based."""
+    from feddpr_server import checkpoint
+
+    rows = [{"round": 0, "participants": [0, 2], "eval_ee_uav0": 1.5, "eval_reward_uav2": -3.0,
+             "eval_ee": 2.0}]
+    monkeypatch.setattr(checkpoint, "VERSION", 1)
+    checkpoint.save_checkpoint(tmp_path / "v1.npz", {"metrics_rows": rows, "round": 1})
+    monkeypatch.undo()
+    (row,) = checkpoint.load_checkpoint(tmp_path / "v1.npz")["metrics_rows"]
+    assert row == {"round": 0, "participants": [1, 3], "eval_ee_uav1": 1.5,
+                   "eval_reward_uav3": -3.0, "eval_ee": 2.0}
+    checkpoint.save_checkpoint(tmp_path / "v2.npz", {"metrics_rows": [row]})
+    assert checkpoint.load_checkpoint(tmp_path / "v2.npz")["metrics_rows"] == [row]  # as is

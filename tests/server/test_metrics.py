@@ -12,9 +12,10 @@ def test_columns_include_per_uav_eval():
     cols = metrics_columns(2)
     assert cols[:5] == ("round", "mu_global", "participants", "bytes_down", "bytes_up")
     for c in ("train_ee", "train_aoi", "train_reward", "eval_ee", "eval_aoi", "eval_aoi_all",
-              "eval_reward", "eval_ee_uav0", "eval_ee_uav1", "eval_aoi_uav1",
-              "eval_reward_uav0"):
+              "eval_reward", "eval_ee_uav1", "eval_ee_uav2", "eval_aoi_uav2",
+              "eval_reward_uav1"):
         assert c in cols
+    assert "eval_ee_uav0" not in cols and "eval_ee_uav3" not in cols   # UAVs 1 and 2
 
 
 def test_rows_written_exactly_blank_when_absent(tmp_path):
@@ -22,16 +23,16 @@ def test_rows_written_exactly_blank_when_absent(tmp_path):
     ev = {"ee": np.float64(1.1), "aoi": 30.0, "aoi_all": 40.0, "reward": -5.5,
           "ee_per_uav": np.array([1.0, 1.2]), "aoi_per_uav": [29.0, 31.0],
           "reward_per_uav": [-5.0, -6.0]}
-    log.append({"round": 0, "mu_global": 5e-3, "participants": (0, 1), "bytes_down": 8,
+    log.append({"round": 0, "mu_global": 5e-3, "participants": (1, 2), "bytes_down": 8,
                 "bytes_up": 8, "train_ee": 0.1 + 0.2, "train_aoi": 3.0, "train_reward": -1.0,
                 **eval_row(ev)})
-    log.append({"round": 1, "mu_global": 4e-3, "participants": [0], "bytes_down": 8,
+    log.append({"round": 1, "mu_global": 4e-3, "participants": [1], "bytes_down": 8,
                 "bytes_up": 4, "train_ee": float("nan")})
     log.write()
     rows = read_metrics_csv(tmp_path / "metrics.csv")
     assert len(rows) == 2
     assert float(rows[0]["train_ee"]) == 0.1 + 0.2           # repr round-trips exactly
-    assert rows[0]["participants"] == "0 1" and rows[0]["eval_ee_uav1"] == "1.2"
+    assert rows[0]["participants"] == "1 2" and rows[0]["eval_ee_uav2"] == "1.2"
     assert rows[1]["eval_ee"] == "" and rows[1]["train_ee"] == ""
     with pytest.raises(ValueError, match="increasing"):
         log.append({"round": 1})

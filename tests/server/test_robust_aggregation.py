@@ -61,8 +61,8 @@ def test_norm_bound_shrinks_only_the_updates_above_factor_times_the_median():
 def test_two_poisoned_uploads_steer_fedavg_but_not_the_robust_rules(attack):
     reference, params = honest()
     counts = np.full(10, 450)
-    poisoning = Poisoning(attack, (8, 9))
-    poisoned = np.stack([poisoning.apply(u, params[u], 450)[0] for u in range(10)])
+    poisoning = Poisoning(attack, (9, 10))         # UAVs 9 and 10: rows 8 and 9
+    poisoned = np.stack([poisoning.apply(u + 1, params[u], 450)[0] for u in range(10)])
     clean = weighted_fedavg(params, counts)
     honest_spread = np.abs(params - clean).max()
     options = AggregationOptions(trim_fraction=0.2, byzantine_clients=2)
@@ -83,12 +83,13 @@ def test_the_server_refuses_more_samples_than_a_client_can_collect_and_uses_its_
     reference, params = honest(clients=3)
     state = rounds_for(cfg, reference)
     assert state.max_num_samples == 2 * 1 * 20
-    flipped, inflated = Poisoning("inflate_samples", (2,)).apply(2, params[2], 40)
+    flipped, inflated = Poisoning("inflate_samples", (3,)).apply(3, params[2], 40)
     assert inflated == INFLATED_SAMPLES
-    accepted, reason = state.submit(2, 0, inflated, flipped, param_checksum(flipped))
+    accepted, reason = state.submit(3, 0, inflated, flipped, param_checksum(flipped))
     assert not accepted and reason.startswith("bad_num_samples") and "more than the 40" in reason
-    for uav in range(3):
-        assert state.submit(uav, 0, 40, params[uav], param_checksum(params[uav]))[0]
+    for uav in (1, 2, 3):
+        row = params[uav - 1]
+        assert state.submit(uav, 0, 40, row, param_checksum(row))[0]
     result = state.close_round()
     np.testing.assert_array_equal(result.global_params, np.median(params, axis=0))
 
@@ -109,7 +110,7 @@ def test_in_process_a_scaled_uav_breaks_fedavg_training_and_the_median_holds(tmp
 
     small = {"env.num_uavs": 5, "fl.min_clients": 5, "env.episode_steps": 20, "fl.rounds": 2,
              "fl.eval_interval": 2, "env.num_ues": 30}
-    attack = Poisoning("scale", (4,))
+    attack = Poisoning("scale", (5,))              # the last of the five UAVs
     with pytest.raises(TrainingError, match="non_finite"):
         run_training(load_config(overrides=small), tmp_path / "fedavg", resume=False,
                      poisoning=attack)

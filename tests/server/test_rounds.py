@@ -143,10 +143,11 @@ def test_from_config_and_unknown_offer():
     cfg = load_config(overrides=["env.num_uavs=3", "fl.min_clients=2",
                                  "fl.round_deadline_s=5"])
     rs = RoundState.from_config(cfg, np.zeros(P), LinearSchedule(1, 0, 1))
-    assert rs.expected_clients == (0, 1, 2) and rs.min_clients == 2
+    assert rs.expected_clients == (1, 2, 3) and rs.min_clients == 2   # UAV ids, 1-based
     assert rs.round_deadline_s == 5.0
-    with pytest.raises(RoundError, match="not a client"):
-        rs.offer_global(3)
+    for outside in (0, 4):
+        with pytest.raises(RoundError, match=f"UAV {outside} is not a client"):
+            rs.offer_global(outside)
 
 
 def test_constructor_validation():

@@ -33,7 +33,7 @@ def test_same_seed_same_model_and_outputs_valid(tmp_path):
 
     run = tmp_path / "a"
     for name in ("config.yaml", "metrics.csv", "summary.json", "checkpoint.npz",
-                 "models/global.npz", "models/uav0.npz", "models/uav1.npz"):
+                 "models/global.npz", "models/uav1.npz", "models/uav2.npz"):
         assert (run / name).is_file(), name
     summary = json.loads((run / "summary.json").read_text())
     assert set(SUMMARY_KEYS) <= set(summary) and summary["rounds_completed"] == 3
@@ -49,8 +49,8 @@ def test_same_seed_same_model_and_outputs_valid(tmp_path):
     assert [int(r["round"]) for r in rows] == [0, 1, 2, 3]
     evals = [r["round"] for r in rows if r["eval_reward"] != ""]
     assert evals == ["0", "2", "3"]                        # round 0, every 2, the end
-    assert rows[3]["train_reward"] == "" and rows[1]["eval_ee_uav1"] == ""
-    assert rows[0]["participants"] == "0 1" and int(rows[0]["bytes_up"]) == 2 * copy
+    assert rows[3]["train_reward"] == "" and rows[1]["eval_ee_uav2"] == ""
+    assert rows[0]["participants"] == "1 2" and int(rows[0]["bytes_up"]) == 2 * copy
     assert float(rows[0]["mu_global"]) == pytest.approx(5e-3)
     assert all(np.isfinite(float(rows[r]["train_reward"])) for r in range(3))
     assert summary["final_eval"]["reward"] == pytest.approx(float(rows[3]["eval_reward"]))
@@ -160,7 +160,7 @@ def test_refused_upload_closes_partial_round_or_fails_below_min_clients(tmp_path
     assert [(f["round"], f["uav"]) for f in summary["refused_uploads"]] == [(0, 2), (1, 2)]
     assert all(f["reason"].startswith("non_finite") for f in summary["refused_uploads"])
     rows = read_metrics_csv(tmp_path / "partial/metrics.csv")
-    assert rows[0]["participants"] == "0"
+    assert rows[0]["participants"] == "1"
     assert summary["bytes_up"] == 2 * 4 * summary["param_count"]   # one upload per round
     with pytest.raises(TrainingError, match="fl.min_clients is 2"):
         run_training(tiny("fl.rounds=2"), tmp_path / "strict")

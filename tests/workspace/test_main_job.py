@@ -34,7 +34,7 @@ def test_main_job_leaves_a_complete_run_directory(tmp_path, mode):
     proc = train(*args)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     for name in ("metrics.csv", "summary.json", "config.yaml", "checkpoint.npz",
-                 "models/global.npz", "models/uav0.npz", "models/uav1.npz",
+                 "models/global.npz", "models/uav1.npz", "models/uav2.npz",
                  "learning_curves.png", "evaluation_curves.png"):
         assert (out / name).is_file(), name
     assert (out / "learning_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -34,6 +34,7 @@ from feddpr_core.credentials import upload_signature
 from feddpr_core.hashing import OBSERVATION_SECTIONS, config_hash, param_checksum
 from feddpr_sim.observation import ObservationLayout
 from feddpr_core.run_identity import RunFollower
+from feddpr_core.uav_ids import row_of
 
 from .client import LocalTrainer
 from .client_state import ClientStateStore
@@ -138,7 +139,8 @@ class ClientSession:
                             if options.state_dir else None)
         self.run = RunFollower(options.run_id)
         self.layout = build_layout(ObservationLayout(cfg.env).obs_dim, cfg.ppo)
-        self.trainer = LocalTrainer(cfg, self.layout, [j - 1 for j in self.uav_ids], cfg.fl.seed)
+        self.trainer = LocalTrainer(cfg, self.layout, [row_of(j) for j in self.uav_ids],
+                                    cfg.fl.seed)
         self.episodes_per_round = cfg.fl.local_iterations * cfg.ppo.episodes_per_iteration
         # One run, one configuration: the server refuses a model to a client configured
         # otherwise, and its round_status names the keys that differ.

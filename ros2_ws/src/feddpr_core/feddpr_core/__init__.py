@@ -13,6 +13,7 @@ ROS-free:
 - ``feddpr_core.run_identity``  run ids, and following the server's run
 - ``feddpr_core.numerics``      the numeric contract: fingerprints, MKL's reproducible mode
 - ``feddpr_core.model_chunks``  the model's chunked wire format (sizes, reassembly)
+- ``feddpr_core.uav_ids``       1-based UAV ids, and the two conversions to fleet rows
 
 The ROS layer (rclpy; ``tests/workspace/test_core_boundaries.py`` keeps it to these):
 

@@ -25,7 +25,7 @@ INFLATED_SAMPLES = 10 ** 12
 
 @dataclass(frozen=True)
 class Poisoning:
-    """``attack`` on the uploads of the UAV rows ``uavs`` (0-based, as RoundState counts)."""
+    """``attack`` on the uploads of the UAVs ``uavs`` (their ids, 1-based)."""
 
     attack: str
     uavs: tuple[int, ...]
@@ -35,7 +35,7 @@ class Poisoning:
             raise ValueError(f"unknown attack {self.attack!r}; known: {', '.join(ATTACKS)}")
 
     def apply(self, uav: int, params: np.ndarray, num_samples: int) -> tuple[np.ndarray, int]:
-        """Return the (params, num_samples) UAV row ``uav`` uploads."""
+        """Return the (params, num_samples) UAV ``uav`` uploads."""
         if uav not in self.uavs:
             return params, num_samples
         if self.attack == "scale":

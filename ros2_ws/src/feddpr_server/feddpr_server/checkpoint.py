@@ -16,6 +16,10 @@ File layout (a zip written by ``np.savez``, read with ``allow_pickle=False``):
 
 ``load_checkpoint`` refuses anything it cannot fully verify (truncated zip, missing member,
 digest mismatch) with ``CheckpointError``, so a half-written file is never taken as valid.
+
+Version 2 names UAVs by their 1-based ids in the metric rows it holds (``participants``,
+``eval_<metric>_uav<j>``), as ``metrics.csv`` does; a version-1 checkpoint named them by
+0-based row and is read as if written by version 2, so an older run resumes.
 """
 
 from __future__ import annotations
@@ -29,11 +33,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import re
+
 import numpy as np
+
 from feddpr_core.run_identity import is_run_id, new_run_id
 
 FORMAT = "feddpr-checkpoint"
-VERSION = 1
+VERSION = 2
+_PER_UAV_COLUMN = re.compile(r"^(eval_\w+_uav)(\d+)$")
 _META = "__meta__"
 
 
@@ -163,7 +171,7 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     except (zipfile.BadZipFile, ValueError, EOFError, OSError, KeyError,
             UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise CheckpointError(f"checkpoint {source} is truncated or corrupt: {exc}") from exc
-    if meta.get("format") != FORMAT or meta.get("version") != VERSION:
+    if meta.get("format") != FORMAT or meta.get("version") not in (1, VERSION):
         raise CheckpointError(f"{source} has format {meta.get('format')!r} version "
                               f"{meta.get('version')!r}; expected {FORMAT!r} v{VERSION}")
     tree_json = meta["tree"]
@@ -171,9 +179,27 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         raise CheckpointError(f"checkpoint {source} failed its integrity check (digest "
                               "mismatch): it is corrupt")
     try:
-        return _decode(json.loads(tree_json), arrays)
+        state = _decode(json.loads(tree_json), arrays)
     except KeyError as exc:
         raise CheckpointError(f"checkpoint {source} references a missing array {exc}") from exc
+    return _from_version_1(state) if meta["version"] == 1 else state
+
+
+def _from_version_1(state: Any) -> Any:
+    """Rename a version-1 state's metric rows to 1-based UAV ids (see the module's doc)."""
+    if not isinstance(state, dict) or "metrics_rows" not in state:
+        return state
+
+    def one_based(row: dict) -> dict:
+        renamed = {}
+        for key, value in row.items():
+            match = _PER_UAV_COLUMN.match(key)
+            renamed[f"{match[1]}{int(match[2]) + 1}" if match else key] = value
+        if renamed.get("participants") is not None:
+            renamed["participants"] = [int(u) + 1 for u in renamed["participants"]]
+        return renamed
+
+    return {**state, "metrics_rows": [one_based(row) for row in state["metrics_rows"]]}
 
 
 # ---- model files ---------------------------------------------------------------------------

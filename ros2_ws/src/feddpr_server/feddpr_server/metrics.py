@@ -23,6 +23,8 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
+from feddpr_core.uav_ids import fleet_uav_ids
+
 from .checkpoint import atomic_write_bytes
 
 ROUND_COLUMNS = ("round", "mu_global", "participants", "bytes_down", "bytes_up")
@@ -36,8 +38,11 @@ EVAL_PER_UAV = ("ee", "aoi", "reward")
 
 
 def metrics_columns(num_uavs: int) -> tuple[str, ...]:
-    """All CSV columns; per-UAV eval columns are ``eval_<metric>_uav<j>`` with 0-based j."""
-    per_uav = tuple(f"eval_{m}_uav{j}" for m in EVAL_PER_UAV for j in range(num_uavs))
+    """All CSV columns; per-UAV eval columns are ``eval_<metric>_uav<j>``, j = 1..J.
+
+    ``participants`` holds the UAV ids of the round's uploads, space-separated.
+    """
+    per_uav = tuple(f"eval_{m}_uav{j}" for m in EVAL_PER_UAV for j in fleet_uav_ids(num_uavs))
     return ROUND_COLUMNS + TRAIN_COLUMNS + DRIFT_COLUMNS + EVAL_COLUMNS + per_uav
 
 
@@ -117,7 +122,7 @@ def eval_row(metrics: Mapping[str, Any] | None) -> dict[str, Any]:
     for name in EVAL_PER_UAV:
         values = metrics.get(f"{name}_per_uav")
         if values is not None:
-            for j, v in enumerate(np.asarray(values, dtype=np.float64).reshape(-1)):
+            for j, v in enumerate(np.asarray(values, dtype=np.float64).reshape(-1), start=1):
                 row[f"eval_{name}_uav{j}"] = float(v)
     return row
 

@@ -28,6 +28,7 @@ from typing import Any, Iterable
 import numpy as np
 
 from feddpr_core.hashing import param_checksum
+from feddpr_core.uav_ids import fleet_uav_ids
 
 from .aggregation import AggregationOptions, AggregationRule, aggregation_rule
 from .schedules import MuGlobalSchedule
@@ -101,8 +102,8 @@ def _readonly(array: np.ndarray) -> np.ndarray:
 class RoundState:
     """Round index, theta_global, expected clients and the uploads of the open round.
 
-    Client ids are UAV rows, 0-based (UAV j is row j - 1); messages name UAVs 1-based, as
-    the topics and services do.
+    Client ids are UAV ids, 1-based as the topics, services and messages name them
+    (``feddpr_core.uav_ids``); ``from_config`` expects UAVs 1..J.
     """
 
     def __init__(self, global_params: Any, client_ids: Iterable[int],
@@ -151,14 +152,14 @@ class RoundState:
     @classmethod
     def from_config(cls, cfg: Any, global_params: Any, schedule: MuGlobalSchedule,
                     now_s: float = 0.0) -> "RoundState":
-        """Build from cfg: clients 0..J-1, ``fl.min_clients``, ``fl.round_deadline_s``.
+        """Build from cfg: UAVs 1..J, ``fl.min_clients``, ``fl.round_deadline_s``.
 
         The rule is ``fl.aggregation``; a client cannot collect more than
         I x E x T transitions a round (fl.local_iterations, ppo.episodes_per_iteration,
         env.episode_steps), so a larger num_samples is refused.
         """
         fl = cfg.fl
-        return cls(global_params, range(cfg.env.num_uavs), schedule,
+        return cls(global_params, fleet_uav_ids(cfg.env.num_uavs), schedule,
                    min_clients=fl.min_clients, round_deadline_s=fl.round_deadline_s,
                    opened_at_s=now_s, aggregation=fl.aggregation,
                    aggregation_options=AggregationOptions(
@@ -225,8 +226,8 @@ class RoundState:
     def offer_global(self, uav_id: int) -> GlobalOffer:
         """theta_global^(r) for one client; counts one model copy of bytes down."""
         if int(uav_id) not in self._expected_set:
-            raise RoundError(f"UAV {uav_id + 1} is not a client of this run "
-                             f"(expected {[c + 1 for c in self._expected]})")
+            raise RoundError(f"UAV {uav_id} is not a client of this run "
+                             f"(expected {list(self._expected)})")
         self._bytes_down += model_copy_bytes(self.param_count)
         self._offered.add(int(uav_id))
         return GlobalOffer(self._round, self._params, self._checksum, self.mu_global)
@@ -237,7 +238,7 @@ class RoundState:
         if isinstance(uav_id, bool) or not isinstance(uav_id, (int, np.integer)) \
                 or int(uav_id) not in self._expected_set:
             return False, (f"{Refusal.UNKNOWN_UAV}: client {uav_id!r} is not a client of "
-                           f"this run (expected rows {list(self._expected)})")
+                           f"this run (expected UAVs {list(self._expected)})")
         uav = int(uav_id)
         if isinstance(round_index, bool) or not isinstance(round_index, (int, np.integer)):
             return False, (f"{Refusal.STALE_ROUND}: round index must be an integer, got "
@@ -249,7 +250,7 @@ class RoundState:
             return False, (f"{Refusal.FUTURE_ROUND}: upload for round {round_index} but the "
                            f"server is in round {self._round}")
         if uav in self._uploads:
-            return False, (f"{Refusal.DUPLICATE}: UAV {uav + 1} already uploaded for round "
+            return False, (f"{Refusal.DUPLICATE}: UAV {uav} already uploaded for round "
                            f"{self._round}")
         if isinstance(num_samples, bool) or not isinstance(num_samples, (int, np.integer)) \
                 or num_samples <= 0:

@@ -42,6 +42,7 @@ from feddpr_core.model_chunks import DEFAULT_CHUNK_SIZE, ChunkAssembler, num_chu
 from feddpr_core.model_transfer import chunk_message
 
 from feddpr_core.credentials import CredentialError, load_keyring
+from feddpr_core.uav_ids import fleet_uav_ids
 
 from .authentication import UploadAuthenticator
 from .checkpoint import CheckpointError, load_model
@@ -82,7 +83,7 @@ class ServerNode(Node):
         self.episodes_per_round = (self.cfg.fl.local_iterations
                                    * self.cfg.ppo.episodes_per_iteration)
         self.assemblers = {uav: ChunkAssembler(self.rounds.param_count)
-                           for uav in range(self.num_uavs)}
+                           for uav in fleet_uav_ids(self.num_uavs)}
         self.uploaded_params: dict[int, np.ndarray] = {}
         self.refusals_seen: set[tuple[int, int, str]] = set()
         self.episode_metrics: dict[int, SimpleNamespace] = {}
@@ -159,7 +160,7 @@ class ServerNode(Node):
         missing = self.rounds.missing_clients
         if missing:
             self.get_logger().warning(
-                f"round {r} closes at its deadline without UAVs {[u + 1 for u in missing]} "
+                f"round {r} closes at its deadline without UAVs {list(missing)} "
                 f"({len(self.rounds.uploaded_clients)} of {self.num_uavs} uploaded)")
         result = self.rounds.close_round(now if missing else None)
         episodes = [self.episode_metrics[e] for e in self.round_episodes(r)
@@ -167,7 +168,7 @@ class ServerNode(Node):
         train = (FederatedRun.train_metrics(episodes) if episodes
                  else {"ee": float("nan"), "aoi": float("nan"), "reward": float("nan")})
         local = np.stack([self.uploaded_params.get(u, result.global_params)
-                          for u in range(self.num_uavs)])
+                          for u in fleet_uav_ids(self.num_uavs)])   # (J, P), UAV j in row j-1
         try:
             self.run.record_round(r, result, train, self.current_eval, local)
         except OSError as exc:
@@ -177,12 +178,12 @@ class ServerNode(Node):
             with open(self.run.paths.round_timing, "a", encoding="utf-8") as fh:
                 fh.write(json.dumps({"round": r, "closed_at_unix_s": time.time(),
                                      "duration_s": duration,
-                                     "uav_ids": [u + 1 for u in result.participants]}) + "\n")
+                                     "uav_ids": list(result.participants)}) + "\n")
         except OSError as exc:
             return self.stop_on_write_error(exc)
         self.get_logger().info(
             f"round {r + 1}/{self.cfg.fl.rounds} aggregated from UAVs "
-            f"{[u + 1 for u in result.participants]}, mu_global {result.mu_global:.2e}, "
+            f"{list(result.participants)}, mu_global {result.mu_global:.2e}, "
             f"train EE {train['ee']:.3f} Kbit/J AoI {train['aoi']:.2f} s "
             f"reward {train['reward']:.1f}, {duration:.1f} s")
         for e in self.round_episodes(r):
@@ -207,9 +208,9 @@ class ServerNode(Node):
         end_run_on_write_error(self, f"the run's files in {self.run.paths.root}", exc)
 
     # ------------------------------------------------------------------ services
-    def client_index(self, uav_id: int) -> int | None:
-        index = int(uav_id) - 1
-        return index if index in self.rounds.expected_clients else None
+    def client_of_run(self, uav_id: int) -> int | None:
+        """Return ``uav_id`` if that UAV is a client of this run, else None."""
+        return int(uav_id) if int(uav_id) in self.rounds.expected_clients else None
 
     def config_mismatch(self, request) -> str:
         """Return why a request made under another configuration is refused ('' if it is not).
@@ -244,7 +245,7 @@ class ServerNode(Node):
         response.total_rounds, response.config_hash = self.cfg.fl.rounds, self.config_hash
         response.round = self.rounds.round_index
         response.mu_global = float(self.rounds.mu_global)
-        uav = self.client_index(request.uav_id)
+        uav = self.client_of_run(request.uav_id)
         if uav is None:
             response.available, response.reason = False, self.unknown_uav(request.uav_id)
             return response
@@ -285,7 +286,7 @@ class ServerNode(Node):
 
     def on_upload(self, request, response):
         response.complete, response.run_id = False, self.auth.run_id
-        uav = self.client_index(request.uav_id)
+        uav = self.client_of_run(request.uav_id)
         if uav is None:
             response.accepted, response.reason = False, self.unknown_uav(request.uav_id)
             return response
@@ -355,7 +356,7 @@ class ServerNode(Node):
                           config=self.config_json, run_id=self.auth.run_id)
         msg.header.stamp = self.get_clock().now().to_msg()
         if result is not None:
-            msg.participants = [u + 1 for u in result.participants]
+            msg.participants = list(result.participants)
             msg.partial = bool(result.partial)
             msg.bytes_down, msg.bytes_up = int(result.bytes_down), int(result.bytes_up)
         if train is not None:

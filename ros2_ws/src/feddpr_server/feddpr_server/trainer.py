@@ -41,6 +41,7 @@ import torch
 from feddpr_core import numerics
 from feddpr_core.config import ExperimentConfig, load_config, save_config
 from feddpr_core.hashing import config_hash, model_hash, param_checksum
+from feddpr_core.uav_ids import fleet_uav_ids, row_of
 from feddpr_sim import native
 from feddpr_sim.observation import ObservationLayout
 from feddpr_sim.world import FleetWorld
@@ -382,8 +383,8 @@ class FederatedRun:
         """
         self.local_params = local_params
         start = np.asarray(self._round_start_global, dtype=np.float64)
-        drift = [float(np.linalg.norm(np.asarray(local_params[u], dtype=np.float64) - start))
-                 for u in result.participants]
+        drift = [float(np.linalg.norm(np.asarray(local_params[row_of(u)], dtype=np.float64)
+                                      - start)) for u in result.participants]
         self.log.append({
             "round": r, "mu_global": result.mu_global, "participants": result.participants,
             "bytes_down": result.bytes_down, "bytes_up": result.bytes_up,
@@ -430,7 +431,7 @@ class FederatedRun:
         save_model(self.paths.global_model(), self.rounds.global_params, self.layout,
                    kind="global", **meta)
         if self.local_params is not None:
-            for uav, params in enumerate(self.local_params):
+            for uav, params in enumerate(self.local_params, start=1):
                 save_model(self.paths.uav_model(uav), params, self.layout, kind="uav",
                            uav=uav, **meta)
 
@@ -461,7 +462,7 @@ class InProcessRun(FederatedRun):
 
     def train_round(self, r: int) -> tuple[Any, dict[str, float]]:
         cfg, rounds, clients = self.cfg, self.rounds, self.clients
-        for uav in range(self.num_uavs):
+        for uav in fleet_uav_ids(self.num_uavs):
             rounds.offer_global(uav)   # counts one model copy down per client
         # A writable copy: the trainer hands it to torch, which wants writable buffers.
         clients.start_round(r, np.array(rounds.global_params), rounds.mu_global)
@@ -478,13 +479,13 @@ class InProcessRun(FederatedRun):
                 self.episodes_done += 1
             clients.update()
         params, counts = clients.local_params(), clients.num_samples()
-        for uav in range(self.num_uavs):
-            upload, count = params[uav], int(counts[uav])
+        for uav in fleet_uav_ids(self.num_uavs):
+            upload, count = params[row_of(uav)], int(counts[row_of(uav)])
             if self.poisoning is not None:
                 upload, count = self.poisoning.apply(uav, upload, count)
             accepted, reason = rounds.submit(uav, r, count, upload, param_checksum(upload))
             if not accepted:
-                self.refused.append({"round": r, "uav": uav + 1, "reason": reason})
+                self.refused.append({"round": r, "uav": uav, "reason": reason})
         # In process nobody can upload later: an incomplete round is closed at its deadline.
         deadline = rounds.opened_at_s + rounds.round_deadline_s
         if not rounds.ready_to_close(deadline):
