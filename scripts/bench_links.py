@@ -34,9 +34,9 @@ SMALL = {"env.episode_steps": 20, "env.num_ues": 30, "fl.eval_interval": 1000}
 def round_seconds(out: Path) -> list[float]:
     """Return the wall seconds between the server's closed rounds (its round_timing.jsonl)."""
     from feddpr_server.checkpoint import RunPaths
+    from feddpr_server.metrics import read_round_timing
 
-    lines = RunPaths(out).round_timing.read_text(encoding="utf-8").splitlines()
-    stamps = [json.loads(line)["closed_at_unix_s"] for line in lines if line.strip()]
+    stamps = [t["closed_at_unix_s"] for t in read_round_timing(RunPaths(out).round_timing)]
     return [b - a for a, b in zip(stamps, stamps[1:])]
 
 

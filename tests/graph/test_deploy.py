@@ -37,7 +37,8 @@ def test_deploy_trains_online_with_the_emulated_vehicles_in_the_loop(tmp_path):
     """--train: the server goes on from the model, the agents fly and learn on the twin."""
     import numpy as np
 
-    from feddpr_server.checkpoint import load_model
+    from feddpr_server.checkpoint import RunPaths, load_model
+    from feddpr_server.metrics import read_round_timing
 
     out = tmp_path / "deploy"
     proc = subprocess.run([sys.executable, "scripts/deploy.py", "--model", str(MODEL),
@@ -50,7 +51,7 @@ def test_deploy_trains_online_with_the_emulated_vehicles_in_the_loop(tmp_path):
     assert trained["round"] == 0 and trained["train_ee"] > 5.0     # flown by the vehicles
     assert f"| 0 | {trained['train_ee']:.2f} |" in proc.stdout
     # every vehicle's agent took part, and the model moved on from the deployed one
-    (closed,) = [json.loads(line) for line in (out / "run" / "round_timing.jsonl").open()]
+    (closed,) = read_round_timing(RunPaths(out / "run").round_timing)
     assert closed["uav_ids"] == list(range(1, 11))
     initial, final = load_model(MODEL)[0], load_model(training["final_model"])[0]
     assert initial.shape == final.shape and not np.array_equal(initial, final)

@@ -3,7 +3,6 @@
 Every graph here runs on this test run's own ROS_DOMAIN_ID with localhost discovery, waits
 on the graph (never on fixed sleeps) and ends only the processes it started.
 """
-import json
 import os
 import signal
 import sys
@@ -82,6 +81,9 @@ NO_INTRAPROCESS_XML = """<?xml version="1.0" encoding="UTF-8" ?>
                               "sim-with-agents-no-intraprocess-delivery"])
 def test_graph_run_equals_in_process_run_file_for_file(tmp_path, agents_per_process,
                                                        sim_with_agents, intraprocess):
+    from feddpr_server.checkpoint import RunPaths
+    from feddpr_server.metrics import read_round_timing
+
     cfg = small_config()
     extra_env = {}
     if not intraprocess:
@@ -97,8 +99,7 @@ def test_graph_run_equals_in_process_run_file_for_file(tmp_path, agents_per_proc
         assert (tmp_path / "graph" / name).read_bytes() == \
             (tmp_path / "inproc" / name).read_bytes(), name
     # the wall-clock times metrics.csv leaves out: one line per closed round, in order
-    timing = [json.loads(line) for line in
-              (tmp_path / "graph" / "round_timing.jsonl").read_text().splitlines()]
+    timing = read_round_timing(RunPaths(tmp_path / "graph").round_timing)
     assert [t["round"] for t in timing] == list(range(cfg.fl.rounds))
     assert all(t["uav_ids"] == [1, 2, 3] and t["duration_s"] > 0 for t in timing)
     assert all(a["closed_at_unix_s"] < b["closed_at_unix_s"] for a, b in zip(timing, timing[1:]))

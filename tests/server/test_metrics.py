@@ -56,3 +56,15 @@ def test_summary_requires_keys_and_is_plain_json(tmp_path):
     assert back["param_count"] == 5 and back["final_eval"] == {"ee": 2.0}
     assert back["wall_time_s"] is None and back["complete"] is False
     json.loads((tmp_path / "s.json").read_text())  # strict JSON
+
+
+def test_round_timing_lines_read_back_in_order(tmp_path):
+    from feddpr_server.metrics import append_round_timing, read_round_timing
+
+    path = tmp_path / "round_timing.jsonl"
+    assert read_round_timing(path) == []                       # no round closed yet
+    append_round_timing(path, 0, 100.5, 2.25, (1, 2, 3))
+    append_round_timing(path, 1, 103.0, 2.5, [1, 3])
+    assert read_round_timing(path) == [
+        {"round": 0, "closed_at_unix_s": 100.5, "duration_s": 2.25, "uav_ids": [1, 2, 3]},
+        {"round": 1, "closed_at_unix_s": 103.0, "duration_s": 2.5, "uav_ids": [1, 3]}]

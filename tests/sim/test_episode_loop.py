@@ -22,6 +22,7 @@ class Outputs:
         self.loop = None
         self.published = []       # (episode, step, done) of each published step
         self.done, self.logs, self.drops, self.ends = [], [], [], []
+        self.drop_details = []
 
     def publish_observations(self):
         world = self.loop.world
@@ -38,6 +39,7 @@ class Outputs:
 
     def drop(self, reason, detail):
         self.drops.append(reason)
+        self.drop_details.append(detail)
 
     def end(self, text, code=0):
         self.ends.append((code, text))
@@ -117,6 +119,13 @@ def test_refused_actions_are_dropped_with_their_reason():
     only_fleet, fleet_out, _ = make_loop(fleet_answers_only=True)
     only_fleet.take_uav_action(0, 1, 0, 0, [0.1, 0.1])
     assert fleet_out.drops == ["not its agent's channel"]
+    # each refusal names the topic it came on, as the node resolved it
+    named, named_out, _ = make_loop(action_topics=[f"/fleet_a/uav_{u}/action" for u in (1, 2, 3)],
+                                    fleet_action_topic="/fleet_a/fleet_action")
+    named.take_uav_action(1, 3, 0, 0, [0.1, 0.1])
+    named.take_fleet_action((1, 2, 3), 0, 0, np.full(5, 0.1, np.float32))
+    assert named_out.drop_details[0] == "uav_id 3 on /fleet_a/uav_2/action"
+    assert named_out.drop_details[1].endswith("on /fleet_a/fleet_action")
 
 
 def test_round_status_resumes_at_the_rounds_episode_ends_and_refuses_configurations():

@@ -428,16 +428,19 @@ def config_differences(cfg: ExperimentConfig, other: Mapping[str, Any],
             if mine.get(key) != theirs.get(key)]
 
 
-def server_config_refusal(cfg: ExperimentConfig, server_config: str,
+def server_config_refusal(cfg: ExperimentConfig, server_config: str | Mapping[str, Any],
                           sections: Iterable[str]) -> str:
     """Return why a node configured as ``cfg`` cannot join the server's run ('' = it can).
 
     ``server_config`` is the server's configuration as round_status.config carries it (JSON
-    of the dotted keys); '' (a status that does not say) refuses nothing.
+    of the dotted keys), or that JSON already parsed; '' or {} (a status that does not say)
+    refuses nothing.
     """
     if not server_config:
         return ""
-    differences = config_differences(cfg, json.loads(server_config), sections)
+    if isinstance(server_config, str):
+        server_config = json.loads(server_config)
+    differences = config_differences(cfg, server_config, sections)
     if not differences:
         return ""
     return ("this node was started with another configuration than the server's: "

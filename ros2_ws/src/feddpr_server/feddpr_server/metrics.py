@@ -132,6 +132,28 @@ def read_metrics_csv(path: str | Path) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
+def append_round_timing(path: str | Path, round_index: int, closed_at_unix_s: float,
+                        duration_s: float, uav_ids: Iterable[int]) -> None:
+    """Append one closed round to ``<run>/round_timing.jsonl`` (``RunPaths.round_timing``)."""
+    line = json.dumps({"round": int(round_index), "closed_at_unix_s": float(closed_at_unix_s),
+                       "duration_s": float(duration_s), "uav_ids": [int(u) for u in uav_ids]})
+    with open(path, "a", encoding="utf-8") as fh:
+        fh.write(line + "\n")
+
+
+def read_round_timing(path: str | Path) -> list[dict[str, Any]]:
+    """Return the closed rounds of a ``round_timing.jsonl``, in the order they closed.
+
+    Each has ``round``, ``closed_at_unix_s``, ``duration_s`` (s since the round opened) and
+    ``uav_ids`` (the UAVs aggregated). A missing file reads as no rounds.
+    """
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        return []
+    return [json.loads(line) for line in text.splitlines() if line.strip()]
+
+
 def rounds_recorded(run_dir: str | Path) -> int:
     """Return the rows of ``<run>/metrics.csv`` so far: the rounds written (0 before any).
 

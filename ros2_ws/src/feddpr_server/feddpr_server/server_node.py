@@ -21,7 +21,6 @@ launch (feddpr_server's train.launch.py) then stops the server.
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from pathlib import Path
@@ -46,6 +45,7 @@ from feddpr_core.uav_ids import fleet_uav_ids
 
 from .authentication import UploadAuthenticator
 from .checkpoint import CheckpointError, load_model
+from .metrics import append_round_timing
 from .trainer import FederatedRun, TrainingError, default_run_dir
 
 DEFAULT_NAMESPACE = "feddpr"
@@ -175,10 +175,8 @@ class ServerNode(Node):
             return self.stop_on_write_error(exc)
         duration = now - self.round_opened_wall
         try:
-            with open(self.run.paths.round_timing, "a", encoding="utf-8") as fh:
-                fh.write(json.dumps({"round": r, "closed_at_unix_s": time.time(),
-                                     "duration_s": duration,
-                                     "uav_ids": list(result.participants)}) + "\n")
+            append_round_timing(self.run.paths.round_timing, r, time.time(), duration,
+                                result.participants)
         except OSError as exc:
             return self.stop_on_write_error(exc)
         self.get_logger().info(

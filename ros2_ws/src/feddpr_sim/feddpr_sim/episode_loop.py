@@ -29,7 +29,7 @@ import json
 import math
 import statistics
 import time
-from typing import Callable, Protocol
+from typing import Any, Callable, Mapping, Protocol, Sequence
 
 import numpy as np
 
@@ -69,15 +69,15 @@ class SimOutputs(Protocol):
         """End the process with exit ``code``, saying why."""
 
 
-def first_episode_of_round(round_index: int, server_config: str) -> int | None:
+def first_episode_of_round(round_index: int, server_config: Mapping[str, Any]) -> int | None:
     """Return the first episode of the server's round ``round_index``, from its config.
 
     A round trains fl.local_iterations x ppo.episodes_per_iteration episodes (the sim does not
-    declare the ppo section, so it reads both from round_status.config). None if the status
-    carries no configuration (a status published by hand).
+    declare the ppo section, so it reads both from round_status.config, parsed). None if the
+    status carries no configuration (a status published by hand).
     """
     try:
-        config = json.loads(server_config)
+        config = server_config
         return int(round_index) * (int(config["fl.local_iterations"])
                                    * int(config["ppo.episodes_per_iteration"]))
     except (ValueError, KeyError, TypeError):
@@ -106,7 +106,14 @@ class EpisodeLoop:
     def __init__(self, cfg: ExperimentConfig, mode: str, outputs: SimOutputs, *,
                  run_id: str = "", max_episodes: int = 0, fleet_answers_only: bool = False,
                  measured_deadline_s: float = 1.0, twin_pacing: str = "clock",
+                 action_topics: Sequence[str] | None = None,
+                 fleet_action_topic: str = "fleet_action",
                  clock: Callable[[], float] = time.monotonic):
+        """Build the world and the barrier.
+
+        ``action_topics`` (UAV j's at j - 1) and ``fleet_action_topic`` are the names the
+        drop messages give; the node passes them resolved.
+        """
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         if twin_pacing not in TWIN_PACINGS:
@@ -129,9 +136,10 @@ class EpisodeLoop:
         # Lockstep: UAVs answered on fleet_action (an agent process) take no answer on their
         # uav_<j>/action topic from then on, so another publisher there cannot inject one.
         self.answered_on_fleet_action = np.zeros(j, dtype=bool)
-        # where the drop messages say an action came from (the node sets the resolved names)
-        self.action_topics = [f"uav_{u}/action" for u in self.uav_ids]
-        self.fleet_action_topic = "fleet_action"
+        # where the drop messages say an action came from
+        self.action_topics = (list(action_topics) if action_topics is not None
+                              else [f"uav_{u}/action" for u in self.uav_ids])
+        self.fleet_action_topic = fleet_action_topic
         # When to step: the actions of the open step and who is live (lockstep.py)
         self.barrier = LockstepBarrier(j, lockstep=self.lockstep, now=clock())
         self.measured = MeasuredFleet(j, measured_deadline_s) if mode == "twin" else None
@@ -184,7 +192,8 @@ class EpisodeLoop:
             if line:
                 self.out.log("warning", line)
             return
-        refusal = server_config_refusal(self.cfg, server_config, SECTIONS)
+        config = json.loads(server_config) if server_config else {}   # parsed once a status
+        refusal = server_config_refusal(self.cfg, config, SECTIONS)
         if refusal:
             self.finished = True
             self.out.end(refusal, code=2)
@@ -193,7 +202,7 @@ class EpisodeLoop:
             self.out.end(f"training complete ({method}, {round_index} rounds): "
                          "the simulation ends")
             return
-        first = first_episode_of_round(round_index, server_config)
+        first = first_episode_of_round(round_index, config)
         if first is not None and self.world.step_index == 0 and self.episode < first:
             # A resumed server is at round r: its episodes are the ones to fly, as they
             # would have been without the interruption (same seeds, same hash).

@@ -86,6 +86,7 @@ from feddpr_core.ros_params import (NodeParameters, at_least, declare_experiment
                                     declare_lockstep_spin, declare_run_id, end_run,
                                     float_array, log_at, one_of, run_node,
                                     without_qos_events)
+from feddpr_core.uav_ids import fleet_uav_ids
 
 from .episode_loop import MODES, TWIN_PACINGS, EpisodeLoop
 from .sim_messages import FleetMessages, uav_namespace
@@ -169,11 +170,14 @@ class SimNode(Node):
         env = self.cfg.env
         self.drops = DropCounter(self.get_logger())
         # the episodes, the world and the rules of stepping (ROS-free, tested alone)
+        self.action_topics = [self.resolve_topic_name(f"{uav_namespace(u)}/action")
+                              for u in fleet_uav_ids(env.num_uavs)]
         self.loop = EpisodeLoop(self.cfg, self.mode, self, run_id=run_id,
                                 max_episodes=max_episodes,
                                 fleet_answers_only=self.fleet_answers_only,
                                 measured_deadline_s=measured_deadline_s,
-                                twin_pacing=twin_pacing)
+                                twin_pacing=twin_pacing, action_topics=self.action_topics,
+                                fleet_action_topic=self.resolve_topic_name("fleet_action"))
         self.world, self.run = self.loop.world, self.loop.run
         self.uav_ids = self.loop.uav_ids
         self.uav_id_tuple = tuple(self.uav_ids)
@@ -211,11 +215,8 @@ class SimNode(Node):
                 lambda msg, row=row: self.loop.take_uav_action(row, msg.uav_id, msg.episode,
                                                                msg.step, msg.acceleration),
                 action_qos, **sub)
-        self.action_topics = self.loop.action_topics = [
-            self.resolve_topic_name(f"{uav_namespace(u)}/action") for u in self.uav_ids]
         fleet_action_sub = self.create_subscription(FleetAction, "fleet_action",
                                                     self.on_fleet_action, action_qos, **sub)
-        self.loop.fleet_action_topic = fleet_action_sub.topic_name
         self.fleet_waiter = SubscriptionWaiter(self, fleet_action_sub, self.lockstep_spin_s)
         # sim_with_agents: the agent groups (ClientGroup) sharing this node's thread, their
         # UAV ids (as in their FleetAction) and the answers they handed over directly
