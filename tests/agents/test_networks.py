@@ -2,13 +2,13 @@ import numpy as np
 import pytest
 import torch
 
-from feddpr_core.config import PPOConfig
+from feddpr_core.config import load_config
 from feddpr_agents.networks import (BatchedModel, batched_linear, build_layout, init_parameters,
                                     parameter_count)
 
 
 def test_parameter_count_formula_and_layout():
-    ppo = PPOConfig()
+    ppo = load_config().ppo
     for obs_dim in (6, 223):
         layout = build_layout(obs_dim, ppo)
         # policy (d+1)100 + 101*50 + 51*25 + 26*2 + 2 log-stds; value (d+1)64 + 65*64 + 65
@@ -20,7 +20,7 @@ def test_parameter_count_formula_and_layout():
 
 
 def test_flat_round_trip_and_shapes():
-    layout = build_layout(5, PPOConfig())
+    layout = build_layout(5, load_config().ppo)
     flat = np.arange(layout.total_size, dtype=np.float32)
     tensors = layout.from_flat(flat)
     assert tensors["policy.1.weight"].shape == (50, 100)
@@ -32,7 +32,7 @@ def test_flat_round_trip_and_shapes():
 
 
 def test_init_is_deterministic_and_seeded():
-    layout = build_layout(7, PPOConfig())
+    layout = build_layout(7, load_config().ppo)
     a, b, c = (init_parameters(layout, s) for s in (3, 3, 4))
     assert a.dtype == np.float32 and a.shape == (layout.total_size,)
     assert a.tobytes() == b.tobytes() and a.tobytes() != c.tobytes()
@@ -43,7 +43,7 @@ def test_init_is_deterministic_and_seeded():
 
 
 def test_batched_forward_matches_per_client_reference():
-    ppo = PPOConfig()
+    ppo = load_config().ppo
     layout = build_layout(4, ppo)
     model = BatchedModel(layout)
     flat = np.stack([init_parameters(layout, s) for s in range(3)])
@@ -79,7 +79,7 @@ def test_batched_linear_is_bitwise_independent_of_batch(out_features):
 def test_hand_written_backward_gives_autograds_bits(net, clients, batch):
     # the trainer back-propagates through the MLPs by hand; a user would notice any change
     # as runs that no longer reproduce earlier results, so the bits must be autograd's
-    layout = build_layout(223, PPOConfig())
+    layout = build_layout(223, load_config().ppo)
     model = BatchedModel(layout)
     g = torch.Generator().manual_seed(3)
     theta = torch.from_numpy(np.stack([init_parameters(layout, s) for s in range(clients)]))

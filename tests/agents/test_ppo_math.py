@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from feddpr_core.config import PPOConfig
+from feddpr_core.config import load_config
 from feddpr_agents.ppo import (adapt_beta, clip_coefficients, clip_policy_loss, compute_gae,
                                diag_gaussian_kl, gaussian_log_prob, penalty_policy_loss)
 from feddpr_agents.methods.fedkl import adapt_sigma
@@ -60,7 +60,7 @@ def test_penalty_and_clip_losses_against_formulas():
 
 
 def test_beta_rule_and_bounds():
-    cfg = PPOConfig()          # target 3e-3, factor 2, bounds [1e-8, 20]
+    cfg = load_config().ppo          # target 3e-3, factor 2, bounds [1e-8, 20]
     beta = np.array([1.0, 1.0, 1.0, 16.0, 1e-8])
     kl = np.array([1.2 * 3e-3, 3e-3, 0.8 * 3e-3 / 1.1, 1.0, 0.0])
     np.testing.assert_allclose(adapt_beta(beta, kl, cfg), [2.0, 1.0, 0.5, 20.0, 1e-8])

@@ -31,3 +31,20 @@ def test_an_override_is_one_dotted_key_and_a_yaml_value():
     for bad in ("env.k_max", "k_max=5"):
         with pytest.raises(ConfigError, match="section.key=value"):
             parse_override(bad)
+
+
+def test_paper_yaml_is_the_one_home_of_every_default():
+    """The dataclasses declare no default of their own: every value comes from paper.yaml."""
+    import dataclasses
+
+    from feddpr_core.config import SECTIONS, from_nested_dict, to_nested_dict
+
+    for name, cls in SECTIONS.items():
+        with_default = [f.name for f in dataclasses.fields(cls)
+                        if f.default is not dataclasses.MISSING
+                        or f.default_factory is not dataclasses.MISSING]
+        assert with_default == [], (name, with_default)
+    nested = to_nested_dict(load_config())
+    del nested["env"]["k_max"]
+    with pytest.raises(ConfigError, match=r"lacks \['env.k_max'\]"):
+        from_nested_dict(nested)

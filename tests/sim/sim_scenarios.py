@@ -5,7 +5,7 @@ import dataclasses
 
 import numpy as np
 
-from feddpr_core.config import EnvConfig
+from feddpr_core.config import EnvConfig, load_config
 from feddpr_sim.world import FleetWorld
 
 FAR_CORNER_M = (1.0, 1.0)  # park UEs here when a test wants them out of coverage
@@ -13,7 +13,7 @@ FAR_CORNER_M = (1.0, 1.0)  # park UEs here when a test wants them out of coverag
 
 def env_config(**overrides) -> EnvConfig:
     """Table 2 defaults with overrides (e.g. no obstacles, few UEs)."""
-    return dataclasses.replace(EnvConfig(), **overrides)
+    return dataclasses.replace(load_config().env, **overrides)
 
 
 def blank_world(num_ues: int = 5, uav_ids=(1,), **overrides) -> FleetWorld:

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from feddpr_sim import world as world_module
-from feddpr_core.config import EnvConfig, load_config
+from feddpr_core.config import load_config
 from feddpr_sim.world import FleetWorld, episode_seed
 
 from sim_scenarios import env_config
@@ -28,7 +28,7 @@ def test_same_seed_gives_identical_trajectories():
 
 
 def test_reset_replays_an_episode_in_the_same_world():
-    world = FleetWorld(EnvConfig())
+    world = FleetWorld(load_config().env)
     obs_a, rew_a = rollout(world, seed=5, steps=20)
     rollout(world, seed=6, steps=3)
     obs_b, rew_b = rollout(world, seed=5, steps=20)
@@ -37,7 +37,7 @@ def test_reset_replays_an_episode_in_the_same_world():
 
 
 def test_different_seeds_draw_different_obstacles_and_starts():
-    world = FleetWorld(EnvConfig())
+    world = FleetWorld(load_config().env)
     world.reset(1)
     centers_1, starts_1 = np.array(world.obstacle_centers_m), np.array(world.position_m)
     world.reset(2)
@@ -46,7 +46,7 @@ def test_different_seeds_draw_different_obstacles_and_starts():
 
 
 def test_ue_layout_is_stationary_and_depends_on_layout_seed_and_uav():
-    world = FleetWorld(EnvConfig())
+    world = FleetWorld(load_config().env)
     world.reset(1)
     layout = np.array(world.ue_positions_m)
     world.reset(2)
@@ -58,7 +58,7 @@ def test_ue_layout_is_stationary_and_depends_on_layout_seed_and_uav():
 
 
 def test_per_episode_layouts_are_drawn_from_the_episode_seed():
-    fixed, fresh = FleetWorld(EnvConfig()), FleetWorld(env_config(ue_layout="per_episode"))
+    fixed, fresh = FleetWorld(load_config().env), FleetWorld(env_config(ue_layout="per_episode"))
     fixed.reset(1)
     starts, layouts = {}, {}
     for seed in (1, 2, 1):
@@ -80,15 +80,15 @@ def test_per_episode_layouts_are_drawn_from_the_episode_seed():
 
 
 def test_an_area_does_not_depend_on_the_rest_of_the_fleet():
-    fleet = FleetWorld(EnvConfig())
-    single = FleetWorld(EnvConfig(), uav_ids=[4])
+    fleet = FleetWorld(load_config().env)
+    single = FleetWorld(load_config().env, uav_ids=[4])
     obs_fleet, obs_single = fleet.reset(11), single.reset(11)
     np.testing.assert_array_equal(obs_fleet[3], obs_single[0])
     np.testing.assert_array_equal(fleet.obstacles(3)[0], single.obstacles(0)[0])
 
 
 def test_obstacle_count_radius_and_start_clearance():
-    cfg = EnvConfig()
+    cfg = load_config().env
     world = FleetWorld(cfg)
     for seed in range(30):
         world.reset(seed)
@@ -127,11 +127,11 @@ def test_episode_ends_after_episode_steps_and_refuses_more():
 
 def test_step_before_reset_is_refused():
     with pytest.raises(RuntimeError, match="reset"):
-        FleetWorld(EnvConfig()).step(np.zeros((10, 2)))
+        FleetWorld(load_config().env).step(np.zeros((10, 2)))
 
 
 def test_no_uav_ever_enters_a_no_fly_zone_or_leaves_its_area():
-    world = FleetWorld(EnvConfig())
+    world = FleetWorld(load_config().env)
     rng = np.random.default_rng(0)
     for seed in range(3):
         world.reset(seed)
@@ -146,7 +146,7 @@ def test_no_uav_ever_enters_a_no_fly_zone_or_leaves_its_area():
 
 
 def test_full_episode_metrics_are_consistent():
-    world = FleetWorld(EnvConfig())
+    world = FleetWorld(load_config().env)
     _, rewards = rollout(world, seed=9)
     m = world.episode_metrics()
     assert m.steps == 150
@@ -161,7 +161,7 @@ def test_full_episode_metrics_are_consistent():
 
 
 def test_state_arrays_are_read_only():
-    world = FleetWorld(EnvConfig())
+    world = FleetWorld(load_config().env)
     world.reset(0)
     for array in (world.position_m, world.velocity_mps, world.ue_positions_m, world.ue_aoi_s,
                   world.obstacle_centers_m, world.obstacle_radii_m, world.rotor_area_m2):
@@ -170,7 +170,7 @@ def test_state_arrays_are_read_only():
 
 
 def test_state_array_shapes():
-    world = FleetWorld(EnvConfig())
+    world = FleetWorld(load_config().env)
     world.reset(0)
     assert world.position_m.shape == (10, 2) and world.velocity_mps.shape == (10, 2)
     assert world.ue_positions_m.shape == (10, 50, 2) and world.ue_aoi_s.shape == (10, 50)
@@ -190,7 +190,7 @@ def test_episode_seed_is_deterministic_and_spreads():
 
 
 def test_reset_rejects_bad_seeds():
-    world = FleetWorld(EnvConfig())
+    world = FleetWorld(load_config().env)
     for bad in (-1, 1.5, "3", None):
         with pytest.raises(ValueError):
             world.reset(bad)

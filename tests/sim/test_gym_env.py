@@ -10,7 +10,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import feddpr_sim.gym_env as gym_env
-from feddpr_core.config import EnvConfig
+from feddpr_core.config import load_config
 from feddpr_sim.world import FleetWorld
 
 from sim_scenarios import env_config
@@ -34,7 +34,7 @@ def test_registered_id_makes_the_env():
 
 def test_single_uav_view_matches_the_fleet():
     env = gym_env.UavMecEnv(uav_id=7)
-    fleet = FleetWorld(EnvConfig())
+    fleet = FleetWorld(load_config().env)
     obs, _ = env.reset(seed=321)
     np.testing.assert_array_equal(obs, fleet.reset(321)[6])
     action = np.array([0.3, -1.0], dtype=np.float32)

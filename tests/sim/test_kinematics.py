@@ -159,8 +159,8 @@ def test_step_duration_scales_motion_energy_and_aoi():
 
 
 def test_world_rows_must_be_fleet_members():
-    from feddpr_core.config import EnvConfig
+    from feddpr_core.config import load_config
     from feddpr_sim.world import FleetWorld
     for bad in ([11], [2, 2], [0]):
         with pytest.raises(ValueError):
-            FleetWorld(EnvConfig(), uav_ids=bad)
+            FleetWorld(load_config().env, uav_ids=bad)

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from feddpr_core.config import EnvConfig
+from feddpr_core.config import load_config
 from feddpr_sim.observation import ObservationLayout
 from feddpr_sim.world import FleetWorld
 
@@ -10,24 +10,24 @@ from sim_scenarios import blank_world, env_config
 
 
 def test_obs_dim_and_field_order():
-    layout = ObservationLayout(EnvConfig())
+    layout = ObservationLayout(load_config().env)
     assert layout.obs_dim == 8 + 4 * 50 + 3 * 5 == 223
     names = [f.name for f in layout.fields]
     assert names == ["position", "velocity", "hardware", "time", "ue_relative_position",
                      "ue_aoi", "ue_in_coverage", "obstacles"]
     assert sum(f.size for f in layout.fields) == layout.obs_dim
-    assert FleetWorld(EnvConfig()).obs_dim == 223
+    assert FleetWorld(load_config().env).obs_dim == 223
 
 
 def test_parameter_count_of_the_model_for_this_obs_dim():
-    d = ObservationLayout(EnvConfig()).obs_dim
+    d = ObservationLayout(load_config().env).obs_dim
     policy = d * 100 + 100 + 100 * 50 + 50 + 50 * 25 + 25 + 25 * 2 + 2 + 2
     value = d * 64 + 64 + 64 * 64 + 64 + 64 + 1
     assert policy + value == 47_340  # the number docs/simulator.md states
 
 
 def test_every_observation_lies_in_the_bounds():
-    world = FleetWorld(EnvConfig())
+    world = FleetWorld(load_config().env)
     layout = world.layout
     rng = np.random.default_rng(1)
     for seed in range(3):

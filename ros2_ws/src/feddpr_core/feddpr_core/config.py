@@ -6,6 +6,9 @@ in-process trainer and the scripts load the same sections from the same file.
 
 - ``load_config(path=None, overrides=())`` reads the packaged defaults (``paper.yaml``),
   merges an optional user YAML and ``section.key=value`` overrides, and validates.
+- ``paper.yaml`` is the one home of every default value and of what each key means. The
+  dataclasses below hold the keys' types and rules only, so a section is built from a
+  complete mapping (``load_config().env`` is the default world).
 - Unknown keys, wrong types and out-of-range values raise ``ConfigError`` naming the key
   and what is allowed, before anything starts.
 - ``to_flat_dict`` / ``from_flat_dict`` give the dotted names (``env.k_max``) that the ROS
@@ -18,7 +21,7 @@ import dataclasses
 import json
 import math
 import typing
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
@@ -46,31 +49,31 @@ def _require(condition: bool, key: str, message: str) -> None:
 class EnvConfig:
     """The UAV-MEC world (paper section 2, Table 2)."""
 
-    map_size_m: float = 300.0            # L, side of each UAV's square task area
-    num_uavs: int = 10                   # J
-    num_ues: int = 50                    # N_UE per task area
-    obstacles_min: int = 10              # N_obs drawn uniformly in [min, max] each episode
-    obstacles_max: int = 20
-    obstacle_radius_min_m: float = 8.0   # no-fly zones are discs (paper silent on shape/size)
-    obstacle_radius_max_m: float = 20.0
-    episode_steps: int = 150             # T
-    step_s: float = 1.0                  # delta t
-    max_speed_mps: float = 20.0          # V_max, cap on the speed's norm
-    heterogeneity_alpha: float = 0.03    # alpha in eqs (1)-(3)
-    ue_data_per_step_kb: float = 10.0    # data each UE generates per step
-    data_per_service_kb: float = 50.0    # data processed per served UE per step
-    k_max: int = 10                      # K_max, UEs served in parallel per UAV
-    service_rule: str = "paper"          # "paper" (50 KB per service) or "backlog"
-    reward_task_weight: float = 10.0     # eq (10)
-    reward_energy_weight: float = 0.01
-    reward_aoi_weight: float = 1.0
-    reward_collision_weight: float = 100.0
-    observed_obstacles: int = 5          # nearest no-fly zones in the observation
-    ue_layout_seed: int = 12345          # UEs are stationary: one layout per task area
+    map_size_m: float  # L, side of each UAV's square task area
+    num_uavs: int  # J
+    num_ues: int  # N_UE per task area
+    obstacles_min: int  # N_obs drawn uniformly in [min, max] each episode
+    obstacles_max: int
+    obstacle_radius_min_m: float  # no-fly zones are discs (paper silent on shape/size)
+    obstacle_radius_max_m: float
+    episode_steps: int  # T
+    step_s: float  # delta t
+    max_speed_mps: float  # V_max, cap on the speed's norm
+    heterogeneity_alpha: float  # alpha in eqs (1)-(3)
+    ue_data_per_step_kb: float  # data each UE generates per step
+    data_per_service_kb: float  # data processed per served UE per step
+    k_max: int  # K_max, UEs served in parallel per UAV
+    service_rule: str  # "paper" (50 KB per service) or "backlog"
+    reward_task_weight: float  # eq (10)
+    reward_energy_weight: float
+    reward_aoi_weight: float
+    reward_collision_weight: float
+    observed_obstacles: int  # nearest no-fly zones in the observation
+    ue_layout_seed: int  # UEs are stationary: one layout per task area
     # "fixed": that one layout in every episode (ours, the default: the paper is silent);
     # "per_episode": a fresh layout from each episode's seed, so the held-out evaluation
     # seeds also hold unseen UE layouts (tests generalisation).
-    ue_layout: str = "fixed"
+    ue_layout: str
 
     SERVICE_RULES = ("paper", "backlog")
     UE_LAYOUTS = ("fixed", "per_episode")
@@ -108,60 +111,60 @@ class EnvConfig:
 class PPOConfig:
     """Local learning (paper section 3.2, Table 2)."""
 
-    policy_hidden: tuple[int, ...] = (100, 50, 25)
-    value_hidden: tuple[int, ...] = (64, 64)
-    learning_rate: float = 2e-2          # plain SGD (paper: 5e-4; see docs/learning.md)
-    batch_size: int = 64
-    epochs: int = 5
-    gamma: float = 0.99
-    gae_lambda: float = 0.98
-    max_grad_norm: float = 5.0
+    policy_hidden: tuple[int, ...]
+    value_hidden: tuple[int, ...]
+    learning_rate: float  # plain SGD (paper: 5e-4; see docs/learning.md)
+    batch_size: int
+    epochs: int
+    gamma: float
+    gae_lambda: float
+    max_grad_norm: float
     # "separate": clip policy and value gradients each to max_grad_norm (default, learns);
     # "joint": one clip over both, the literal setting, which barely moves the policy.
-    grad_clip_mode: str = "separate"
-    value_coef: float = 0.5
-    normalize_advantages: bool = True
-    kl_target: float = 3e-3
-    kl_beta_init: float = 1.0
+    grad_clip_mode: str
+    value_coef: float
+    normalize_advantages: bool
+    kl_target: float
+    kl_beta_init: float
     # beta *= factor above 1.1*target, /= factor below target/1.1
-    kl_beta_factor: float = 2.0
-    kl_beta_min: float = 1e-8            # bounds as in FedKL's code
-    kl_beta_max: float = 20.0
-    clip_ratio: float = 0.2              # PPO-Clip (FMARL)
-    initial_log_std: float = -0.5
-    episodes_per_iteration: int = 1
+    kl_beta_factor: float
+    kl_beta_min: float  # bounds as in FedKL's code
+    kl_beta_max: float
+    clip_ratio: float  # PPO-Clip (FMARL)
+    initial_log_std: float
+    episodes_per_iteration: int
     # Rewards are multiplied by this before GAE, so the value net fits returns of order 1-10
     # instead of ~10^4 (ours; 1.0 is the literal setting). Reported returns stay unscaled.
-    reward_scale: float = 1e-3
+    reward_scale: float
     # Evaluation action: "sample" from the Gaussian policy with seeded noise (ours, default)
     # or its "mean" (deterministic; a mean policy gets stuck pushing into no-fly zones).
-    eval_action: str = "sample"
+    eval_action: str
     # The local optimizer: "sgd" (the paper's) or "adam" (ours, presets/learner.yaml), whose
     # moments start at zero every round, as the local model does from the global one.
-    optimizer: str = "sgd"
+    optimizer: str
     # Upper bound on the policy's log-std after every step (ours; inf = unbounded, the paper).
     # Unbounded under PPO-Penalty it climbs above 0 (std ~1.15 a_max): docs/learning.md.
-    log_std_max: float = math.inf
+    log_std_max: float
     # theta0: "none" (random, the paper) or a scripted policy's name, whose actions the
     # policy is first fitted to (behaviour cloning, feddpr_agents/imitation.py; ours).
-    init_from: str = "none"
-    bc_episodes: int = 20
-    bc_epochs: int = 20
-    adam_beta1: float = 0.9
-    adam_beta2: float = 0.999
-    adam_eps: float = 1e-8
+    init_from: str
+    bc_episodes: int
+    bc_epochs: int
+    adam_beta1: float
+    adam_beta2: float
+    adam_eps: float
     # What the policy's output means (feddpr_agents/action_space.py; ours): "acceleration"
     # (the paper's: a fraction of a_j), "velocity" (a velocity command, u * V_max) or
     # "position" (a waypoint in the area, flown to at up to V_max), "dash_residual" (a
     # velocity correction u * V_max to the densest_dash script's command) or "dash_detour"
     # (that correction in transit only; the script holds the hover).
-    action_space: str = "acceleration"
+    action_space: str
     # "obstacles": replace an action that would end in, or could not brake before, an
     # observed no-fly disc by the nearest clear one (ours); "none": the paper's.
-    shield: str = "none"
+    shield: str
     # Rounds in which only the value network learns (ours; 0 = the paper's): a policy cloned
     # from a script (init_from) is not moved by the advantages of an untrained critic.
-    value_warmup_rounds: int = 0
+    value_warmup_rounds: int
 
     GRAD_CLIP_MODES = ("separate", "joint")
     EVAL_ACTIONS = ("sample", "mean")
@@ -226,20 +229,20 @@ HASH_NEUTRAL_DEFAULTS: dict[str, Any] = {
 class FLConfig:
     """Federated rounds (Algorithm 1, Table 2)."""
 
-    rounds: int = 300                    # R
-    local_iterations: int = 3            # I
-    min_clients: int = 10                # clients needed to close a round at its deadline
-    round_deadline_s: float = 600.0      # graph mode: close a round after this wait
-    eval_interval: int = 5               # evaluate the global policy every 5 rounds
-    eval_episodes: int = 1               # held-out layouts per evaluation
-    eval_seed: int = 1_000_000           # held-out layouts come from seeds >= this
-    seed: int = 0
+    rounds: int  # R
+    local_iterations: int  # I
+    min_clients: int  # clients needed to close a round at its deadline
+    round_deadline_s: float  # graph mode: close a round after this wait
+    eval_interval: int  # evaluate the global policy every 5 rounds
+    eval_episodes: int  # held-out layouts per evaluation
+    eval_seed: int  # held-out layouts come from seeds >= this
+    seed: int
     # The server's rule (feddpr_server/aggregation.py; ours beside eq. (11)): fedavg (the
     # paper's), norm_bound, median, trimmed_mean, krum, multi_krum.
-    aggregation: str = "fedavg"
-    trim_fraction: float = 0.2           # trimmed_mean: dropped at each end, per coordinate
-    byzantine_clients: int = 1           # krum / multi_krum: the f poisoned clients tolerated
-    norm_bound_factor: float = 2.0       # norm_bound: update norms kept <= this x the median
+    aggregation: str
+    trim_fraction: float  # trimmed_mean: dropped at each end, per coordinate
+    byzantine_clients: int  # krum / multi_krum: the f poisoned clients tolerated
+    norm_bound_factor: float  # norm_bound: update norms kept <= this x the median
 
     AGGREGATIONS = ("fedavg", "norm_bound", "median", "trimmed_mean", "krum", "multi_krum")
 
@@ -262,25 +265,25 @@ class FLConfig:
 class MethodConfig:
     """The FL method and its coefficients (paper sections 3.3 and 4.1)."""
 
-    name: str = "feddpr"
-    fedprox_mu: float = 1e-3
-    mu_local: float = 1e-3
-    mu_global_schedule: str = "linear"   # linear (eq. 16), constant, variance_adaptive
-    mu_global_init: float = 5e-3
-    mu_global_final: float = 1e-4
-    anneal_rounds: int = 150
+    name: str
+    fedprox_mu: float
+    mu_local: float
+    mu_global_schedule: str  # linear (eq. 16), constant, variance_adaptive
+    mu_global_init: float
+    mu_global_final: float
+    anneal_rounds: int
     # variance_adaptive only: EMA decay of the client-update spread that drives mu_global.
-    mu_global_spread_ema: float = 0.8
-    fedkl_sigma_init: float = 0.5
-    fedkl_sigma_target: float = 0.1
-    fedkl_sigma_factor: float = 1.5
-    fedkl_sigma_min: float = 1e-3
-    fedkl_sigma_max: float = 10.0
-    fmarl_decay: float = 0.98
+    mu_global_spread_ema: float
+    fedkl_sigma_init: float
+    fedkl_sigma_target: float
+    fedkl_sigma_factor: float
+    fedkl_sigma_min: float
+    fedkl_sigma_max: float
+    fmarl_decay: float
     # The PPO objective: "method" (the method's own: PPO-Clip for FMARL, PPO-Penalty for the
     # others, as the paper's section 4 sets them), or "penalty" / "clip" for every method, so
     # that methods can be compared under one objective (ours).
-    policy_objective: str = "method"
+    policy_objective: str
 
     MU_GLOBAL_SCHEDULES = ("linear", "constant", "variance_adaptive")
     POLICY_OBJECTIVES = ("method", "penalty", "clip")
@@ -311,10 +314,10 @@ class MethodConfig:
 
 @dataclass(frozen=True)
 class ExperimentConfig:
-    env: EnvConfig = field(default_factory=EnvConfig)
-    ppo: PPOConfig = field(default_factory=PPOConfig)
-    fl: FLConfig = field(default_factory=FLConfig)
-    method: MethodConfig = field(default_factory=MethodConfig)
+    env: EnvConfig
+    ppo: PPOConfig
+    fl: FLConfig
+    method: MethodConfig
 
     def __post_init__(self) -> None:
         _require(self.fl.min_clients <= self.env.num_uavs, "fl.min_clients",
@@ -383,6 +386,10 @@ def _build_section(name: str, values: Mapping[str, Any]) -> Any:
             raise ConfigError(f"unknown config key '{name}.{key}'; allowed keys in "
                               f"'{name}': {sorted(known)}")
         kwargs[key] = _coerce(f"{name}.{key}", value, hints[key])
+    missing = sorted(known - set(kwargs))
+    if missing:   # paper.yaml holds every key; only a hand-made mapping can lack one
+        raise ConfigError(f"config section '{name}' lacks {[f'{name}.{k}' for k in missing]}"
+                          " (load_config merges over paper.yaml, which has every key)")
     return cls(**kwargs)
 
 

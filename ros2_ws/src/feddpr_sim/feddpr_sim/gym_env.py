@@ -24,7 +24,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from feddpr_core.config import EnvConfig
+from feddpr_core.config import EnvConfig, load_config
 from .world import FleetWorld
 
 ENV_ID = "feddpr/UavMec-v0"
@@ -45,7 +45,7 @@ class UavMecEnv(gym.Env):
                  render_mode: str | None = None) -> None:
         if render_mode is not None:
             raise ValueError(f"render_mode {render_mode!r} is not supported (none are)")
-        cfg = EnvConfig() if env_cfg is None else env_cfg
+        cfg = load_config().env if env_cfg is None else env_cfg
         if isinstance(uav_id, bool) or int(uav_id) != uav_id or not 1 <= uav_id <= cfg.num_uavs:
             raise ValueError(f"uav_id is 1-based and must lie in [1, {cfg.num_uavs}], "
                              f"got {uav_id!r}")
@@ -82,7 +82,7 @@ class UavMecEnv(gym.Env):
 
 def make_fleet_env(env_cfg: EnvConfig | None = None) -> FleetWorld:
     """Return the whole fleet (UAVs 1..J) as one vectorized ``FleetWorld``."""
-    return FleetWorld(EnvConfig() if env_cfg is None else env_cfg)
+    return FleetWorld(load_config().env if env_cfg is None else env_cfg)
 
 
 if ENV_ID not in gym.registry:
