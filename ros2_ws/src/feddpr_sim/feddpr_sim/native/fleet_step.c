@@ -10,7 +10,7 @@
  * floating-point contraction off (no implicit FMA).
  *
  * The world calls this only where every row reduction it would otherwise do is exact
- * (step_s == 1 and integer-valued AoI and backlog, see FleetWorld._native_eligible), so
+ * (step_s == 1 and integer-valued AoI and backlog, see FleetWorld._bind_native), so
  * the order of those sums does not matter.
  */
 #define PY_SSIZE_T_CLEAN
@@ -311,7 +311,7 @@ static PyObject *fleet_step(PyObject *self, PyObject *const *args, Py_ssize_t na
                 double processed = np_minimum(backlog_row[n], dp[D_SERVICE_KB]);
                 processed = processed * (served_row[n] ? 1.0 : 0.0);
                 backlog_row[n] = backlog_row[n] - processed;
-                total += processed;   /* exact: integer-valued (see _native_eligible) */
+                total += processed;   /* exact: integer-valued (see FleetWorld._bind_native) */
             }
             data_kb[j] = total;
         } else {
