@@ -37,14 +37,14 @@ from feddpr_core import qos
 from feddpr_core.config import ConfigError
 from feddpr_core.credentials import CredentialError, load_uav_key
 from feddpr_core.lean_wait import SubscriptionWaiter
+from feddpr_core.model_chunks import DEFAULT_CHUNK_SIZE
+from feddpr_core.model_transfer import chunk_message
 from feddpr_core.ros_params import (NodeParameters, at_least,
                                     declare_experiment_parameters, declare_lockstep_spin,
                                     declare_run_id, end_run, end_run_on_write_error, float_array,
                                     log_at, run_node, without_qos_events)
 
-from feddpr_core.model_chunks import DEFAULT_CHUNK_SIZE
 from .model_guard import DEFAULT_MAX_CHANGE
-from feddpr_core.model_transfer import chunk_message
 from .session import (MODEL_SERVICE, SECTIONS, UPLOAD_SERVICE, Answer, Call, ClientSession,
                       EndOnWriteError, Forget, Log, Send, SessionOptions)
 

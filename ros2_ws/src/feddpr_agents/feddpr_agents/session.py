@@ -32,13 +32,13 @@ import numpy as np
 from feddpr_core.config import ExperimentConfig, server_config_refusal
 from feddpr_core.credentials import upload_signature
 from feddpr_core.hashing import OBSERVATION_SECTIONS, config_hash, param_checksum
-from feddpr_sim.observation import ObservationLayout
+from feddpr_core.model_chunks import ChunkAssembler
 from feddpr_core.run_identity import RunFollower
 from feddpr_core.uav_ids import row_of
+from feddpr_sim.observation import ObservationLayout
 
 from .client import LocalTrainer
 from .client_state import ClientStateStore
-from feddpr_core.model_chunks import ChunkAssembler
 from .model_guard import DEFAULT_MAX_CHANGE, global_model_fault
 from .networks import build_layout
 from .retry import reply_deadline_s

@@ -34,8 +34,9 @@ from typing import Any, Callable, Mapping, Protocol, Sequence
 import numpy as np
 
 from feddpr_core.config import ExperimentConfig, server_config_refusal
-from .lockstep import LockstepBarrier
 from feddpr_core.run_identity import RunFollower
+
+from .lockstep import LockstepBarrier
 from .twin import MeasuredFleet
 from .world import FleetWorld, episode_seed
 

@@ -25,6 +25,7 @@ import numpy as np
 from gymnasium import spaces
 
 from feddpr_core.config import EnvConfig, load_config
+
 from .world import FleetWorld
 
 ENV_ID = "feddpr/UavMec-v0"

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from feddpr_core.config import EnvConfig
+
 from .physics import (BASE_COVERAGE_RADIUS_M, BASE_MAX_ACCEL_MPS2, BASE_ROTOR_AREA_M2,
                       HardwareProfile, fleet_hardware)
 

@@ -27,6 +27,7 @@ import numpy as np
 
 from feddpr_core.config import EnvConfig, ExperimentConfig
 from feddpr_core.hashing import config_hash
+
 from .world import FleetWorld
 
 GRID_STEP_M = 5.0          # candidate hover points: a 5 m grid over the area

@@ -20,6 +20,7 @@ from feddpr_msgs.msg import AoiReport, EpisodeMetrics, UavState
 
 from feddpr_core.config import ExperimentConfig
 from feddpr_core.ros_params import float_array
+
 from .world import FleetWorld
 
 

@@ -27,6 +27,7 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 from feddpr_core.config import EnvConfig
+
 from .observation import ObservationBuilder, ObservationLayout, hardware_features
 from . import native, physics
 from .physics import HardwareProfile, hardware_for_ids
