@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import signal
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -64,12 +65,15 @@ def test_ros2_run_every_executable_without_arguments(cli_env, tmp_path):
     cwd.mkdir()
     env = {**cli_env, "ROS_HOME": str(tmp_path / "ros_home")}
 
-    agent = ros2("run", "feddpr_agents", "agent_node", env=env, timeout_s=120)
-    assert agent.returncode == 2 and "-p uav_id:=N" in agent.stdout, agent.stdout
-    bridges = ros2("run", "feddpr_bridge", "bridges", env=env, timeout_s=120)
-    assert bridges.returncode == 2 and "--count N" in bridges.stdout, bridges.stdout
-    pilot = ros2("run", "feddpr_bridge", "pilot_node", env=env, timeout_s=120)
-    assert pilot.returncode == 2 and "-p model:=PATH" in pilot.stdout, pilot.stdout
+    # the three that need an argument say which, and exit 2 (run side by side: no graph)
+    usage = {("feddpr_agents", "agent_node"): "-p uav_id:=N",
+             ("feddpr_bridge", "bridges"): "--count N",
+             ("feddpr_bridge", "pilot_node"): "-p model:=PATH"}
+    with ThreadPoolExecutor(len(usage)) as pool:
+        runs = {key: pool.submit(ros2, "run", *key, env=env, timeout_s=120) for key in usage}
+    for key, line in usage.items():
+        done = runs[key].result()
+        assert done.returncode == 2 and line in done.stdout, (key, done.stdout)
 
     expect = {"sim_node": [SIM], "server_node": ["/feddpr/fl_server"],
               "agents": [f"/feddpr/uav_{j}/agent" for j in (1, 10)],
