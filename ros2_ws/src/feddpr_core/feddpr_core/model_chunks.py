@@ -20,6 +20,14 @@ def num_chunks(num_params: int, chunk_size: int) -> int:
     return max(1, -(-int(num_params) // int(chunk_size)))
 
 
+def chunk_index_error(num_params: int, chunk_size: int, chunk_index: int) -> str:
+    """Return why chunk ``chunk_index`` of a model cannot be sent ('' if it can)."""
+    total = num_chunks(num_params, chunk_size)
+    if 0 <= chunk_index < total:
+        return ""
+    return f"chunk {chunk_index} out of range: the model has {total} chunks"
+
+
 class ChunkAssembler:
     """Collects the chunks of one vector; ``add`` returns (vector or None, error or "")."""
 

@@ -10,15 +10,16 @@ import numpy as np
 from feddpr_msgs.msg import ModelParameters
 from feddpr_core.ros_params import float_array
 
-from .model_chunks import num_chunks
+from .model_chunks import chunk_index_error, num_chunks
 
 
 def chunk_message(params: np.ndarray, chunk_index: int, chunk_size: int, checksum: str,
                   layout=None) -> ModelParameters:
     """Chunk ``chunk_index`` of ``params`` (P,), with the layout on every chunk."""
+    error = chunk_index_error(params.size, chunk_size, chunk_index)
+    if error:
+        raise ValueError(error)
     total = num_chunks(params.size, chunk_size)
-    if not 0 <= chunk_index < total:
-        raise ValueError(f"chunk {chunk_index} out of range: the model has {total} chunks")
     start = chunk_index * chunk_size
     msg = ModelParameters(num_parameters=int(params.size), chunk_index=chunk_index,
                           num_chunks=total, chunk_offset=start, checksum=checksum)

@@ -25,7 +25,7 @@ import numpy as np
 
 from feddpr_core.config import ExperimentConfig, config_json
 from feddpr_core.hashing import config_hash
-from feddpr_core.model_chunks import ChunkAssembler, num_chunks
+from feddpr_core.model_chunks import ChunkAssembler, chunk_index_error
 from feddpr_core.uav_ids import fleet_uav_ids
 
 from .authentication import UploadAuthenticator
@@ -242,10 +242,9 @@ class ServerSession:
         if self.rounds.round_index < min_round:
             return ModelReply(False, f"waiting: round {self.rounds.round_index} is still open, "
                                      f"round {min_round} not yet", holds_upload=holds)
-        total = num_chunks(self.rounds.param_count, self.chunk_size)
-        if not shared_copy and not 0 <= chunk_index < total:
-            return ModelReply(False, f"bad_chunk: chunk {chunk_index} out of range: the model "
-                                     f"has {total} chunks", holds_upload=holds)
+        error = chunk_index_error(self.rounds.param_count, self.chunk_size, chunk_index)
+        if error and not shared_copy:
+            return ModelReply(False, f"bad_chunk: {error}", holds_upload=holds)
         if chunk_index == 0:
             self.rounds.offer_global(int(uav_id))   # one model copy down per client and round
         if shared_copy:
