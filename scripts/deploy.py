@@ -261,7 +261,7 @@ def main(argv=None) -> int:
     sim = nodes[-1]
     code = 0
     episodes = (f"{args.train} round(s) of online training, "
-                f"{cfg.fl.local_iterations * cfg.ppo.episodes_per_iteration} episodes each,"
+                f"{cfg.episodes_per_round} episodes each,"
                 if args.train else f"{args.episodes} episode(s)")
     print(f"[deploy] {cfg.env.num_uavs} {'emulated ' if args.emulate else ''}{args.stack} "
           f"vehicles, {episodes} of {cfg.env.episode_steps} steps in real "

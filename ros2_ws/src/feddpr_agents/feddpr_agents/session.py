@@ -141,7 +141,7 @@ class ClientSession:
         self.layout = build_layout(ObservationLayout(cfg.env).obs_dim, cfg.ppo)
         self.trainer = LocalTrainer(cfg, self.layout, [row_of(j) for j in self.uav_ids],
                                     cfg.fl.seed)
-        self.episodes_per_round = cfg.fl.local_iterations * cfg.ppo.episodes_per_iteration
+        self.episodes_per_round = cfg.episodes_per_round
         # One run, one configuration: the server refuses a model to a client configured
         # otherwise, and its round_status names the keys that differ.
         self.config_hash = config_hash(cfg)

@@ -319,6 +319,11 @@ class ExperimentConfig:
     fl: FLConfig
     method: MethodConfig
 
+    @property
+    def episodes_per_round(self) -> int:
+        """Episodes a round trains: fl.local_iterations x ppo.episodes_per_iteration."""
+        return self.fl.local_iterations * self.ppo.episodes_per_iteration
+
     def __post_init__(self) -> None:
         _require(self.fl.min_clients <= self.env.num_uavs, "fl.min_clients",
                  f"must be <= env.num_uavs ({self.env.num_uavs})")

@@ -165,8 +165,7 @@ class RoundState:
                    aggregation_options=AggregationOptions(
                        trim_fraction=fl.trim_fraction, byzantine_clients=fl.byzantine_clients,
                        norm_bound_factor=fl.norm_bound_factor),
-                   max_num_samples=(fl.local_iterations * cfg.ppo.episodes_per_iteration
-                                    * cfg.env.episode_steps))
+                   max_num_samples=cfg.episodes_per_round * cfg.env.episode_steps)
 
     # ---- read-only state ------------------------------------------------------------------
     @property

@@ -84,7 +84,7 @@ class ServerSession:
         self.chunk_size = int(chunk_size)
         self.clock, self.wall_clock = clock, wall_clock
         self.num_uavs = cfg.env.num_uavs
-        self.episodes_per_round = cfg.fl.local_iterations * cfg.ppo.episodes_per_iteration
+        self.episodes_per_round = cfg.episodes_per_round
         self.config_json = config_json(cfg)
         self.config_hash = config_hash(cfg)
         self.assemblers = {uav: ChunkAssembler(self.rounds.param_count)
