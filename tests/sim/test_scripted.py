@@ -88,3 +88,29 @@ def test_densest_dash_reaches_the_densest_point_sooner_than_densest_hover():
         arrival[name] = steps
     # without densest_hover's sliding a UAV can be held off behind a disc, so: most of them
     assert np.median(arrival["densest_dash"]) < 0.8 * np.median(arrival["densest_hover"])
+
+
+def test_kmax_dash_flies_to_the_nearest_disc_of_k_max_ues_and_earns_more_than_densest_dash():
+    cfg = load_config()
+    world = FleetWorld(cfg.env)
+    k_max = cfg.env.k_max
+    rewards = {"densest_dash": [], "kmax_dash": []}
+    for seed in (1_000_000, 1_000_001, 1_000_002):
+        world.reset(seed)
+        densest, capped = densest_points(world), densest_points(world, cap=k_max)
+        for row in range(world.num_uavs):
+            ues, radius = world.ue_positions_m[row], world.coverage_radius_m[row]
+            held = [int((np.linalg.norm(ues - p, axis=1) <= radius).sum())
+                    for p in (densest[row], capped[row])]
+            assert held[1] == min(held[0], k_max)     # as many UEs as can be served a step
+            here = world.position_m[row]
+            assert np.linalg.norm(capped[row] - here) <= np.linalg.norm(densest[row] - here)
+        for name in rewards:
+            world.reset(seed)
+            policy = make_policy(name, cfg.env, 0)
+            policy.reset(world)
+            while not world.step(policy.act(world)).done:
+                pass
+            rewards[name].append(world.episode_metrics().fleet.cumulative_reward)
+    # the nearer disc starts serving sooner and passes fewer UEs on the way (measured: +3 %)
+    assert np.mean(rewards["kmax_dash"]) > np.mean(rewards["densest_dash"]) + 100.0

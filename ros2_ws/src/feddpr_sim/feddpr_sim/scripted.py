@@ -12,8 +12,11 @@ exactly the episodes the learned global models are evaluated on.
 - ``densest_hover``: fly to the point whose coverage disc holds the most UEs (outside every
   no-fly zone, the nearest such point on ties), sliding around no-fly discs on the way, then
   hover there.
-- ``densest_dash``: as ``densest_hover``, but at full speed, braking into the point (ours:
-  the best script we know; the learners' ``ppo.action_space: position`` flies the same way).
+- ``densest_dash``: as ``densest_hover``, but at full speed, braking into the point (ours; the
+  learners' ``ppo.action_space: position`` flies the same way).
+- ``kmax_dash``: as ``densest_dash``, but to the nearest point whose disc holds K_max UEs (the
+  most, where no point holds K_max): a UAV serves at most K_max UEs a step (eq. 7), so a
+  denser disc serves no more and is often farther (ours: the best script we know).
 - ``densest_orbit``: as ``densest_hover``, but circle that point at the speed of least power
   instead of hovering: a rotary-wing UAV draws less power at ~10 m/s than in a hover (eq. 6:
   ~126 W against ~168 W), so an orbit that keeps the UEs covered serves them for less energy.
@@ -144,15 +147,18 @@ def _grid(size_m: float) -> np.ndarray:
 
 
 def densest_point(size_m: float, ues: np.ndarray, radius_m: float, centers: np.ndarray,
-                  radii: np.ndarray, here: np.ndarray) -> np.ndarray:
+                  radii: np.ndarray, here: np.ndarray, cap: int | None = None) -> np.ndarray:
     """Return (2,) [m]: the grid point whose coverage disc holds the most of ``ues`` (N, 2).
 
     The point keeps OBSTACLE_MARGIN_M outside every disc (``centers`` (M, 2), ``radii``
-    (M,)); among equals, it is the one nearest ``here``.
+    (M,)); among equals, it is the one nearest ``here``. With ``cap``, a disc holding more
+    than ``cap`` UEs counts as ``cap`` (kmax_dash: no more than K_max are served a step).
     """
     grid = _grid(size_m)
     d2 = ((grid[:, None, :] - np.asarray(ues)[None, :, :]) ** 2).sum(-1)
     count = (d2 <= radius_m * radius_m).sum(1).astype(float)
+    if cap is not None:
+        np.minimum(count, float(cap), out=count)
     if len(radii):
         gap = np.sqrt(((grid[:, None, :] - np.asarray(centers)[None]) ** 2).sum(-1)) - radii[None]
         count[(gap < OBSTACLE_MARGIN_M).any(1)] = -1.0
@@ -161,11 +167,11 @@ def densest_point(size_m: float, ues: np.ndarray, radius_m: float, centers: np.n
     return grid[best[np.argmin(travel[best])]]
 
 
-def densest_points(world: FleetWorld) -> np.ndarray:
+def densest_points(world: FleetWorld, cap: int | None = None) -> np.ndarray:
     """Return per area (J, 2) the densest_point of its UEs, clear of all its no-fly discs."""
     return np.stack([densest_point(world.cfg.map_size_m, world.ue_positions_m[row],
                                    float(world.coverage_radius_m[row]), *world.obstacles(row),
-                                   world.position_m[row])
+                                   world.position_m[row], cap)
                      for row in range(world.num_uavs)])
 
 
@@ -251,7 +257,7 @@ class DensestHover(ScriptedPolicy):
 class DensestDash(DensestHover):
     """As densest_hover, but at full speed with a braking approach (WAYPOINT_TIME_S).
 
-    The transit is shorter, and the hover starts earlier. Our best script.
+    The transit is shorter, and the hover starts earlier.
     """
 
     def row_action(self, world, row, here, vel, amax):
@@ -259,6 +265,17 @@ class DensestDash(DensestHover):
                                          amax, WAYPOINT_TIME_S))
         centers, radii = world.obstacles(row)     # no sliding: the braking check suffices
         return _safe_action(want, here, vel, amax, self.cfg, centers, radii)
+
+
+class KmaxDash(DensestDash):
+    """As densest_dash, to the nearest point whose disc holds K_max UEs. Our best script.
+
+    More than K_max covered UEs add no service (eq. 7), so the densest point is often a
+    longer transit to no more served UEs, and the UEs passed on the way are left to age.
+    """
+
+    def reset(self, world):
+        self.targets = [complex(*t) for t in densest_points(world, cap=self.cfg.k_max)]
 
 
 class DensestOrbit(DensestHover):
@@ -279,7 +296,8 @@ class DensestOrbit(DensestHover):
 
 _CLASSES: dict[str, Callable[[EnvConfig, int], ScriptedPolicy]] = {
     "hover": Hover, "random": UniformRandom, "lawnmower": Lawnmower,
-    "densest_hover": DensestHover, "densest_orbit": DensestOrbit, "densest_dash": DensestDash}
+    "densest_hover": DensestHover, "densest_orbit": DensestOrbit, "densest_dash": DensestDash,
+    "kmax_dash": KmaxDash}
 POLICIES = tuple(_CLASSES)      # every floor, in the order the report lists them
 
 
