@@ -168,3 +168,63 @@ def test_a_zero_residual_flies_the_densest_dash_script_from_the_observation_alon
     script_world.step(script.act(script_world))
     residual_world.step(adapter(np.full((4, 2), 0.5, dtype=np.float32), obs))
     assert np.linalg.norm(residual_world.position_m - script_world.position_m, axis=1).min() > 1
+
+
+def test_kmax_offset_keeps_the_target_its_first_output_chose_and_zero_chooses_kmax_dash():
+    from feddpr_sim.scripted import densest_points
+    from feddpr_agents.action_space import OFFSET_RANGE_M, SNAP_RADIUS_M
+
+    cfg = load_config(overrides={**SMALL, "env.num_ues": 50})
+    world = FleetWorld(cfg.env)
+    adapter = ActionAdapter(cfg.env, "kmax_offset", "obstacles")
+    assert adapter.sticky and not ActionAdapter(cfg.env, "position").sticky
+    obs = world.reset(11)
+    adapter(np.zeros((4, 2), dtype=np.float32), obs)
+    assert adapter.decided.all()
+    targets = np.stack([adapter._targets.real, adapter._targets.imag], -1)
+    script = densest_points(world, cap=cfg.env.k_max)
+    assert (np.linalg.norm(targets - script, axis=1) < 1e-6).sum() >= 3
+    first = chosen = adapter._targets.copy()
+    for _ in range(20):        # later outputs choose nothing, unless a new disc blocks
+        obs = world.step(adapter(np.full((4, 2), 0.9, dtype=np.float32), obs)).obs
+        assert np.all((adapter._targets == chosen) | adapter.decided)
+        chosen = adapter._targets.copy()
+    # an offset output moves the next episode's target by about u * OFFSET_RANGE_M
+    obs = world.reset(11)
+    adapter(np.full((4, 2), 0.5, dtype=np.float32), obs)
+    moved = np.abs(adapter._targets - first)
+    assert np.all(np.abs(moved - np.hypot(0.5, 0.5) * OFFSET_RANGE_M) <= SNAP_RADIUS_M + 5.0)
+
+
+def test_ppo_credits_only_the_steps_whose_output_chose_under_kmax_offset():
+    import torch
+    from feddpr_agents.client import LocalTrainer
+    from feddpr_agents.networks import build_layout, init_parameters
+
+    cfg = load_config(overrides={**SMALL, "env.episode_steps": 12,
+                                 "ppo.action_space": "kmax_offset", "ppo.shield": "obstacles",
+                                 "method.policy_objective": "clip", "method.name": "fedavg",
+                                 "ppo.episodes_per_iteration": 1})
+    world = FleetWorld(cfg.env)
+    layout = build_layout(world.reset(0).shape[1], cfg.ppo)
+    theta0 = init_parameters(layout, 0, cfg.ppo.initial_log_std)
+    policies = []
+    for tamper in (False, True):
+        trainer = LocalTrainer(cfg, layout, [1, 2, 3, 4], seed=0)
+        trainer.start_round(0, theta0, 0.0)
+        obs = world.reset(3)
+        for _ in range(cfg.env.episode_steps):
+            step = world.step(trainer.act(obs))
+            trainer.observe(step.reward, step.done)
+            obs = step.obs
+        assert trainer.buffer.decided[:, 0].all() and trainer.buffer.decided[:, 1:12].sum() < 4
+        if tamper:     # actions that chose nothing: any other value must change nothing
+            keep = torch.from_numpy(trainer.buffer.decided[:, :12, None] > 0)
+            stored = trainer.buffer.actions[:, :12]
+            other = torch.full_like(stored, 0.3)
+            trainer.buffer.actions[:, :12] = torch.where(keep, stored, other)
+        trainer.update()
+        policies.append(trainer.theta[:, :layout.policy_size].clone())
+    assert torch.equal(policies[0], policies[1])
+    start = torch.from_numpy(theta0[:layout.policy_size])[None].expand(4, -1)
+    assert not torch.equal(policies[0], start)

@@ -16,6 +16,12 @@ does not observe; this is the one adapter that keeps state within an episode (th
 and the discs seen), reset by an observation whose time field is 0. ``dash_detour`` is the
 same correction in transit only: within DETOUR_HOLD_M of the target the script holds the
 hover alone, so the policy chooses the way there and nothing else.
+``kmax_offset`` is residual learning of the ``kmax_dash`` script's choice: the output moves
+the script's target by u·OFFSET_RANGE_M, and the UAV flies to the point within SNAP_RADIUS_M
+of that whose disc holds the most observed UEs, counted up to K_max. A zero output flies the
+script. The target is kept for the episode: the output chooses it at the first step and
+again only when a disc seen later blocks it. ``decided`` marks the steps whose output chose,
+the only ones whose action PPO credits (``LocalTrainer.update``).
 
 ``shield: obstacles`` (ours) replaces an action whose move would end in, or could no longer
 brake before, one of the no-fly discs the UAV observes by the nearest action that is clear
@@ -40,6 +46,12 @@ from feddpr_sim.scripted import (BRAKE_CLEARANCE_M, CANDIDATE_ACTIONS, OBSTACLE_
 
 # dash_detour: within this distance of the script's target the correction is ignored
 DETOUR_HOLD_M = 10.0
+# kmax_offset: an output of ±1 moves the script's target this far on each axis, and the
+# target is the best point within SNAP_RADIUS_M of where that lands
+OFFSET_RANGE_M = 75.0
+SNAP_RADIUS_M = 15.0
+# action spaces whose output acts only at some steps (``decided``): PPO credits those alone
+STICKY_ACTION_SPACES = ("kmax_offset",)
 
 
 class ActionAdapter:
@@ -64,10 +76,17 @@ class ActionAdapter:
         # dash_residual: per row, the script's target (complex [m]) and the discs seen
         self._targets: np.ndarray | None = None
         self._seen_discs: list[dict] = []
+        # per row, whether the last call's output chose the target (sticky action spaces)
+        self.decided: np.ndarray | None = None
 
     @classmethod
     def for_config(cls, cfg: ExperimentConfig) -> "ActionAdapter":
         return cls(cfg.env, cfg.ppo.action_space, cfg.ppo.shield)
+
+    @property
+    def sticky(self) -> bool:
+        """True when the output acts only at the steps ``decided`` marks."""
+        return self.action_space in STICKY_ACTION_SPACES
 
     @property
     def identity(self) -> bool:
@@ -108,6 +127,8 @@ class ActionAdapter:
         else:                      # a wanted velocity, reached in one step where a_j allows
             if self.action_space == "position":
                 want = self._towards_waypoint(output, here, amax)
+            elif self.action_space == "kmax_offset":
+                want = self.kmax_offset_velocity(output, obs, here, amax)
             elif self.action_space in ("dash_residual", "dash_detour"):
                 correction = (output[:, 0] + 1j * output[:, 1]) * self.cfg.max_speed_mps
                 want = self.dash_velocity(obs, here, amax)
@@ -148,10 +169,45 @@ class ActionAdapter:
         whenever a disc seen later covers it, as the script's would be had it known the disc.
         """
         obs = np.asarray(obs, dtype=np.float64)
+        self._update_targets(obs, here, lambda row, centres, radii: self._densest_target(
+            obs[row], here[row], here[row], centres, radii, cap=None, within_m=None))
+        return approach_velocity(self._targets - here, self.cfg.max_speed_mps, amax,
+                                 WAYPOINT_TIME_S)
+
+    def kmax_offset_velocity(self, output: np.ndarray, obs: np.ndarray, here: np.ndarray,
+                             amax: np.ndarray) -> np.ndarray:
+        """(J,) complex [m/s]: fly to the target the output chose (``kmax_offset``).
+
+        Where the output chooses (``decided``), the target is the point within SNAP_RADIUS_M
+        of the script's target moved by u·OFFSET_RANGE_M whose disc holds the most observed
+        UEs up to K_max, nearest that point among equals (the best clear point anywhere, if
+        none near it is clear).
+        """
+        obs = np.asarray(obs, dtype=np.float64)
+        offset = (output[:, 0] + 1j * output[:, 1]) * OFFSET_RANGE_M
+
+        def choose(row, centres, radii):
+            script = self._densest_target(obs[row], here[row], here[row], centres, radii,
+                                          cap=self.cfg.k_max, within_m=None)
+            return self._densest_target(obs[row], here[row], script + offset[row], centres,
+                                        radii, cap=self.cfg.k_max, within_m=SNAP_RADIUS_M)
+
+        self._update_targets(obs, here, choose)
+        return approach_velocity(self._targets - here, self.cfg.max_speed_mps, amax,
+                                 WAYPOINT_TIME_S)
+
+    def _update_targets(self, obs: np.ndarray, here: np.ndarray, choose) -> None:
+        """Keep per row the discs seen this episode, and re-choose blocked targets.
+
+        ``choose(row, centres (M, 2), radii (M,))`` gives a row's new target; it is called
+        at the episode's first step (time field 0) and when a disc seen now blocks the target.
+        """
+        obs = np.asarray(obs, dtype=np.float64)
         rows = len(obs)
         if self._targets is None or len(self._targets) != rows:
             self._targets = np.zeros(rows, dtype=complex)
             self._seen_discs = [{} for _ in range(rows)]
+        self.decided = np.zeros(rows, dtype=bool)
         centres, radii = self.obstacles(obs, here)
         starting = obs[:, self._time][:, 0] == 0.0
         for row in range(rows):
@@ -166,20 +222,26 @@ class ActionAdapter:
                 seen.setdefault((round(c.real, 2), round(c.imag, 2), round(r, 2)), (c, r))
                 blocked |= abs(self._targets[row] - c) - r < OBSTACLE_MARGIN_M
             if starting[row] or blocked:
-                self._targets[row] = self._densest_target(obs[row], here[row], seen)
-        return approach_velocity(self._targets - here, self.cfg.max_speed_mps, amax,
-                                 WAYPOINT_TIME_S)
+                discs = list(seen.values())
+                known_centres = np.array([[c.real, c.imag] for c, _ in discs]).reshape(-1, 2)
+                known_radii = np.array([r for _, r in discs])
+                self._targets[row] = choose(row, known_centres, known_radii)
+                self.decided[row] = True
 
-    def _densest_target(self, obs_row: np.ndarray, here: complex, seen: dict) -> complex:
-        """Return the densest_point of one row's observed UEs, clear of the discs in ``seen``."""
+    def _densest_target(self, obs_row: np.ndarray, here: complex, near: complex,
+                        centres: np.ndarray, radii: np.ndarray, cap: int | None,
+                        within_m: float | None) -> complex:
+        """Return the densest_point of one row's observed UEs, clear of the given discs.
+
+        Ties go to the point nearest ``near``; with ``within_m``, only points that close to
+        ``near`` compete, unless none of them is clear.
+        """
         cfg = self.cfg
         ues = here + (obs_row[self._ues][0::2] + 1j * obs_row[self._ues][1::2]) * cfg.map_size_m
         radius = (obs_row[self._hardware][1] + 1.0) * BASE_COVERAGE_RADIUS_M
-        discs = list(seen.values())
-        centres = np.array([[c.real, c.imag] for c, _ in discs]).reshape(-1, 2)
-        radii = np.array([r for _, r in discs])
         point = densest_point(cfg.map_size_m, np.stack([ues.real, ues.imag], -1), radius,
-                              centres, radii, np.array([here.real, here.imag]))
+                              centres, radii, np.array([near.real, near.imag]), cap,
+                              within_m)
         return complex(point[0], point[1])
 
     def _shielded(self, ideal, want, here, vel, amax, obs) -> np.ndarray:
@@ -224,6 +286,9 @@ class ActionAdapter:
         if self.action_space == "position":
             raise ValueError("under ppo.action_space position a script's action names no "
                              "waypoint: use output_for_waypoint")
+        if self.action_space == "kmax_offset":
+            raise ValueError("under ppo.action_space kmax_offset a zero output already flies "
+                             "the kmax_dash script: start from ppo.init_from none")
         here, vel, amax = self.state(obs)
         reached = vel + amax * self.cfg.step_s * (action[:, 0] + 1j * action[:, 1])
         if self.action_space in ("dash_residual", "dash_detour"):

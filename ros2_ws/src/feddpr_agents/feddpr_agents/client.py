@@ -201,7 +201,10 @@ class LocalTrainer:
         clipped = np.minimum(clipped, _ONE, out=clipped)
         if self.adapter.identity:
             return clipped
-        return self.adapter(clipped, self._obs_np[:, t])
+        world_action = self.adapter(clipped, self._obs_np[:, t])
+        if self.adapter.sticky:
+            buf.decided[:, t] = self.adapter.decided
+        return world_action
 
     def observe(self, reward: np.ndarray, done: bool) -> None:
         """Reward (C,) of the last action; ``done`` marks the last step of an episode."""
@@ -370,6 +373,8 @@ class LocalTrainer:
         data["adv"] = torch.from_numpy(advantages)
         if ppo.normalize_advantages:
             data["adv"] = normalize_per_client(data["adv"])
+        if self.adapter.sticky:       # an output that chose nothing earns no credit
+            data["adv"] = data["adv"] * torch.from_numpy(buf.decided[:, :n])
 
         beta = torch.as_tensor(self.beta, dtype=torch.float32)
         flat_offset = (np.arange(c, dtype=np.int64) * n)[:, None]

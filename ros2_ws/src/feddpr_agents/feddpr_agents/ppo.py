@@ -177,6 +177,8 @@ class RolloutBuffer:
         self.actions = torch.zeros(num_clients, capacity, action_dim)
         self.rewards = np.zeros((num_clients, capacity), dtype=np.float32)
         self.episode_end = np.zeros(capacity, dtype=bool)
+        # 1 where the step's action acted (ActionAdapter.decided under a sticky action space)
+        self.decided = np.ones((num_clients, capacity), dtype=np.float32)
         self.size = 0           # steps stored (obs written by act, reward by observe)
         self.pending = False    # act() called, observe() not yet
 
@@ -192,6 +194,8 @@ class RolloutBuffer:
         self.rewards = np.concatenate(
             [self.rewards, np.zeros((self.num_clients, extra), np.float32)], 1)
         self.episode_end = np.concatenate([self.episode_end, np.zeros(extra, bool)])
+        self.decided = np.concatenate(
+            [self.decided, np.ones((self.num_clients, extra), np.float32)], 1)
 
     def clear(self) -> None:
         self.size = 0

@@ -156,8 +156,9 @@ class PPOConfig:
     # What the policy's output means (feddpr_agents/action_space.py; ours): "acceleration"
     # (the paper's: a fraction of a_j), "velocity" (a velocity command, u * V_max) or
     # "position" (a waypoint in the area, flown to at up to V_max), "dash_residual" (a
-    # velocity correction u * V_max to the densest_dash script's command) or "dash_detour"
-    # (that correction in transit only; the script holds the hover).
+    # velocity correction u * V_max to the densest_dash script's command), "dash_detour"
+    # (that correction in transit only; the script holds the hover) or "kmax_offset" (a
+    # waypoint chosen once an episode, snapped to the best disc of up to K_max UEs near it).
     action_space: str
     # "obstacles": replace an action that would end in, or could not brake before, an
     # observed no-fly disc by the nearest clear one (ours); "none": the paper's.
@@ -169,7 +170,8 @@ class PPOConfig:
     GRAD_CLIP_MODES = ("separate", "joint")
     EVAL_ACTIONS = ("sample", "mean")
     OPTIMIZERS = ("sgd", "adam")
-    ACTION_SPACES = ("acceleration", "velocity", "position", "dash_residual", "dash_detour")
+    ACTION_SPACES = ("acceleration", "velocity", "position", "dash_residual", "dash_detour",
+                     "kmax_offset")
     SHIELDS = ("none", "obstacles")
 
     def __post_init__(self) -> None:

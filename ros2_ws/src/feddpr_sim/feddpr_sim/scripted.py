@@ -147,12 +147,14 @@ def _grid(size_m: float) -> np.ndarray:
 
 
 def densest_point(size_m: float, ues: np.ndarray, radius_m: float, centers: np.ndarray,
-                  radii: np.ndarray, here: np.ndarray, cap: int | None = None) -> np.ndarray:
+                  radii: np.ndarray, here: np.ndarray, cap: int | None = None,
+                  within_m: float | None = None) -> np.ndarray:
     """Return (2,) [m]: the grid point whose coverage disc holds the most of ``ues`` (N, 2).
 
     The point keeps OBSTACLE_MARGIN_M outside every disc (``centers`` (M, 2), ``radii``
     (M,)); among equals, it is the one nearest ``here``. With ``cap``, a disc holding more
     than ``cap`` UEs counts as ``cap`` (kmax_dash: no more than K_max are served a step).
+    With ``within_m``, only the points that close to ``here`` compete, unless none is clear.
     """
     grid = _grid(size_m)
     d2 = ((grid[:, None, :] - np.asarray(ues)[None, :, :]) ** 2).sum(-1)
@@ -163,6 +165,8 @@ def densest_point(size_m: float, ues: np.ndarray, radius_m: float, centers: np.n
         gap = np.sqrt(((grid[:, None, :] - np.asarray(centers)[None]) ** 2).sum(-1)) - radii[None]
         count[(gap < OBSTACLE_MARGIN_M).any(1)] = -1.0
     travel = np.sqrt(((grid - here) ** 2).sum(-1))
+    if within_m is not None and (count[travel <= within_m] >= 0).any():
+        count[travel > within_m] = -1.0
     best = np.flatnonzero(count == count.max())
     return grid[best[np.argmin(travel[best])]]
 
