@@ -240,21 +240,28 @@ def watch_rounds(node, statuses):
 def test_server_killed_and_restarted_resumes_with_no_lost_round(tmp_path):
     # One layout: the agents' side of a restart (resend, retry) is the same ClientSession in
     # every layout, and the killed-agent test below runs the process-per-agent one. Layout (c)
-    # runs a round of this size in ~0.1 s, so 60 rounds leave enough after the kill.
+    # runs a round of this size in 0.02-0.1 s, so the kill is timed by the file the server
+    # appends as each round closes, not by round_status, which can arrive after the last
+    # round on a fast machine.
     rounds = 60
     cfg = small_config(**{"fl.rounds": rounds, "fl.eval_interval": 4})
     graph = HandStartedGraph(cfg, tmp_path / "graph", agents_per_process=3,
                              sim_with_agents=True)
+    timing = tmp_path / "graph" / "round_timing.jsonl"
+
+    def rounds_closed():     # complete lines only: the server may be appending one now
+        return timing.read_text(encoding="utf-8").count("\n") if timing.exists() else 0
+
     statuses = []
     try:
-        for name in graph.nodes:
-            graph.start(name)
         with ros_node("server_fault_observer") as node:
             watch_rounds(node, statuses)
-            wait_until(lambda: any(s.round >= 2 for s in statuses), GRAPH_S, node.spin_once,
-                       "round 2 to be aggregated")
+            for name in graph.nodes:
+                graph.start(name)
+            wait_until(lambda: rounds_closed() >= 2, GRAPH_S,
+                       lambda: node.spin_once(timeout_sec=0.002), "round 2 to be aggregated")
             graph.kill("fl_server")
-            assert not any(s.finished for s in statuses), "killed too late: training was over"
+            assert rounds_closed() < rounds, "killed too late: training was over"
             graph.restart("fl_server")
             wait_until(lambda: any(s.finished for s in statuses), GRAPH_S, node.spin_once,
                        "training to finish after the restart")
@@ -281,15 +288,17 @@ def test_server_killed_and_restarted_resumes_with_no_lost_round(tmp_path):
 
 def test_killed_agent_hovers_round_closes_at_deadline_and_restarted_agent_rejoins(tmp_path):
     # Enough rounds that the restarted agent (seconds to start) still finds some left.
-    cfg = small_config(**{"fl.rounds": 30, "fl.min_clients": 2, "fl.round_deadline_s": 4.0,
+    # The test ends once UAV 2 is back, so the rounds only need to outlast a fast machine
+    # (0.02 s a round) until the kill.
+    cfg = small_config(**{"fl.rounds": 300, "fl.min_clients": 2, "fl.round_deadline_s": 4.0,
                           "fl.eval_interval": 10})
     graph = HandStartedGraph(cfg, tmp_path / "graph", step_deadline_s=1.0)
     statuses = []
     try:
-        for name in graph.nodes:
-            graph.start(name)
-        with ros_node("agent_fault_observer") as node:
+        with ros_node("agent_fault_observer") as node:   # first, as in the test above
             watch_rounds(node, statuses)
+            for name in graph.nodes:
+                graph.start(name)
             wait_until(lambda: any(s.round >= 1 for s in statuses), GRAPH_S, node.spin_once,
                        "round 1 to be aggregated")
             # Kill it mid-episode (at a step of the first quarter): between episodes nobody
