@@ -55,7 +55,8 @@ ppo:
   adam_beta1: 0.9              # ours: Adam moments (optimizer adam)
   adam_beta2: 0.999            # ours
   adam_eps: 1.0e-8             # ours
-  action_space: acceleration   # ours: acceleration (the paper's) | velocity | position (waypoint) | dash_residual
+  action_space: acceleration   # ours: acceleration (the paper's) | velocity | position (waypoint)
+                               #   | dash_residual | dash_detour | kmax_offset (docs/learning.md)
   shield: none                 # ours: none (the paper's) | obstacles (refuse moves into seen discs)
   value_warmup_rounds: 0       # ours: rounds in which only the critic learns
 fl:
