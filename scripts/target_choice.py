@@ -1,0 +1,188 @@
+#!/usr/bin/env python3
+"""How much the choice of target can buy above kmax_dash, the best floor (issue #17's bar).
+
+    scripts/feddpr target_choice            (about 5 minutes on one core)
+    scripts/feddpr target_choice --fixed    (about 6 minutes more)
+
+kmax_dash flies each UAV to the nearest point whose disc holds the most UEs, counted up to
+K_max, and hovers there. Here each UAV of an episode has 40 candidate targets instead: the
+points of the most UEs up to K_max (clear of the episode's no-fly discs), nearest the start
+first, so candidate 0 is kmax_dash's own. Each is flown as kmax_dash flies, on the learner
+preset's ten held-out episodes and on twenty other episodes (seeds 2000000-2000019) that
+nothing else uses. Printed, as fleet EE and reward on the held-out episodes:
+- kmax_dash (candidate 0);
+- the oracle: the best candidate of each UAV and episode, known after the fact;
+- a linear critic: a ridge regression of each candidate's reward over candidate 0's, on 8
+  features of the candidate (count, travel, UEs passed on the way, ...), fitted on the other
+  episodes, then the argmax on the held-out ones;
+- with --fixed, one target per area: the best of the area's points of the most UEs up to
+  K_max on ten of the other episodes (where a no-fly disc covers it, kmax_dash's target).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from feddpr_core.config import load_config, preset_path
+from feddpr_sim.scripted import OBSTACLE_MARGIN_M, DensestDash, _grid, densest_points
+from feddpr_sim.world import FleetWorld
+
+CANDIDATES = 40
+OTHER_SEEDS = range(2_000_000, 2_000_020)
+RIDGE = 0.1
+
+
+class FixedTargets(DensestDash):
+    """densest_dash's flight to given targets; kmax_dash's target where a disc covers one."""
+
+    def __init__(self, cfg, targets: np.ndarray):
+        super().__init__(cfg, 0)
+        self.fixed = targets
+
+    def reset(self, world):
+        own = densest_points(world, cap=self.cfg.k_max)
+        self.targets = []
+        for row, target in enumerate(self.fixed):
+            centres, radii = world.obstacles(row)
+            blocked = len(radii) and bool(
+                (np.linalg.norm(centres - target, axis=1) - radii < OBSTACLE_MARGIN_M).any())
+            self.targets.append(complex(*(own[row] if blocked else target)))
+
+
+def _capped_counts(world: FleetWorld, row: int, grid: np.ndarray):
+    """Return (covered UEs (G,), covered UEs up to K_max, -1 where blocked (G,))."""
+    ues, radius = world.ue_positions_m[row], float(world.coverage_radius_m[row])
+    raw = (((grid[:, None] - ues[None]) ** 2).sum(-1) <= radius * radius).sum(1)
+    count = np.minimum(raw, world.cfg.k_max).astype(float)
+    centres, radii = world.obstacles(row)
+    if len(radii):
+        gap = np.sqrt(((grid[:, None] - centres[None]) ** 2).sum(-1)) - radii[None]
+        count[(gap < OBSTACLE_MARGIN_M).any(1)] = -1.0
+    return raw, count
+
+
+def candidates(world: FleetWorld, row: int) -> tuple[np.ndarray, np.ndarray]:
+    """Return one UAV's candidate targets, (CANDIDATES, 2) [m], and their 8 features each."""
+    grid = _grid(world.cfg.map_size_m)
+    raw, count = _capped_counts(world, row, grid)
+    here = world.position_m[row]
+    travel = np.linalg.norm(grid - here, axis=1)
+    order = np.lexsort((travel, -count))[:CANDIDATES]
+    ues, radius = world.ue_positions_m[row], float(world.coverage_radius_m[row])
+    centres, radii = world.obstacles(row)
+    features = []
+    for g in order:
+        span = grid[g] - here
+        length2 = max(float(span @ span), 1e-9)
+        along = np.clip(((ues - here) @ span) / length2, 0, 1)
+        near_path = np.linalg.norm(ues - (here + along[:, None] * span), axis=1) <= radius
+        passed = int((near_path & (np.linalg.norm(ues - grid[g], axis=1) > radius)).sum())
+        crossed = 0
+        if len(radii):
+            at = np.clip(((centres - here) @ span) / length2, 0, 1)
+            crossed = int((np.linalg.norm(centres - (here + at[:, None] * span), axis=1)
+                           < radii).sum())
+        hundreds = travel[g] / 100.0
+        features.append([1.0, count[g], hundreds, passed, raw[g] - count[g], crossed,
+                         count[g] * hundreds, passed * hundreds])
+    return grid[order], np.array(features)
+
+
+def fly(cfg, world: FleetWorld, seed: int, targets: np.ndarray):
+    """Return per UAV (reward, energy [J], data [KB]) of one episode flown to ``targets``."""
+    world.reset(seed)
+    policy = FixedTargets(cfg.env, targets)
+    policy.reset(world)
+    while not world.step(policy.act(world)).done:
+        pass
+    m = world.episode_metrics().per_uav
+    return m.cumulative_reward, m.total_energy_j, m.total_data_kb
+
+
+def flown_candidates(cfg, world: FleetWorld, seeds) -> list[dict]:
+    """Fly every candidate of every UAV on each of ``seeds``."""
+    episodes = []
+    for seed in seeds:
+        world.reset(seed)
+        per_row = [candidates(world, row) for row in range(world.num_uavs)]
+        outcome = np.array([fly(cfg, world, seed, np.array([c[0][i] for c in per_row]))
+                            for i in range(CANDIDATES)])          # (candidate, 3, J)
+        episodes.append({"features": np.stack([c[1] for c in per_row], 1),  # (cand, J, F)
+                         "reward": outcome[:, 0], "energy": outcome[:, 1],
+                         "data": outcome[:, 2]})
+    return episodes
+
+
+def fleet(episodes: list[dict], picks: list[np.ndarray]) -> tuple[float, float]:
+    """Fleet (EE [Kbits/J], reward) over episodes, each UAV flying its picked candidate."""
+    ee, reward = [], []
+    for ep, pick in zip(episodes, picks):
+        cols = np.arange(len(pick))
+        ee.append(8.0 * ep["data"][pick, cols].sum() / ep["energy"][pick, cols].sum())
+        reward.append(ep["reward"][pick, cols].mean())
+    return float(np.mean(ee)), float(np.mean(reward))
+
+
+def fixed_per_area(cfg, world: FleetWorld, held_seeds) -> tuple[float, float]:
+    """Fleet (EE, reward) on the held-out seeds of one target per area, chosen on others."""
+    world.reset(0)
+    grid = _grid(cfg.env.map_size_m)
+    points = []
+    for row in range(world.num_uavs):
+        raw, _ = _capped_counts(world, row, grid)
+        capped = np.minimum(raw, cfg.env.k_max)
+        points.append(grid[capped == capped.max()])
+    choose_on = list(OTHER_SEEDS)[:10]
+    scores = np.full((max(len(p) for p in points), world.num_uavs), -np.inf)
+    for i in range(len(scores)):
+        targets = np.array([p[min(i, len(p) - 1)] for p in points])
+        scores[i] = np.mean([fly(cfg, world, s, targets)[0] for s in choose_on], axis=0)
+    best = scores.argmax(0)
+    targets = np.array([points[r][min(best[r], len(points[r]) - 1)] for r in range(len(best))])
+    runs = [fly(cfg, world, s, targets) for s in held_seeds]
+    ee = np.mean([8.0 * d.sum() / e.sum() for _, e, d in runs])
+    return float(ee), float(np.mean([r.mean() for r, _, _ in runs]))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="scripts/feddpr target_choice",
+                                     description=__doc__.split("\n\n")[0])
+    parser.add_argument("--fixed", action="store_true",
+                        help="also one fixed target per area (about 6 minutes more)")
+    args = parser.parse_args(argv)
+    cfg = load_config(preset_path("learner"))
+    world = FleetWorld(cfg.env)
+    held_seeds = [cfg.fl.eval_seed + k for k in range(cfg.fl.eval_episodes)]
+    start = time.monotonic()
+    other = flown_candidates(cfg, world, OTHER_SEEDS)
+    print(f"[target_choice] {len(other)} other episodes flown ({time.monotonic() - start:.0f} s)",
+          flush=True)
+    held = flown_candidates(cfg, world, held_seeds)
+    print(f"[target_choice] {len(held)} held-out episodes flown "
+          f"({time.monotonic() - start:.0f} s)", flush=True)
+
+    x = np.concatenate([ep["features"].reshape(-1, ep["features"].shape[-1]) for ep in other])
+    gain = np.concatenate([(ep["reward"] - ep["reward"][0]).reshape(-1) for ep in other])
+    weights = np.linalg.solve(x.T @ x + RIDGE * np.eye(x.shape[1]), x.T @ gain)
+    rows = [("kmax_dash (candidate 0)", [np.zeros(ep["reward"].shape[1], int) for ep in held]),
+            ("oracle: best candidate, after the fact", [ep["reward"].argmax(0) for ep in held]),
+            ("linear critic fitted on the other episodes",
+             [(ep["features"] @ weights).argmax(0) for ep in held])]
+    print("| choice of target | EE (Kbits/J) | reward |\n|---|---|---|")
+    for name, picks in rows:
+        ee, reward = fleet(held, picks)
+        print(f"| {name} | {ee:.2f} | {reward:,.0f} |")
+    if args.fixed:
+        ee, reward = fixed_per_area(cfg, world, held_seeds)
+        print(f"| one fixed target per area, chosen on ten other episodes | {ee:.2f} | "
+              f"{reward:,.0f} |")
+    print(f"[target_choice] critic weights {np.round(weights, 1).tolist()} "
+          f"({time.monotonic() - start:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

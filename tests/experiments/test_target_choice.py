@@ -1,0 +1,32 @@
+"""scripts/target_choice.py: candidate 0 is the kmax_dash floor, and the oracle is no worse."""
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "scripts"))
+
+
+def test_candidate_zero_flies_the_kmax_dash_floor_and_the_oracle_is_no_worse(monkeypatch,
+                                                                             capsys):
+    import target_choice
+    from feddpr_core.config import load_config, preset_path
+    from feddpr_sim.scripted import evaluate_floor
+    from feddpr_sim.world import FleetWorld
+
+    monkeypatch.setattr(target_choice, "CANDIDATES", 3)
+    monkeypatch.setattr(target_choice, "OTHER_SEEDS", range(2_000_000, 2_000_002))
+    cfg = load_config(preset_path("learner"), overrides={"fl.eval_episodes": 2})
+    world = FleetWorld(cfg.env)
+    held = target_choice.flown_candidates(cfg, world, [cfg.fl.eval_seed, cfg.fl.eval_seed + 1])
+    zero = [np.zeros(cfg.env.num_uavs, int)] * 2
+    ee, reward = target_choice.fleet(held, zero)
+    floor = evaluate_floor(cfg, "kmax_dash")
+    assert np.isclose(ee, floor["eval_ee"], rtol=1e-12)
+    assert np.isclose(reward, floor["eval_reward"], rtol=1e-12)
+    oracle = target_choice.fleet(held, [ep["reward"].argmax(0) for ep in held])
+    assert oracle[1] >= reward
+    # the features of a candidate: the bias, its count up to K_max, its travel in 100 m
+    assert held[0]["features"].shape == (3, cfg.env.num_uavs, 8)
+    assert np.all(held[0]["features"][..., 0] == 1.0)
+    assert np.all(held[0]["features"][..., 1] <= cfg.env.k_max)
