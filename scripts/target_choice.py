@@ -3,6 +3,7 @@
 
     scripts/feddpr target_choice            (about 5 minutes on one core)
     scripts/feddpr target_choice --fixed    (about 6 minutes more)
+    scripts/feddpr target_choice --bandit   (about 5 minutes more)
 
 kmax_dash flies each UAV to the nearest point whose disc holds the most UEs, counted up to
 K_max, and hovers there. Here each UAV of an episode has 40 candidate targets instead: the
@@ -16,7 +17,13 @@ nothing else uses. Printed, as fleet EE and reward on the held-out episodes:
   features of the candidate (count, travel, UEs passed on the way, ...), fitted on the other
   episodes, then the argmax on the held-out ones;
 - with --fixed, one target per area: the best of the area's points of the most UEs up to
-  K_max on ten of the other episodes (where a no-fly disc covers it, kmax_dash's target).
+  K_max on ten of the other episodes (where a no-fly disc covers it, kmax_dash's target);
+- with --bandit, the same critic learned from its own episodes only, as a learner would:
+  for each of 5 seeds, BANDIT_EPISODES training episodes of their own, each UAV flying the
+  critic's best candidate or, with probability BANDIT_EXPLORE, a random one, and the ridge
+  fit (of the reward itself: a learner never sees the candidates it did not fly) refitted
+  every 25 episodes on every UAV's samples, as a server summing the UAVs' XᵀX and Xᵀy would.
+  Printed: its held-out EE and reward over the seeds, paired with kmax_dash.
 """
 
 from __future__ import annotations
@@ -33,6 +40,10 @@ from feddpr_sim.world import FleetWorld
 CANDIDATES = 40
 OTHER_SEEDS = range(2_000_000, 2_000_020)
 RIDGE = 0.1
+BANDIT_SEEDS = range(5)
+BANDIT_EPISODES = 200
+BANDIT_EXPLORE = 0.3
+BANDIT_REFIT = 25
 
 
 class FixedTargets(DensestDash):
@@ -147,11 +158,47 @@ def fixed_per_area(cfg, world: FleetWorld, held_seeds) -> tuple[float, float]:
     return float(ee), float(np.mean([r.mean() for r, _, _ in runs]))
 
 
+def bandit_critic(cfg, world: FleetWorld, seed: int, held_seeds) -> tuple[float, float]:
+    """Fleet (EE, reward) on the held-out seeds of a critic learned from its own episodes."""
+    rng = np.random.default_rng([seed, 0xBA4D17])
+    samples_x, samples_y, weights = [], [], None
+
+    def picks(greedy: bool) -> tuple[np.ndarray, list]:
+        per_row = [candidates(world, row) for row in range(world.num_uavs)]
+        chosen = []
+        for _, features in per_row:
+            best = 0 if weights is None else int(np.argmax(features @ weights))
+            explore = not greedy and rng.random() < BANDIT_EXPLORE
+            chosen.append(int(rng.integers(len(features))) if explore else best)
+        targets = np.array([c[0][i] for c, i in zip(per_row, chosen)])
+        return targets, [c[1][i] for c, i in zip(per_row, chosen)]
+
+    for n in range(BANDIT_EPISODES):
+        episode = 3_000_000 + 10_000 * seed + n      # training episodes of this seed's own
+        world.reset(episode)
+        targets, features = picks(greedy=False)
+        reward, _, _ = fly(cfg, world, episode, targets)
+        samples_x += features
+        samples_y += list(reward)
+        if (n + 1) % BANDIT_REFIT == 0:
+            x, y = np.array(samples_x), np.array(samples_y)
+            weights = np.linalg.solve(x.T @ x + RIDGE * np.eye(x.shape[1]), x.T @ y)
+    runs = []
+    for s in held_seeds:
+        world.reset(s)
+        runs.append(fly(cfg, world, s, picks(greedy=True)[0]))
+    ee = np.mean([8.0 * d.sum() / e.sum() for _, e, d in runs])
+    return float(ee), float(np.mean([r.mean() for r, _, _ in runs]))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="scripts/feddpr target_choice",
                                      description=__doc__.split("\n\n")[0])
     parser.add_argument("--fixed", action="store_true",
                         help="also one fixed target per area (about 6 minutes more)")
+    parser.add_argument("--bandit", action="store_true",
+                        help="also the critic learned from its own episodes, 5 seeds "
+                             "(about 5 minutes more)")
     args = parser.parse_args(argv)
     cfg = load_config(preset_path("learner"))
     world = FleetWorld(cfg.env)
@@ -181,6 +228,21 @@ def main(argv: list[str] | None = None) -> int:
               f"{reward:,.0f} |")
     print(f"[target_choice] critic weights {np.round(weights, 1).tolist()} "
           f"({time.monotonic() - start:.0f} s)")
+    if args.bandit:
+        from feddpr_stats import mean_ci, paired_test
+
+        floor = fleet(held, rows[0][1])
+        learned = {seed: bandit_critic(cfg, world, seed, held_seeds) for seed in BANDIT_SEEDS}
+        print(f"critic learned from its own {BANDIT_EPISODES} episodes, seeds "
+              f"{list(BANDIT_SEEDS)}, held-out, mean [95% CI]; minus kmax_dash, paired:")
+        for k, name in enumerate(("EE (Kbits/J)", "reward")):
+            values = {seed: v[k] for seed, v in learned.items()}
+            ci = mean_ci(list(values.values()))
+            test = paired_test(values, {seed: floor[k] for seed in values})
+            print(f"  {name}: {ci.mean:.3f} [{ci.lo:.3f}, {ci.hi:.3f}]; "
+                  f"{test.mean_diff:+.3f} [{test.ci.lo:+.3f}, {test.ci.hi:+.3f}], "
+                  f"p (t) {test.p_t:.4f}, p (sign-flip) {test.p_perm:.4f}")
+        print(f"[target_choice] done ({time.monotonic() - start:.0f} s)")
     return 0
 
 

@@ -30,3 +30,18 @@ def test_candidate_zero_flies_the_kmax_dash_floor_and_the_oracle_is_no_worse(mon
     assert held[0]["features"].shape == (3, cfg.env.num_uavs, 8)
     assert np.all(held[0]["features"][..., 0] == 1.0)
     assert np.all(held[0]["features"][..., 1] <= cfg.env.k_max)
+
+
+def test_the_bandit_critic_flies_kmax_dash_until_its_first_fit(monkeypatch):
+    import target_choice
+    from feddpr_core.config import load_config, preset_path
+    from feddpr_sim.scripted import evaluate_floor
+    from feddpr_sim.world import FleetWorld
+
+    monkeypatch.setattr(target_choice, "CANDIDATES", 3)
+    monkeypatch.setattr(target_choice, "BANDIT_EPISODES", 2)   # fewer than one refit
+    cfg = load_config(preset_path("learner"), overrides={"fl.eval_episodes": 1})
+    ee, reward = target_choice.bandit_critic(cfg, FleetWorld(cfg.env), 0, [cfg.fl.eval_seed])
+    floor = evaluate_floor(cfg, "kmax_dash")
+    assert np.isclose(ee, floor["eval_ee"], rtol=1e-12)
+    assert np.isclose(reward, floor["eval_reward"], rtol=1e-12)
