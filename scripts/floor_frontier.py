@@ -31,8 +31,11 @@ DETOUR_GRID_M = 15.0        # candidate detour points
 DETOUR_REACHED_M = 15.0     # a detour point this near counts as passed
 
 
-def _covered_on(ues: np.ndarray, start: complex, end: complex, radius: float) -> np.ndarray:
-    """(N,) bool: the UEs within ``radius`` of the segment start -> end (complex [m])."""
+def covered_on(ues: np.ndarray, start: complex, end: complex, radius) -> np.ndarray:
+    """(N,) bool: the points ``ues`` within ``radius`` of the segment start -> end (complex [m]).
+
+    ``radius`` is one for all, or (N,) one per point (target_choice: no-fly discs on the way).
+    """
     span = end - start
     t = np.clip(((ues - start) * np.conj(span)).real / max(abs(span) ** 2, 1e-9), 0, 1)
     return np.abs(ues - (start + t * span)) <= radius
@@ -68,7 +71,7 @@ class PerturbedDash:
         kept = np.abs(ues - target) <= radius
 
         def cost(via: complex) -> float:
-            passed = _covered_on(ues, start, via, radius) | _covered_on(ues, via, target, radius)
+            passed = covered_on(ues, start, via, radius) | covered_on(ues, via, target, radius)
             transit_s = (abs(via - start) + abs(target - via)) / self.cfg.max_speed_mps
             return w_abandoned * np.count_nonzero(passed & ~kept) + w_transit * transit_s
 

@@ -34,7 +34,9 @@ import time
 import numpy as np
 
 from feddpr_core.config import load_config, preset_path
-from feddpr_sim.scripted import OBSTACLE_MARGIN_M, DensestDash, _grid, densest_points
+from floor_frontier import covered_on
+from feddpr_sim.scripted import (DensestDash, _grid, densest_points, disc_counts,
+                                 too_near_discs)
 from feddpr_sim.world import FleetWorld
 
 CANDIDATES = 40
@@ -57,21 +59,15 @@ class FixedTargets(DensestDash):
         own = densest_points(world, cap=self.cfg.k_max)
         self.targets = []
         for row, target in enumerate(self.fixed):
-            centres, radii = world.obstacles(row)
-            blocked = len(radii) and bool(
-                (np.linalg.norm(centres - target, axis=1) - radii < OBSTACLE_MARGIN_M).any())
+            blocked = too_near_discs(np.asarray(target)[None], *world.obstacles(row))[0]
             self.targets.append(complex(*(own[row] if blocked else target)))
 
 
 def _capped_counts(world: FleetWorld, row: int, grid: np.ndarray):
     """Return (covered UEs (G,), covered UEs up to K_max, -1 where blocked (G,))."""
-    ues, radius = world.ue_positions_m[row], float(world.coverage_radius_m[row])
-    raw = (((grid[:, None] - ues[None]) ** 2).sum(-1) <= radius * radius).sum(1)
+    raw = disc_counts(grid, world.ue_positions_m[row], float(world.coverage_radius_m[row]))
     count = np.minimum(raw, world.cfg.k_max).astype(float)
-    centres, radii = world.obstacles(row)
-    if len(radii):
-        gap = np.sqrt(((grid[:, None] - centres[None]) ** 2).sum(-1)) - radii[None]
-        count[(gap < OBSTACLE_MARGIN_M).any(1)] = -1.0
+    count[too_near_discs(grid, *world.obstacles(row))] = -1.0
     return raw, count
 
 
@@ -84,18 +80,14 @@ def candidates(world: FleetWorld, row: int) -> tuple[np.ndarray, np.ndarray]:
     order = np.lexsort((travel, -count))[:CANDIDATES]
     ues, radius = world.ue_positions_m[row], float(world.coverage_radius_m[row])
     centres, radii = world.obstacles(row)
+    ues_c, start = ues[:, 0] + 1j * ues[:, 1], complex(*here)
+    centres_c = centres[:, 0] + 1j * centres[:, 1] if len(radii) else np.zeros(0, complex)
     features = []
     for g in order:
-        span = grid[g] - here
-        length2 = max(float(span @ span), 1e-9)
-        along = np.clip(((ues - here) @ span) / length2, 0, 1)
-        near_path = np.linalg.norm(ues - (here + along[:, None] * span), axis=1) <= radius
-        passed = int((near_path & (np.linalg.norm(ues - grid[g], axis=1) > radius)).sum())
-        crossed = 0
-        if len(radii):
-            at = np.clip(((centres - here) @ span) / length2, 0, 1)
-            crossed = int((np.linalg.norm(centres - (here + at[:, None] * span), axis=1)
-                           < radii).sum())
+        end = complex(*grid[g])
+        covered_there = np.abs(ues_c - end) <= radius
+        passed = int((covered_on(ues_c, start, end, radius) & ~covered_there).sum())
+        crossed = int(covered_on(centres_c, start, end, radii).sum())   # discs on the way
         hundreds = travel[g] / 100.0
         features.append([1.0, count[g], hundreds, passed, raw[g] - count[g], crossed,
                          count[g] * hundreds, passed * hundreds])
@@ -127,6 +119,12 @@ def flown_candidates(cfg, world: FleetWorld, seeds) -> list[dict]:
     return episodes
 
 
+def _fleet_summary(runs: list) -> tuple[float, float]:
+    """Fleet (EE [Kbits/J], reward) averaged over episodes, from ``fly``'s per-UAV results."""
+    ee = np.mean([8.0 * data.sum() / energy.sum() for _, energy, data in runs])
+    return float(ee), float(np.mean([reward.mean() for reward, _, _ in runs]))
+
+
 def fleet(episodes: list[dict], picks: list[np.ndarray]) -> tuple[float, float]:
     """Fleet (EE [Kbits/J], reward) over episodes, each UAV flying its picked candidate."""
     ee, reward = [], []
@@ -153,9 +151,7 @@ def fixed_per_area(cfg, world: FleetWorld, held_seeds) -> tuple[float, float]:
         scores[i] = np.mean([fly(cfg, world, s, targets)[0] for s in choose_on], axis=0)
     best = scores.argmax(0)
     targets = np.array([points[r][min(best[r], len(points[r]) - 1)] for r in range(len(best))])
-    runs = [fly(cfg, world, s, targets) for s in held_seeds]
-    ee = np.mean([8.0 * d.sum() / e.sum() for _, e, d in runs])
-    return float(ee), float(np.mean([r.mean() for r, _, _ in runs]))
+    return _fleet_summary([fly(cfg, world, s, targets) for s in held_seeds])
 
 
 def bandit_critic(cfg, world: FleetWorld, seed: int, held_seeds) -> tuple[float, float]:
@@ -187,8 +183,7 @@ def bandit_critic(cfg, world: FleetWorld, seed: int, held_seeds) -> tuple[float,
     for s in held_seeds:
         world.reset(s)
         runs.append(fly(cfg, world, s, picks(greedy=True)[0]))
-    ee = np.mean([8.0 * d.sum() / e.sum() for _, e, d in runs])
-    return float(ee), float(np.mean([r.mean() for r, _, _ in runs]))
+    return _fleet_summary(runs)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -7,8 +7,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "scripts"))
 
 
-def test_candidate_zero_flies_the_kmax_dash_floor_and_the_oracle_is_no_worse(monkeypatch,
-                                                                             capsys):
+def test_candidate_zero_flies_the_kmax_dash_floor_and_the_oracle_is_no_worse(monkeypatch):
     import target_choice
     from feddpr_core.config import load_config, preset_path
     from feddpr_sim.scripted import evaluate_floor

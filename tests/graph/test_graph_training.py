@@ -243,11 +243,13 @@ def test_server_killed_and_restarted_resumes_with_no_lost_round(tmp_path):
     # runs a round of this size in 0.02-0.1 s, so the kill is timed by the file the server
     # appends as each round closes, not by round_status, which can arrive after the last
     # round on a fast machine.
+    from feddpr_server.checkpoint import RunPaths
+
     rounds = 60
     cfg = small_config(**{"fl.rounds": rounds, "fl.eval_interval": 4})
     graph = HandStartedGraph(cfg, tmp_path / "graph", agents_per_process=3,
                              sim_with_agents=True)
-    timing = tmp_path / "graph" / "round_timing.jsonl"
+    timing = RunPaths(tmp_path / "graph").round_timing
 
     def rounds_closed():     # complete lines only: the server may be appending one now
         return timing.read_text(encoding="utf-8").count("\n") if timing.exists() else 0

@@ -201,8 +201,8 @@ class ActionAdapter:
 
         ``choose(row, centres (M, 2), radii (M,))`` gives a row's new target; it is called
         at the episode's first step (time field 0) and when a disc seen now blocks the target.
+        ``obs`` is float64 already (both callers convert it for their ``choose``).
         """
-        obs = np.asarray(obs, dtype=np.float64)
         rows = len(obs)
         if self._targets is None or len(self._targets) != rows:
             self._targets = np.zeros(rows, dtype=complex)

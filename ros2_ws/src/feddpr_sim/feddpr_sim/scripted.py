@@ -146,6 +146,20 @@ def _grid(size_m: float) -> np.ndarray:
     return np.stack(np.meshgrid(axis, axis, indexing="ij"), -1).reshape(-1, 2)
 
 
+def disc_counts(points: np.ndarray, ues: np.ndarray, radius_m: float) -> np.ndarray:
+    """(G,) int: how many of ``ues`` (N, 2) the coverage disc at each of ``points`` holds."""
+    d2 = ((points[:, None, :] - np.asarray(ues)[None, :, :]) ** 2).sum(-1)
+    return (d2 <= radius_m * radius_m).sum(1)
+
+
+def too_near_discs(points: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """(G,) bool: the ``points`` within OBSTACLE_MARGIN_M of a no-fly disc (or inside one)."""
+    if not len(radii):
+        return np.zeros(len(points), dtype=bool)
+    gap = np.sqrt(((points[:, None, :] - np.asarray(centers)[None]) ** 2).sum(-1)) - radii[None]
+    return (gap < OBSTACLE_MARGIN_M).any(1)
+
+
 def densest_point(size_m: float, ues: np.ndarray, radius_m: float, centers: np.ndarray,
                   radii: np.ndarray, here: np.ndarray, cap: int | None = None,
                   within_m: float | None = None) -> np.ndarray:
@@ -157,13 +171,10 @@ def densest_point(size_m: float, ues: np.ndarray, radius_m: float, centers: np.n
     With ``within_m``, only the points that close to ``here`` compete, unless none is clear.
     """
     grid = _grid(size_m)
-    d2 = ((grid[:, None, :] - np.asarray(ues)[None, :, :]) ** 2).sum(-1)
-    count = (d2 <= radius_m * radius_m).sum(1).astype(float)
+    count = disc_counts(grid, ues, radius_m).astype(float)
     if cap is not None:
         np.minimum(count, float(cap), out=count)
-    if len(radii):
-        gap = np.sqrt(((grid[:, None, :] - np.asarray(centers)[None]) ** 2).sum(-1)) - radii[None]
-        count[(gap < OBSTACLE_MARGIN_M).any(1)] = -1.0
+    count[too_near_discs(grid, centers, radii)] = -1.0
     travel = np.sqrt(((grid - here) ** 2).sum(-1))
     if within_m is not None and (count[travel <= within_m] >= 0).any():
         count[travel > within_m] = -1.0
