@@ -97,5 +97,21 @@ def stop_process_group(proc: subprocess.Popen, grace_s: float = 5.0) -> None:
         pass
 
 
+def processes_naming(text: str) -> list[int]:
+    """Return the pids whose command line contains ``text`` (other than this process)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            raw = (entry / "cmdline").read_bytes()
+        except OSError:
+            continue
+        cmdline = raw.replace(b"\0", b" ").decode(errors="replace")
+        if text in cmdline:
+            found.append(int(entry.name))
+    return found
+
+
 def python_cmd(*args: str) -> list[str]:
     return [sys.executable, *args]

@@ -6,13 +6,14 @@ on the graph (never on fixed sleeps) and ends only the processes it started.
 import os
 import signal
 import sys
-import threading
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from ros_testing import REPO, call_service, ros_node, wait_until
+from ros_testing import (REPO, call_service, processes_naming, python_cmd, ros_node,
+                         started_process, stop_process_group, wait_until)
 
 sys.path.insert(0, str(REPO / "scripts"))
 import feddpr_graph  # noqa: E402
@@ -106,8 +107,14 @@ def test_graph_run_equals_in_process_run_file_for_file(tmp_path, agents_per_proc
     assert_all_stopped(opts.processes)
 
 
+def consecutive_steps(states) -> int:
+    """Return how many of the messages follow their predecessor's step directly."""
+    steps = [(m.episode, m.step) for m in states]
+    return sum(b == (a[0], a[1] + 1) for a, b in zip(steps, steps[1:]))
+
+
 def test_live_graph_as_a_ros_user_sees_it(tmp_path):
-    """The live graph as a ROS user sees it while training runs.
+    """The live graph as a ROS user sees it while the main job trains, then stops it.
 
     Node, topic and service names with types, and a plain subscriber (default QoS) receives
     the fleet state; one on a UAV's state topic gets every step while it listens (the agents
@@ -115,43 +122,54 @@ def test_live_graph_as_a_ros_user_sees_it(tmp_path):
     """
     from feddpr_msgs.msg import FleetAction, FleetObservation, FleetState, UavState
 
-    # The main job's layout; enough rounds (~0.1 s each here) to outlast the observer's look.
-    cfg = small_config(**{"fl.rounds": 100, "fl.eval_interval": 20})
-    opts = options(agents_per_process=3, sim_with_agents=True)
-    outcome = {}
-    runner = threading.Thread(target=lambda: outcome.update(
-        feddpr_graph.run_graph(cfg, tmp_path / "graph", opts, say=lambda _: None)))
-    runner.start()
-    try:
-        with ros_node("graph_test_observer") as node:
-            received, uav_states, answers = [], [], []
-            node.create_subscription(FleetState, "/feddpr/fleet_state", received.append, 10)
-            node.create_subscription(UavState, "/feddpr/uav_2/state", uav_states.append, 50)
-            # In this layout the agents hand their answers to the sim directly; they still
-            # publish them for anyone else listening (what `ros2 topic echo` would show).
-            node.create_subscription(FleetAction, "/feddpr/fleet_action", answers.append, 50)
-            # ... and the sim hands them each step directly, publishing it as well for us.
-            steps_seen = []
-            node.create_subscription(FleetObservation, "/feddpr/fleet_observation",
-                                     steps_seen.append, 50)
-            expected_nodes = {("fl_server", "/feddpr"), ("uav_mec_sim", "/feddpr")} | {
-                ("agent", f"/feddpr/uav_{j}") for j in (1, 2, 3)}
-            wait_until(lambda: expected_nodes <= set(node.get_node_names_and_namespaces()),
-                       GRAPH_S, node.spin_once, "every node of the graph")
-            wait_until(lambda: len(received) >= 5, GRAPH_S, node.spin_once,
-                       "fleet states during training")
-            wait_until(lambda: len(uav_states) >= 20, GRAPH_S, node.spin_once,
-                       "UAV 2's states during training")
-            wait_until(lambda: len(answers) >= 20, GRAPH_S, node.spin_once,
-                       "the agents' answers on fleet_action during training")
-            wait_until(lambda: len(steps_seen) >= 20, GRAPH_S, node.spin_once,
-                       "the sim's steps on fleet_observation during training")
-            topics = dict(node.get_topic_names_and_types())
-            services = dict(node.get_service_names_and_types())
-    finally:
-        runner.join(timeout=GRAPH_S)
-    assert outcome.get("complete"), "the graph run did not complete"
-    assert_all_stopped(opts.processes)
+    # The main job's layout (the sim and the agents in one process), training until the
+    # observer has seen enough and then stopped as a user does, with Ctrl-C: a fixed number of
+    # rounds could end before the observer's subscriptions are matched on a fast machine.
+    out = tmp_path / "graph"
+    settings = {**SMALL, "fl.rounds": 100000, "fl.eval_interval": 20}
+    job_cmd = python_cmd(str(REPO / "scripts" / "train.py"), "--out", str(out),
+                         "--domain-id", os.environ["ROS_DOMAIN_ID"],
+                         *(f"--set={key}={value}" for key, value in settings.items()))
+    log = tmp_path / "train.log"
+    marker = str(out / "graph_params.yaml")     # on each node's command line
+    with started_process(job_cmd, log) as job, ros_node("graph_test_observer") as node:
+        received, uav_states, answers = [], [], []
+        node.create_subscription(FleetState, "/feddpr/fleet_state", received.append, 10)
+        node.create_subscription(UavState, "/feddpr/uav_2/state", uav_states.append, 50)
+        # In this layout the agents hand their answers to the sim directly; they still
+        # publish them for anyone else listening (what `ros2 topic echo` would show).
+        node.create_subscription(FleetAction, "/feddpr/fleet_action", answers.append, 50)
+        # ... and the sim hands them each step directly, publishing it as well for us.
+        steps_seen = []
+        node.create_subscription(FleetObservation, "/feddpr/fleet_observation",
+                                 steps_seen.append, 50)
+        expected_nodes = {("fl_server", "/feddpr"), ("uav_mec_sim", "/feddpr")} | {
+            ("agent", f"/feddpr/uav_{j}") for j in (1, 2, 3)}
+
+        def spin_while_training():
+            assert job.poll() is None, f"the job ended; {log}:\n{log.read_text()[-3000:]}"
+            node.spin_once()
+
+        wait_until(lambda: expected_nodes <= set(node.get_node_names_and_namespaces()),
+                   GRAPH_S, spin_while_training, "every node of the graph")
+        wait_until(lambda: len(received) >= 5, GRAPH_S, spin_while_training,
+                   "fleet states during training")
+        # every step once the sim has counted this listener, not only at the monitoring
+        # cadence (10) that the fleet_state subscription also asks for
+        wait_until(lambda: consecutive_steps(uav_states) >= 10, GRAPH_S, spin_while_training,
+                   "UAV 2's state at consecutive steps during training")
+        wait_until(lambda: len(answers) >= 20, GRAPH_S, spin_while_training,
+                   "the agents' answers on fleet_action during training")
+        wait_until(lambda: len(steps_seen) >= 20, GRAPH_S, spin_while_training,
+                   "the sim's steps on fleet_observation during training")
+        topics = dict(node.get_topic_names_and_types())
+        services = dict(node.get_service_names_and_types())
+        nodes = processes_naming(marker)
+        assert len(nodes) == 2, nodes            # the server, and the sim with the agents
+        stop_process_group(job, grace_s=60.0)    # Ctrl-C to the job
+    assert job.returncode == 130, log.read_text()[-3000:]   # interrupted, resumable
+    wait_until(lambda: not processes_naming(marker), 30.0, lambda: time.sleep(0.1),
+               f"the nodes {nodes} to end")
     assert {tuple(a.uav_ids) for a in answers} == {(1, 2, 3)}
     steps = [(a.episode, a.step) for a in answers]
     assert steps == sorted(steps) and len(set(steps)) == len(steps)   # each step once, in order
@@ -180,9 +198,6 @@ def test_live_graph_as_a_ros_user_sees_it(tmp_path):
         assert services.get(name) == [type_name], name
     assert {len(m.uavs) for m in received} == {3}
     assert {m.uav_id for m in uav_states} == {2}
-    steps = [(m.episode, m.step) for m in uav_states]
-    consecutive = sum(b == (a[0], a[1] + 1) for a, b in zip(steps, steps[1:]))
-    assert consecutive >= 10, steps   # every step, not only at the monitoring cadence (10)
 
 
 # ---------------------------------------------------------------- a graph started by hand

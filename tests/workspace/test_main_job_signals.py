@@ -13,29 +13,13 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[2]
+from ros_testing import REPO, processes_naming
+
 ENDLESS = ["--uavs", "2", "--rounds", "100000", "--set", "env.episode_steps=10",
            "--set", "env.num_ues=20", "--set", "fl.eval_interval=100000"]
-
-
-def processes_naming(text: str) -> list[int]:
-    """Return the pids whose command line contains ``text`` (other than this process)."""
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit() or int(entry.name) == os.getpid():
-            continue
-        try:
-            raw = (entry / "cmdline").read_bytes()
-        except OSError:
-            continue
-        cmdline = raw.replace(b"\0", b" ").decode(errors="replace")
-        if text in cmdline:
-            found.append(int(entry.name))
-    return found
 
 
 def wait_for(predicate, timeout_s: float, what: str) -> None:
