@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from ros_testing import (REPO, call_service, processes_naming, python_cmd, ros_node,
-                         started_process, stop_process_group, wait_until)
+                         started_process, wait_until)
 
 sys.path.insert(0, str(REPO / "scripts"))
 import feddpr_graph  # noqa: E402
@@ -123,7 +123,7 @@ def test_live_graph_as_a_ros_user_sees_it(tmp_path):
     from feddpr_msgs.msg import FleetAction, FleetObservation, FleetState, UavState
 
     # The main job's layout (the sim and the agents in one process), training until the
-    # observer has seen enough and then stopped as a user does, with Ctrl-C: a fixed number of
+    # observer has seen enough and then stopped as a user would (below): a fixed number of
     # rounds could end before the observer's subscriptions are matched on a fast machine.
     out = tmp_path / "graph"
     settings = {**SMALL, "fl.rounds": 100000, "fl.eval_interval": 20}
@@ -166,8 +166,10 @@ def test_live_graph_as_a_ros_user_sees_it(tmp_path):
         services = dict(node.get_service_names_and_types())
         nodes = processes_naming(marker)
         assert len(nodes) == 2, nodes            # the server, and the sim with the agents
-        stop_process_group(job, grace_s=60.0)    # Ctrl-C to the job
-    assert job.returncode == 130, log.read_text()[-3000:]   # interrupted, resumable
+        # SIGTERM, which the job handles as Ctrl-C: SIGINT itself is ignored by a job
+        # started from a background shell (as CI may start the suite), and so by this one
+        job.send_signal(signal.SIGTERM)
+        assert job.wait(timeout=60) == 130, log.read_text()[-3000:]   # interrupted, resumable
     wait_until(lambda: not processes_naming(marker), 30.0, lambda: time.sleep(0.1),
                f"the nodes {nodes} to end")
     assert {tuple(a.uav_ids) for a in answers} == {(1, 2, 3)}
