@@ -23,22 +23,12 @@ import numpy as np
 
 from feddpr_core.config import load_config, preset_path
 from feddpr_sim.scripted import (WAYPOINT_TIME_S, _safe_action, approach_velocity,
-                                 make_policy)
+                                 covered_on, make_policy)
 from feddpr_sim.world import FleetWorld
 
 
 DETOUR_GRID_M = 15.0        # candidate detour points
 DETOUR_REACHED_M = 15.0     # a detour point this near counts as passed
-
-
-def covered_on(ues: np.ndarray, start: complex, end: complex, radius) -> np.ndarray:
-    """(N,) bool: the points ``ues`` within ``radius`` of the segment start -> end (complex [m]).
-
-    ``radius`` is one for all, or (N,) one per point (target_choice: no-fly discs on the way).
-    """
-    span = end - start
-    t = np.clip(((ues - start) * np.conj(span)).real / max(abs(span) ** 2, 1e-9), 0, 1)
-    return np.abs(ues - (start + t * span)) <= radius
 
 
 class PerturbedDash:

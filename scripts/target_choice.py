@@ -33,76 +33,32 @@ import time
 
 import numpy as np
 
+from feddpr_agents import target_critic
+from feddpr_agents.target_critic import capped_counts, fly_to
 from feddpr_core.config import load_config, preset_path
-from floor_frontier import covered_on
-from feddpr_sim.scripted import (DensestDash, _grid, densest_points, disc_counts,
-                                 too_near_discs)
+from feddpr_sim.scripted import _grid
 from feddpr_sim.world import FleetWorld
 
-CANDIDATES = 40
 OTHER_SEEDS = range(2_000_000, 2_000_020)
 RIDGE = 0.1
 BANDIT_SEEDS = range(5)
 BANDIT_EPISODES = 200
 BANDIT_EXPLORE = 0.3
 BANDIT_REFIT = 25
+FEDERATED_ROUNDS = 200
 
 
-class FixedTargets(DensestDash):
-    """densest_dash's flight to given targets; kmax_dash's target where a disc covers one."""
-
-    def __init__(self, cfg, targets: np.ndarray):
-        super().__init__(cfg, 0)
-        self.fixed = targets
-
-    def reset(self, world):
-        own = densest_points(world, cap=self.cfg.k_max)
-        self.targets = []
-        for row, target in enumerate(self.fixed):
-            blocked = too_near_discs(np.asarray(target)[None], *world.obstacles(row))[0]
-            self.targets.append(complex(*(own[row] if blocked else target)))
-
-
-def _capped_counts(world: FleetWorld, row: int, grid: np.ndarray):
-    """Return (covered UEs (G,), covered UEs up to K_max, -1 where blocked (G,))."""
-    raw = disc_counts(grid, world.ue_positions_m[row], float(world.coverage_radius_m[row]))
-    count = np.minimum(raw, world.cfg.k_max).astype(float)
-    count[too_near_discs(grid, *world.obstacles(row))] = -1.0
-    return raw, count
-
-
-def candidates(world: FleetWorld, row: int) -> tuple[np.ndarray, np.ndarray]:
-    """Return one UAV's candidate targets, (CANDIDATES, 2) [m], and their 8 features each."""
-    grid = _grid(world.cfg.map_size_m)
-    raw, count = _capped_counts(world, row, grid)
-    here = world.position_m[row]
-    travel = np.linalg.norm(grid - here, axis=1)
-    order = np.lexsort((travel, -count))[:CANDIDATES]
-    ues, radius = world.ue_positions_m[row], float(world.coverage_radius_m[row])
-    centres, radii = world.obstacles(row)
-    ues_c, start = ues[:, 0] + 1j * ues[:, 1], complex(*here)
-    centres_c = centres[:, 0] + 1j * centres[:, 1] if len(radii) else np.zeros(0, complex)
-    features = []
-    for g in order:
-        end = complex(*grid[g])
-        covered_there = np.abs(ues_c - end) <= radius
-        passed = int((covered_on(ues_c, start, end, radius) & ~covered_there).sum())
-        crossed = int(covered_on(centres_c, start, end, radii).sum())   # discs on the way
-        hundreds = travel[g] / 100.0
-        features.append([1.0, count[g], hundreds, passed, raw[g] - count[g], crossed,
-                         count[g] * hundreds, passed * hundreds])
-    return grid[order], np.array(features)
+def _key_value(text: str) -> tuple[str, float]:
+    key, sep, value = text.partition("=")
+    if not sep or not key.startswith("method."):
+        raise argparse.ArgumentTypeError(f"expected method.KEY=VALUE, got {text!r}")
+    return key, float(value)
 
 
 def fly(cfg, world: FleetWorld, seed: int, targets: np.ndarray):
     """Return per UAV (reward, energy [J], data [KB]) of one episode flown to ``targets``."""
-    world.reset(seed)
-    policy = FixedTargets(cfg.env, targets)
-    policy.reset(world)
-    while not world.step(policy.act(world)).done:
-        pass
-    m = world.episode_metrics().per_uav
-    return m.cumulative_reward, m.total_energy_j, m.total_data_kb
+    reward, data, energy = fly_to(cfg, world, seed, targets)
+    return reward, energy, data
 
 
 def flown_candidates(cfg, world: FleetWorld, seeds) -> list[dict]:
@@ -110,9 +66,9 @@ def flown_candidates(cfg, world: FleetWorld, seeds) -> list[dict]:
     episodes = []
     for seed in seeds:
         world.reset(seed)
-        per_row = [candidates(world, row) for row in range(world.num_uavs)]
+        per_row = [target_critic.candidates(world, row) for row in range(world.num_uavs)]
         outcome = np.array([fly(cfg, world, seed, np.array([c[0][i] for c in per_row]))
-                            for i in range(CANDIDATES)])          # (candidate, 3, J)
+                            for i in range(target_critic.CANDIDATES)])   # (candidate, 3, J)
         episodes.append({"features": np.stack([c[1] for c in per_row], 1),  # (cand, J, F)
                          "reward": outcome[:, 0], "energy": outcome[:, 1],
                          "data": outcome[:, 2]})
@@ -141,7 +97,7 @@ def fixed_per_area(cfg, world: FleetWorld, held_seeds) -> tuple[float, float]:
     grid = _grid(cfg.env.map_size_m)
     points = []
     for row in range(world.num_uavs):
-        raw, _ = _capped_counts(world, row, grid)
+        raw, _ = capped_counts(world, row, grid)
         capped = np.minimum(raw, cfg.env.k_max)
         points.append(grid[capped == capped.max()])
     choose_on = list(OTHER_SEEDS)[:10]
@@ -160,7 +116,7 @@ def bandit_critic(cfg, world: FleetWorld, seed: int, held_seeds) -> tuple[float,
     samples_x, samples_y, weights = [], [], None
 
     def picks(greedy: bool) -> tuple[np.ndarray, list]:
-        per_row = [candidates(world, row) for row in range(world.num_uavs)]
+        per_row = [target_critic.candidates(world, row) for row in range(world.num_uavs)]
         chosen = []
         for _, features in per_row:
             best = 0 if weights is None else int(np.argmax(features @ weights))
@@ -186,6 +142,60 @@ def bandit_critic(cfg, world: FleetWorld, seed: int, held_seeds) -> tuple[float,
     return _fleet_summary(runs)
 
 
+def federated_critic(cfg, world: FleetWorld, seed: int, held_seeds) -> dict:
+    """Train the federated target critic (feddpr_agents.target_critic) under cfg's method.
+
+    FEDERATED_ROUNDS rounds of one training episode per UAV (the bandit's episodes of this
+    seed), each closed by the server's weighted FedAvg, with its mu_global schedule.
+    Returns the held-out fleet (ee, reward) of the global critic and the mean relative
+    distance of the last round's local critics from the global one.
+    """
+    from feddpr_server.aggregation import weighted_fedavg
+    from feddpr_server.schedules import make_schedule
+
+    clients = target_critic.TargetCriticClients(cfg, world.num_uavs, seed, BANDIT_EXPLORE)
+    schedule = make_schedule(cfg.method)
+    global_params = None
+    for r in range(FEDERATED_ROUNDS):
+        clients.start_round(r, global_params, schedule.mu_global(r))
+        episode = 3_000_000 + 10_000 * seed + r
+        world.reset(episode)
+        per_row = [target_critic.candidates(world, row) for row in range(world.num_uavs)]
+        picks = clients.choices([features for _, features in per_row], training=True)
+        targets = np.array([t[i] for (t, _), i in zip(per_row, picks)])
+        outcome = fly_to(cfg, world, episode, targets)
+        for row, ((_, features), i) in enumerate(zip(per_row, picks)):
+            clients.record(row, features[i], outcome[:, row])
+        uploads = clients.update()
+        global_params = weighted_fedavg(uploads, clients.num_samples())
+        schedule.observe_round(uploads, clients.num_samples())
+    spread = float(np.mean(np.linalg.norm(uploads - global_params, axis=1))
+                   / np.linalg.norm(global_params))
+    clients.start_round(FEDERATED_ROUNDS, global_params, 0.0)
+    runs = []
+    for s in held_seeds:
+        world.reset(s)
+        per_row = [target_critic.candidates(world, row) for row in range(world.num_uavs)]
+        picks = clients.choices([features for _, features in per_row], training=False)
+        runs.append(fly(cfg, world, s, np.array([t[i] for (t, _), i in zip(per_row, picks)])))
+    ee, reward = _fleet_summary(runs)
+    return {"ee": ee, "reward": reward, "spread": spread}
+
+
+def print_paired(label: str, learned: dict, floor: tuple[float, float]) -> None:
+    """Print a learner's held-out EE and reward over seeds, paired with kmax_dash's."""
+    from feddpr_stats import mean_ci, paired_test
+
+    print(f"{label}, held-out, mean [95% CI]; minus kmax_dash, paired:")
+    for k, name in enumerate(("EE (Kbits/J)", "reward")):
+        values = {seed: v[k] for seed, v in learned.items()}
+        ci = mean_ci(list(values.values()))
+        test = paired_test(values, {seed: floor[k] for seed in values})
+        print(f"  {name}: {ci.mean:.3f} [{ci.lo:.3f}, {ci.hi:.3f}]; "
+              f"{test.mean_diff:+.3f} [{test.ci.lo:+.3f}, {test.ci.hi:+.3f}], "
+              f"p (t) {test.p_t:.4f}, p (sign-flip) {test.p_perm:.4f}", flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="scripts/feddpr target_choice",
                                      description=__doc__.split("\n\n")[0])
@@ -194,6 +204,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--bandit", action="store_true",
                         help="also the critic learned from its own episodes, 5 seeds "
                              "(about 5 minutes more)")
+    parser.add_argument("--federated", nargs="+", default=[], metavar="METHOD",
+                        help="also the federated target critic trained under each METHOD "
+                             "(fedavg, fedprox, feddpr), 5 seeds (about 6 minutes each)")
+    parser.add_argument("--mu", action="append", default=[], type=_key_value,
+                        metavar="KEY=VALUE", help="a method.* coefficient for --federated, "
+                        "e.g. method.mu_global_init=0.5")
     args = parser.parse_args(argv)
     cfg = load_config(preset_path("learner"))
     world = FleetWorld(cfg.env)
@@ -223,21 +239,22 @@ def main(argv: list[str] | None = None) -> int:
               f"{reward:,.0f} |")
     print(f"[target_choice] critic weights {np.round(weights, 1).tolist()} "
           f"({time.monotonic() - start:.0f} s)")
+    floor = fleet(held, rows[0][1])
     if args.bandit:
-        from feddpr_stats import mean_ci, paired_test
-
-        floor = fleet(held, rows[0][1])
         learned = {seed: bandit_critic(cfg, world, seed, held_seeds) for seed in BANDIT_SEEDS}
-        print(f"critic learned from its own {BANDIT_EPISODES} episodes, seeds "
-              f"{list(BANDIT_SEEDS)}, held-out, mean [95% CI]; minus kmax_dash, paired:")
-        for k, name in enumerate(("EE (Kbits/J)", "reward")):
-            values = {seed: v[k] for seed, v in learned.items()}
-            ci = mean_ci(list(values.values()))
-            test = paired_test(values, {seed: floor[k] for seed in values})
-            print(f"  {name}: {ci.mean:.3f} [{ci.lo:.3f}, {ci.hi:.3f}]; "
-                  f"{test.mean_diff:+.3f} [{test.ci.lo:+.3f}, {test.ci.hi:+.3f}], "
-                  f"p (t) {test.p_t:.4f}, p (sign-flip) {test.p_perm:.4f}")
-        print(f"[target_choice] done ({time.monotonic() - start:.0f} s)")
+        print_paired(f"critic learned from its own {BANDIT_EPISODES} episodes, seeds "
+                     f"{list(BANDIT_SEEDS)}", learned, floor)
+    for method in args.federated:
+        method_cfg = load_config(preset_path("learner"),
+                                 overrides={"method.name": method, **dict(args.mu)})
+        results = {seed: federated_critic(method_cfg, world, seed, held_seeds)
+                   for seed in BANDIT_SEEDS}
+        spread = np.mean([r["spread"] for r in results.values()])
+        print_paired(f"federated target critic, {method}, {FEDERATED_ROUNDS} rounds, seeds "
+                     f"{list(BANDIT_SEEDS)} (local critics' distance from the global one "
+                     f"{spread:.3f} of its norm)",
+                     {seed: (r["ee"], r["reward"]) for seed, r in results.items()}, floor)
+    print(f"[target_choice] done ({time.monotonic() - start:.0f} s)")
     return 0
 
 

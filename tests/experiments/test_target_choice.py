@@ -1,4 +1,4 @@
-"""scripts/target_choice.py: candidate 0 is the kmax_dash floor, and the oracle is no worse."""
+"""scripts/target_choice.py: candidate 0 is the kmax_dash floor; the learners start there."""
 import sys
 from pathlib import Path
 
@@ -13,7 +13,7 @@ def test_candidate_zero_flies_the_kmax_dash_floor_and_the_oracle_is_no_worse(mon
     from feddpr_sim.scripted import evaluate_floor
     from feddpr_sim.world import FleetWorld
 
-    monkeypatch.setattr(target_choice, "CANDIDATES", 3)
+    monkeypatch.setattr(target_choice.target_critic, "CANDIDATES", 3)
     monkeypatch.setattr(target_choice, "OTHER_SEEDS", range(2_000_000, 2_000_002))
     cfg = load_config(preset_path("learner"), overrides={"fl.eval_episodes": 2})
     world = FleetWorld(cfg.env)
@@ -37,10 +37,29 @@ def test_the_bandit_critic_flies_kmax_dash_until_its_first_fit(monkeypatch):
     from feddpr_sim.scripted import evaluate_floor
     from feddpr_sim.world import FleetWorld
 
-    monkeypatch.setattr(target_choice, "CANDIDATES", 3)
+    monkeypatch.setattr(target_choice.target_critic, "CANDIDATES", 3)
     monkeypatch.setattr(target_choice, "BANDIT_EPISODES", 2)   # fewer than one refit
     cfg = load_config(preset_path("learner"), overrides={"fl.eval_episodes": 1})
     ee, reward = target_choice.bandit_critic(cfg, FleetWorld(cfg.env), 0, [cfg.fl.eval_seed])
     floor = evaluate_floor(cfg, "kmax_dash")
     assert np.isclose(ee, floor["eval_ee"], rtol=1e-12)
     assert np.isclose(reward, floor["eval_reward"], rtol=1e-12)
+
+
+def test_the_federated_critic_is_reproducible_and_each_method_trains_its_own(monkeypatch):
+    import target_choice
+    from feddpr_core.config import load_config, preset_path
+    from feddpr_sim.world import FleetWorld
+
+    monkeypatch.setattr(target_choice.target_critic, "CANDIDATES", 3)
+    monkeypatch.setattr(target_choice, "FEDERATED_ROUNDS", 3)
+
+    def run(method):
+        cfg = load_config(preset_path("learner"), overrides={"fl.eval_episodes": 1,
+                                                             "method.name": method})
+        return target_choice.federated_critic(cfg, FleetWorld(cfg.env), 0, [cfg.fl.eval_seed])
+
+    first = run("feddpr")
+    assert run("feddpr") == first            # the same seed: the same numbers
+    # FedAvg's local critics, with no proximal term, stray further from the global one
+    assert run("fedavg")["spread"] > first["spread"] > 0

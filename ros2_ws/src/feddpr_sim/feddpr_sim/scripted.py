@@ -160,6 +160,16 @@ def too_near_discs(points: np.ndarray, centers: np.ndarray, radii: np.ndarray) -
     return (gap < OBSTACLE_MARGIN_M).any(1)
 
 
+def covered_on(points: np.ndarray, start: complex, end: complex, radius) -> np.ndarray:
+    """(N,) bool: ``points`` (complex [m]) within ``radius`` of the segment start -> end.
+
+    ``radius`` is one for all, or (N,) one per point (no-fly discs on the way).
+    """
+    span = end - start
+    t = np.clip(((points - start) * np.conj(span)).real / max(abs(span) ** 2, 1e-9), 0, 1)
+    return np.abs(points - (start + t * span)) <= radius
+
+
 def densest_point(size_m: float, ues: np.ndarray, radius_m: float, centers: np.ndarray,
                   radii: np.ndarray, here: np.ndarray, cap: int | None = None,
                   within_m: float | None = None) -> np.ndarray:
@@ -291,6 +301,25 @@ class KmaxDash(DensestDash):
 
     def reset(self, world):
         self.targets = [complex(*t) for t in densest_points(world, cap=self.cfg.k_max)]
+
+
+class TargetDash(DensestDash):
+    """densest_dash's flight to given targets (J, 2) [m]; kmax_dash's own where one is blocked.
+
+    A target within OBSTACLE_MARGIN_M of one of the area's no-fly discs is replaced by
+    kmax_dash's target (the candidate targets of ``feddpr_agents.target_critic``).
+    """
+
+    def __init__(self, cfg: EnvConfig, targets: np.ndarray):
+        super().__init__(cfg, 0)
+        self.given = np.asarray(targets, dtype=float)
+
+    def reset(self, world):
+        own = densest_points(world, cap=self.cfg.k_max)
+        self.targets = []
+        for row, target in enumerate(self.given):
+            blocked = too_near_discs(target[None], *world.obstacles(row))[0]
+            self.targets.append(complex(*(own[row] if blocked else target)))
 
 
 class DensestOrbit(DensestHover):
