@@ -45,14 +45,6 @@ BANDIT_SEEDS = range(5)
 BANDIT_EPISODES = 200
 BANDIT_EXPLORE = 0.3
 BANDIT_REFIT = 25
-FEDERATED_ROUNDS = 200
-
-
-def _key_value(text: str) -> tuple[str, float]:
-    key, sep, value = text.partition("=")
-    if not sep or not key.startswith("method."):
-        raise argparse.ArgumentTypeError(f"expected method.KEY=VALUE, got {text!r}")
-    return key, float(value)
 
 
 def fly(cfg, world: FleetWorld, seed: int, targets: np.ndarray):
@@ -142,46 +134,6 @@ def bandit_critic(cfg, world: FleetWorld, seed: int, held_seeds) -> tuple[float,
     return _fleet_summary(runs)
 
 
-def federated_critic(cfg, world: FleetWorld, seed: int, held_seeds) -> dict:
-    """Train the federated target critic (feddpr_agents.target_critic) under cfg's method.
-
-    FEDERATED_ROUNDS rounds of one training episode per UAV (the bandit's episodes of this
-    seed), each closed by the server's weighted FedAvg, with its mu_global schedule.
-    Returns the held-out fleet (ee, reward) of the global critic and the mean relative
-    distance of the last round's local critics from the global one.
-    """
-    from feddpr_server.aggregation import weighted_fedavg
-    from feddpr_server.schedules import make_schedule
-
-    clients = target_critic.TargetCriticClients(cfg, world.num_uavs, seed, BANDIT_EXPLORE)
-    schedule = make_schedule(cfg.method)
-    global_params = None
-    for r in range(FEDERATED_ROUNDS):
-        clients.start_round(r, global_params, schedule.mu_global(r))
-        episode = 3_000_000 + 10_000 * seed + r
-        world.reset(episode)
-        per_row = [target_critic.candidates(world, row) for row in range(world.num_uavs)]
-        picks = clients.choices([features for _, features in per_row], training=True)
-        targets = np.array([t[i] for (t, _), i in zip(per_row, picks)])
-        outcome = fly_to(cfg, world, episode, targets)
-        for row, ((_, features), i) in enumerate(zip(per_row, picks)):
-            clients.record(row, features[i], outcome[:, row])
-        uploads = clients.update()
-        global_params = weighted_fedavg(uploads, clients.num_samples())
-        schedule.observe_round(uploads, clients.num_samples())
-    spread = float(np.mean(np.linalg.norm(uploads - global_params, axis=1))
-                   / np.linalg.norm(global_params))
-    clients.start_round(FEDERATED_ROUNDS, global_params, 0.0)
-    runs = []
-    for s in held_seeds:
-        world.reset(s)
-        per_row = [target_critic.candidates(world, row) for row in range(world.num_uavs)]
-        picks = clients.choices([features for _, features in per_row], training=False)
-        runs.append(fly(cfg, world, s, np.array([t[i] for (t, _), i in zip(per_row, picks)])))
-    ee, reward = _fleet_summary(runs)
-    return {"ee": ee, "reward": reward, "spread": spread}
-
-
 def print_paired(label: str, learned: dict, floor: tuple[float, float]) -> None:
     """Print a learner's held-out EE and reward over seeds, paired with kmax_dash's."""
     from feddpr_stats import mean_ci, paired_test
@@ -204,12 +156,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--bandit", action="store_true",
                         help="also the critic learned from its own episodes, 5 seeds "
                              "(about 5 minutes more)")
-    parser.add_argument("--federated", nargs="+", default=[], metavar="METHOD",
-                        help="also the federated target critic trained under each METHOD "
-                             "(fedavg, fedprox, feddpr), 5 seeds (about 6 minutes each)")
-    parser.add_argument("--mu", action="append", default=[], type=_key_value,
-                        metavar="KEY=VALUE", help="a method.* coefficient for --federated, "
-                        "e.g. method.mu_global_init=0.5")
     args = parser.parse_args(argv)
     cfg = load_config(preset_path("learner"))
     world = FleetWorld(cfg.env)
@@ -244,16 +190,6 @@ def main(argv: list[str] | None = None) -> int:
         learned = {seed: bandit_critic(cfg, world, seed, held_seeds) for seed in BANDIT_SEEDS}
         print_paired(f"critic learned from its own {BANDIT_EPISODES} episodes, seeds "
                      f"{list(BANDIT_SEEDS)}", learned, floor)
-    for method in args.federated:
-        method_cfg = load_config(preset_path("learner"),
-                                 overrides={"method.name": method, **dict(args.mu)})
-        results = {seed: federated_critic(method_cfg, world, seed, held_seeds)
-                   for seed in BANDIT_SEEDS}
-        spread = np.mean([r["spread"] for r in results.values()])
-        print_paired(f"federated target critic, {method}, {FEDERATED_ROUNDS} rounds, seeds "
-                     f"{list(BANDIT_SEEDS)} (local critics' distance from the global one "
-                     f"{spread:.3f} of its norm)",
-                     {seed: (r["ee"], r["reward"]) for seed, r in results.items()}, floor)
     print(f"[target_choice] done ({time.monotonic() - start:.0f} s)")
     return 0
 

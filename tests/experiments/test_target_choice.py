@@ -44,22 +44,3 @@ def test_the_bandit_critic_flies_kmax_dash_until_its_first_fit(monkeypatch):
     floor = evaluate_floor(cfg, "kmax_dash")
     assert np.isclose(ee, floor["eval_ee"], rtol=1e-12)
     assert np.isclose(reward, floor["eval_reward"], rtol=1e-12)
-
-
-def test_the_federated_critic_is_reproducible_and_each_method_trains_its_own(monkeypatch):
-    import target_choice
-    from feddpr_core.config import load_config, preset_path
-    from feddpr_sim.world import FleetWorld
-
-    monkeypatch.setattr(target_choice.target_critic, "CANDIDATES", 3)
-    monkeypatch.setattr(target_choice, "FEDERATED_ROUNDS", 3)
-
-    def run(method):
-        cfg = load_config(preset_path("learner"), overrides={"fl.eval_episodes": 1,
-                                                             "method.name": method})
-        return target_choice.federated_critic(cfg, FleetWorld(cfg.env), 0, [cfg.fl.eval_seed])
-
-    first = run("feddpr")
-    assert run("feddpr") == first            # the same seed: the same numbers
-    # FedAvg's local critics, with no proximal term, stray further from the global one
-    assert run("fedavg")["spread"] > first["spread"] > 0

@@ -1,0 +1,202 @@
+#!/usr/bin/env python3
+"""The federated target critic against kmax_dash, the best floor (issue #17's bar).
+
+    scripts/feddpr target_critic [--methods feddpr fedprox fedavg] [--seeds 0 1 2 3 4]
+                                 [--rounds 200] [--set method.KEY=VALUE]
+                                 [--out results/target_critic]
+
+For each FL method and seed, ``--rounds`` rounds of the learner preset's fleet: in each,
+every UAV flies one training episode (seeds 3,000,000 + 10,000 seed + round) to the target
+its critic chooses among feddpr_agents.target_critic.CANDIDATES, or to a random one 30 % of
+the time; it then fits its critic under the method's local objective, and the server's
+weighted FedAvg (feddpr_server.aggregation) makes the global critic, with the method's
+mu_global schedule. The global critic is then evaluated greedily, and so is kmax_dash:
+- on the held-out episodes of the reports (fl.eval_seed + k, k < fl.eval_episodes: the
+  training layouts of the UEs, new starts and no-fly zones);
+- on the same episodes with unseen UE layouts (env.ue_layout: per_episode).
+Printed and written to ``--out`` (table.md, table.csv): fleet EE and reward per method over
+the seeds, their paired differences from kmax_dash with 95 % CIs, t and sign-flip p-values,
+and how far the last round's local critics were from the global one (relative distance).
+Each (method, seed) is a job; ``--jobs`` run side by side (about 70 s each on one core).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+SCRIPTS = Path(__file__).resolve().parent
+if str(SCRIPTS) not in sys.path:
+    sys.path.insert(0, str(SCRIPTS))
+
+LAYOUTS = (("fixed", "held-out episodes, training layouts"),
+           ("per_episode", "held-out episodes, unseen layouts"))
+EXPLORE = 0.3
+
+
+def _config(method: str, layout: str = "fixed", overrides: dict | None = None):
+    from feddpr_core.config import load_config, preset_path
+
+    return load_config(preset_path("learner"), overrides={
+        "method.name": method, "env.ue_layout": layout, **(overrides or {})})
+
+
+def train(cfg, world, seed: int, rounds: int) -> tuple[np.ndarray | None, float]:
+    """Return the global critic after ``rounds`` rounds, and the last round's spread.
+
+    The spread is the mean over UAVs of ||W_j - W_global|| / ||W_global||.
+    """
+    from feddpr_agents import target_critic
+    from feddpr_server.aggregation import weighted_fedavg
+    from feddpr_server.schedules import make_schedule
+
+    clients = target_critic.TargetCriticClients(cfg, world.num_uavs, seed, EXPLORE)
+    schedule = make_schedule(cfg.method)
+    global_params, spread = None, 0.0
+    for r in range(rounds):
+        clients.start_round(r, global_params, schedule.mu_global(r))
+        episode = 3_000_000 + 10_000 * seed + r
+        world.reset(episode)
+        per_row = [target_critic.candidates(world, row) for row in range(world.num_uavs)]
+        picks = clients.choices([features for _, features in per_row], training=True)
+        targets = np.array([t[i] for (t, _), i in zip(per_row, picks)])
+        outcome = target_critic.fly_to(cfg, world, episode, targets)
+        for row, ((_, features), i) in enumerate(zip(per_row, picks)):
+            clients.record(row, features[i], outcome[:, row])
+        uploads = clients.update()
+        global_params = weighted_fedavg(uploads, clients.num_samples())
+        schedule.observe_round(uploads, clients.num_samples())
+        spread = float(np.mean(np.linalg.norm(uploads - global_params, axis=1))
+                       / np.linalg.norm(global_params))
+    return global_params, spread
+
+
+def evaluate(cfg, world, global_params: np.ndarray | None) -> tuple[float, float]:
+    """Fleet (EE [Kbits/J], reward) of the greedy critic on cfg's held-out episodes.
+
+    ``global_params`` None flies candidate 0 everywhere: kmax_dash itself.
+    """
+    from feddpr_agents import target_critic
+
+    clients = target_critic.TargetCriticClients(cfg, world.num_uavs, 0, EXPLORE)
+    clients.start_round(0, global_params, 0.0)
+    ee, reward = [], []
+    for k in range(cfg.fl.eval_episodes):
+        seed = cfg.fl.eval_seed + k
+        world.reset(seed)
+        per_row = [target_critic.candidates(world, row) for row in range(world.num_uavs)]
+        picks = clients.choices([features for _, features in per_row], training=False)
+        targets = np.array([t[i] for (t, _), i in zip(per_row, picks)])
+        episode_reward, data_kb, energy_j = target_critic.fly_to(cfg, world, seed, targets)
+        ee.append(8.0 * data_kb.sum() / energy_j.sum())
+        reward.append(episode_reward.mean())
+    return float(np.mean(ee)), float(np.mean(reward))
+
+
+def job(task: tuple[str | None, int, int, dict]) -> dict:
+    """Train one (method, seed) and evaluate it on both layouts; method None: kmax_dash."""
+    from feddpr_sim.world import FleetWorld
+
+    method, seed, rounds, overrides = task
+    cfg = _config(method or "feddpr", overrides=overrides)
+    params, spread = (None, float("nan")) if method is None else \
+        train(cfg, FleetWorld(cfg.env), seed, rounds)
+    row = {"method": method or "kmax_dash", "seed": seed, "spread": spread}
+    for layout, _ in LAYOUTS:
+        layout_cfg = _config(method or "feddpr", layout, overrides)
+        row[f"ee_{layout}"], row[f"reward_{layout}"] = evaluate(
+            layout_cfg, FleetWorld(layout_cfg.env), params)
+    return row
+
+
+def table(rows: list[dict], methods: list[str]) -> list[str]:
+    """Return the markdown table: per method and layout, means and differences from kmax_dash."""
+    from feddpr_stats import mean_ci, paired_test
+
+    floor = next(r for r in rows if r["method"] == "kmax_dash")
+    lines = ["| method | episodes | EE (Kbits/J) | minus kmax_dash | p (t), p (sign-flip) | "
+             "reward | minus kmax_dash | p (t), p (sign-flip) | local spread |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for layout, label in LAYOUTS:
+        lines.append(f"| kmax_dash | {label} | {floor[f'ee_{layout}']:.3f} | | | "
+                     f"{floor[f'reward_{layout}']:,.0f} | | | |")
+    for method in methods:
+        mine = {r["seed"]: r for r in rows if r["method"] == method}
+        spread = np.mean([r["spread"] for r in mine.values()])
+        for layout, label in LAYOUTS:
+            cells = []
+            for metric, digits in (("ee", 3), ("reward", 0)):
+                key = f"{metric}_{layout}"
+                values = {seed: r[key] for seed, r in mine.items()}
+                ci = mean_ci(list(values.values()))
+                test = paired_test(values, {seed: floor[key] for seed in values})
+                cells += [f"{ci.mean:,.{digits}f} [{ci.lo:,.{digits}f}, {ci.hi:,.{digits}f}]",
+                          f"{test.mean_diff:+,.{digits}f} [{test.ci.lo:+,.{digits}f}, "
+                          f"{test.ci.hi:+,.{digits}f}]",
+                          f"{test.p_t:.2g}, {test.p_perm:.4f}"]
+            lines.append(f"| {method} (n={len(mine)}) | {label} | " + " | ".join(cells)
+                         + f" | {spread:.3f} |")
+    return lines
+
+
+def _key_value(text: str) -> tuple[str, float]:
+    key, sep, value = text.partition("=")
+    if not sep or not key.startswith("method."):
+        raise argparse.ArgumentTypeError(f"expected method.KEY=VALUE, got {text!r}")
+    return key, float(value)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from feddpr_agents.target_critic import TargetCriticClients
+    from feddpr_core.config import ConfigError
+
+    parser = argparse.ArgumentParser(prog="scripts/feddpr target_critic",
+                                     description=__doc__.split("\n\n")[0])
+    parser.add_argument("--methods", nargs="+", default=["feddpr", "fedprox", "fedavg"])
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
+    parser.add_argument("--rounds", type=int, default=200)
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        type=_key_value, metavar="method.KEY=VALUE",
+                        help="a method coefficient, e.g. method.mu_global_init=0.5")
+    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--out", type=Path, help="write table.md and table.csv here")
+    args = parser.parse_args(argv)
+    overrides = dict(args.overrides)
+    try:
+        for method in args.methods:     # refuse a bad method or value before any work
+            TargetCriticClients(_config(method, overrides=overrides), 1, 0)
+    except ConfigError as exc:
+        parser.error(str(exc))
+    tasks = [(None, 0, 0, overrides)] + [(method, seed, args.rounds, overrides)
+                                         for method in args.methods for seed in args.seeds]
+    start, rows = time.monotonic(), []
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        for row in pool.map(job, tasks):
+            rows.append(row)
+            print(f"[target_critic] {len(rows)}/{len(tasks)} {row['method']} seed "
+                  f"{row['seed']}: EE {row['ee_fixed']:.3f}, reward {row['reward_fixed']:,.0f}"
+                  f" ({time.monotonic() - start:.0f} s)", flush=True)
+    lines = [f"Federated target critic, learner preset, {args.rounds} rounds, seeds "
+             f"{args.seeds}{', ' + str(overrides) if overrides else ''}; kmax_dash is the "
+             "same for every seed, so a difference is tested against 0.", "", *table(
+                 rows, args.methods)]
+    print("\n".join(lines))
+    if args.out:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "table.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+        with open(args.out / "table.csv", "w", newline="", encoding="utf-8") as f:
+            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+        print(f"[target_critic] wrote {args.out}/table.md and table.csv")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
