@@ -145,11 +145,13 @@ def table(rows: list[dict], methods: list[str]) -> list[str]:
     return lines
 
 
-def _key_value(text: str) -> tuple[str, float]:
+def _key_value(text: str) -> tuple[str, object]:
+    import yaml
+
     key, sep, value = text.partition("=")
     if not sep or not key.startswith("method."):
         raise argparse.ArgumentTypeError(f"expected method.KEY=VALUE, got {text!r}")
-    return key, float(value)
+    return key, yaml.safe_load(value)     # typed as in a config file; load_config checks it
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -163,7 +165,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rounds", type=int, default=200)
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         type=_key_value, metavar="method.KEY=VALUE",
-                        help="a method coefficient, e.g. method.mu_global_init=0.5")
+                        help="a method setting, e.g. method.mu_global_init=0.5 or "
+                             "method.mu_global_schedule=constant")
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--out", type=Path, help="write table.md and table.csv here")
     args = parser.parse_args(argv)

@@ -2,6 +2,8 @@
 import sys
 from pathlib import Path
 
+import pytest
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "scripts"))
 
 
@@ -31,4 +33,8 @@ def test_the_study_starts_at_kmax_dash_is_reproducible_and_tabulates_each_method
     text = (tmp_path / "table.md").read_text()
     assert "| feddpr (n=2) | held-out episodes, unseen layouts |" in text
     assert (tmp_path / "table.csv").read_text().count("\n") == 4     # header, floor, 2 seeds
-    capsys.readouterr()
+    for bad in (["--set", "method.mu_local=-1"], ["--methods", "fedkl"]):
+        with pytest.raises(SystemExit) as refused:     # before any episode is flown
+            target_critic.main(bad)
+        assert refused.value.code == 2
+    assert "must be >= 0" in capsys.readouterr().err

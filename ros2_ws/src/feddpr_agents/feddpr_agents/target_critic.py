@@ -28,9 +28,11 @@ steps. Methods whose local objective acts on a policy distribution (FedKL) or on
 steps (FMARL) have no meaning for a critic fitted in closed form and are refused.
 
 The heads' targets are in the world's units: reward as eq. (10) sums it, data in KB, energy
-in J. The statistics are means over samples, so a mu is relative to the feature covariance,
-whose eigenvalues here run from about 0.01 to 10^3: the paper's mu_global of 5e-3 acts only
-along the smallest of them (docs/learning.md, "A federated critic above kmax_dash").
+in J. The statistics are means over samples, so a mu weighs against the features' second
+moments x^T x / n, whose eigenvalues run from about 5e-4 to 4e2 over the candidates of the
+learner preset's episodes: the paper's mu_global (5e-3 annealed to 1e-4) and mu_local (1e-3)
+outweigh the data along its two weakest directions, and RIDGE along the weakest one
+(docs/learning.md, "A federated critic above kmax_dash").
 """
 
 from __future__ import annotations
