@@ -765,11 +765,12 @@ def _direction_word(test: st.PairedResult, higher_is_better: bool, p_adjusted: f
 
 def section_conclusions(res: Results, counts: dict[str, int], num_claims: int,
                         paired: list[tuple[str, str, st.PairedResult]],
-                        learner: list[LearnerTest]) -> list[str]:
+                        learner: list[LearnerTest],
+                        critic: Sequence["CriticTest"] = ()) -> list[str]:
     """Write what the numbers of this report add up to, each sentence computed from them.
 
-    From the claims' verdict ``counts``, the Fig. 3 ``paired`` tests and the ``learner``
-    family.
+    From the claims' verdict ``counts``, the Fig. 3 ``paired`` tests, the ``learner``
+    family and the target ``critic``'s tests.
     """
     lines = ["## Conclusions", ""]
     lines.append(f"- **The paper's claims** (training rollouts): {counts.get(st.HOLDS, 0)} hold, "
@@ -826,6 +827,14 @@ def section_conclusions(res: Results, counts: dict[str, int], num_claims: int,
                 f"{t.metric} ({t.other}): {fmt(t.test.mean_diff)} [{fmt(t.test.ci.lo)}, "
                 f"{fmt(t.test.ci.hi)}] ({fmt_pct(t.test.rel_diff)}), Holm-adjusted p "
                 f"{fmt(t.p_holm, 4)}, n = {t.test.n}.")
+    for t in critic:
+        if t.method == "FedDPR":
+            lines.append(
+                f"- **FedDPR's federated target critic** is "
+                f"{_direction_word(t.test, True, t.p_holm)} kmax_dash on {t.metric} "
+                f"(held-out episodes, {t.layout}): {fmt(t.test.mean_diff)} "
+                f"[{fmt(t.test.ci.lo)}, {fmt(t.test.ci.hi)}] ({fmt_pct(t.test.rel_diff)}), "
+                f"Holm-adjusted p {fmt(t.p_holm, 4)}, n = {t.test.n}.")
     lines.append("")
     return lines
 
@@ -907,6 +916,88 @@ def section_learner(res: Results, tables: Path, figures: Path,
                  test_rows),
         "",
         f"(Configuration: `{cfg.relative_to(res.out) if cfg.exists() else cfg}`.)",
+        "",
+    ]
+
+
+TARGET_CRITIC_CSV = Path("target_critic") / "table.csv"    # scripts/target_critic.py --out
+TARGET_CRITIC_LAYOUTS = (("fixed", "training layouts"), ("per_episode", "unseen layouts"))
+
+
+class CriticTest(NamedTuple):
+    """One paired test of the target critic's study: a method's critic − kmax_dash."""
+
+    method: str
+    layout: str                 # the episodes' display name
+    metric: str
+    test: st.PairedResult
+    p_holm: float               # Holm-adjusted over the study's tests
+
+
+def target_critic_tests(out: Path) -> list[CriticTest]:
+    """Test each method's federated target critic against kmax_dash, Holm over all of them.
+
+    From ``scripts/target_critic.py``'s per-seed table; [] where it was not run. kmax_dash
+    is deterministic, so each test is of the seeds' differences from its one value.
+    """
+    path = out / TARGET_CRITIC_CSV
+    if not path.exists():
+        return []
+    with open(path, newline="", encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    floor = next(r for r in rows if r["method"] == "kmax_dash")
+    found = []
+    for method in dict.fromkeys(r["method"] for r in rows if r["method"] != "kmax_dash"):
+        mine = {int(r["seed"]): r for r in rows if r["method"] == method}
+        for layout, label in TARGET_CRITIC_LAYOUTS:
+            for metric, name, _ in LEARNER_METRICS[:2]:
+                key = f"{metric}_{layout}"
+                found.append((method_label(method), label, name, st.paired_test(
+                    {seed: float(r[key]) for seed, r in mine.items()},
+                    {seed: float(floor[key]) for seed in mine})))
+    adjusted = st.holm([t.p_t for *_, t in found])
+    return [CriticTest(*row, p_holm) for row, p_holm in zip(found, adjusted)]
+
+
+def section_target_critic(res: Results, tests: list[CriticTest]) -> list[str]:
+    """Compare the federated target critic with kmax_dash, and name the best learner floors."""
+    if not tests:
+        return []
+    floors = floor_points(res, env_of(res.select("learner")), preset="learner") \
+        if res.select("learner") else {}
+    best = {name: max(floors, key=lambda pol: _ci_of(_final_values(floors[pol], metric)).mean)
+            for metric, name, _ in LEARNER_METRICS[:2]} if floors else {}
+    rows = []
+    for t in tests:
+        margin = EQUIVALENCE_MARGIN * abs(t.test.mean_b)
+        rows.append([t.method, t.layout, t.metric, t.test.n, fmt(t.test.mean_a),
+                     fmt(t.test.mean_b), fmt(t.test.mean_diff),
+                     f"[{fmt(t.test.ci.lo)}, {fmt(t.test.ci.hi)}]", fmt_pct(t.test.rel_diff),
+                     fmt(t.test.p_t, 4), fmt(t.p_holm, 4), fmt(t.test.p_perm, 4),
+                     fmt(st.smallest_sign_flip_p(t.test.n), 4),
+                     fmt(st.tost_p(t.test, margin), 4)])
+    best_line = (f"Among the learner preset's floors, the best on EE is {best['EE (Kbits/J)']} "
+                 f"and on reward {best['reward']}." if best else "")
+    return [
+        "## The federated target critic (ours) against the best floor",
+        "",
+        "`feddpr_agents/target_critic.py` (docs/learning.md, \"A federated critic above "
+        "kmax_dash\"): each UAV chooses its target among 40 candidates, kmax_dash's first, "
+        "with a linear critic of the reward, data and energy a candidate gives; it flies the "
+        "best predicted reward whose predicted EE is at least kmax_dash's. Each UAV fits the "
+        "critic under its FL method's local objective (ridge loss plus the method's proximal "
+        "terms) and the server aggregates by weighted FedAvg, 200 rounds of one episode. The "
+        "global critic and kmax_dash fly the learner preset's held-out episodes, with the "
+        "training UE layouts and with unseen ones (`scripts/feddpr target_critic`, "
+        f"`{TARGET_CRITIC_CSV.parent}/table.md`). {best_line}",
+        "",
+        "Each test is of the seeds' critics against kmax_dash's one value; Holm's adjustment "
+        "runs over this table. `p (TOST)` tests equivalence within "
+        f"± {100 * EQUIVALENCE_MARGIN:.0f}% of kmax_dash.",
+        "",
+        md_table(["critic", "episodes", "metric", "n", "critic", "kmax_dash", "mean diff",
+                  "95% CI", "relative", "p (t)", "p (t, Holm)", "p (sign-flip)",
+                  "smallest sign-flip p", "p (TOST)"], rows),
         "",
     ]
 
@@ -1104,6 +1195,7 @@ def generate_report(out: str | Path) -> Path:
     map_md = table_methods(res, "mapsize", "map_size_m", tables, "mapsize_sweep")
     paired_md, paired_tests = table_paired(res, tables)
     learner = learner_tests(res)
+    critic = target_critic_tests(out)
     ablation_md = table_ablation(res, tables)
     hetero_md = table_heterogeneity(res, tables)
     comm_md, comm_notes = table_communication(res, tables)
@@ -1193,7 +1285,7 @@ def generate_report(out: str | Path) -> Path:
         "",
         seed_spread_note(res),
         "",
-        *section_conclusions(res, counts, len(claims), paired_tests, learner),
+        *section_conclusions(res, counts, len(claims), paired_tests, learner, critic),
         *section_deviations(),
         "## Verdicts on the paper's claims",
         "",
@@ -1251,6 +1343,7 @@ def generate_report(out: str | Path) -> Path:
         hetero_md,
         "",
         *section_learner(res, tables, figures, learner),
+        *section_target_critic(res, critic),
         "## Communication",
         "",
         comm_md,

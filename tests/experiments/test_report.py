@@ -109,6 +109,19 @@ def results_dir(tmp_path_factory):
                          "attrs": {"policy": policy, "method": f"floor:{policy}",
                                    "variant": "floor", "k_max": 10, "map_size_m": 300.0,
                                    "alpha": 0.03, "seed": seed, "preset": "learner"}})
+    # scripts/target_critic.py's table: FedDPR's critic above kmax_dash on the training
+    # layouts (0.20-0.22 EE, +250-270 reward), not distinguishable on unseen ones
+    critic = root / "target_critic"
+    critic.mkdir()
+    with open(critic / "table.csv", "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["method", "seed", "spread", "ee_fixed", "reward_fixed",
+                         "ee_per_episode", "reward_per_episode"])
+        writer.writerow(["kmax_dash", 0, "nan", 22.6, 11_500.0, 20.0, 9_000.0])
+        for seed in SEEDS:
+            writer.writerow(["feddpr", seed, 0.3, 22.8 + 0.01 * seed, 11_750.0 + 10 * seed,
+                             20.0 + 0.1 * (seed - 1), 9_000.0 + 100 * (seed - 1)])
+            writer.writerow(["fedavg", seed, 0.6, 22.7, 11_600.0, 20.0, 9_000.0])
     (root / "manifest.json").write_text(json.dumps({
         "status": "complete", "command": "scripts/feddpr reproduce --test-fixture",
         "git_commit": "0123456789abcdef", "git_dirty": False, "started_utc": "t0",
@@ -266,6 +279,21 @@ def test_conclusions_are_computed_from_the_numbers(results_dir):
     # the paper configuration: every method's held-out EE (~7-11) is above hover's 0.5
     assert "At the paper's configuration" in conclusions and "beats the best" in conclusions
     assert "10 hold, 3 do not hold, 6 are inconclusive, of 19" in conclusions
+
+
+def test_the_target_critic_is_tested_against_kmax_dash_and_concluded(results_dir):
+    text = (results_dir / "report.md").read_text()
+    section = text[text.index("## The federated target critic"):text.index("## Communication")]
+    assert "the best on EE is densest_hover and on reward densest_hover" in section
+    row = next(line for line in section.splitlines()
+               if line.startswith("| FedDPR | training layouts | reward |"))
+    assert "| 3 | 11760.00 | 11500.00 | 260.00 |" in row
+    conclusions = text[text.index("## Conclusions"):text.index("## Deviations")]
+    assert ("**FedDPR's federated target critic** is better than kmax_dash on EE (Kbits/J) "
+            "(held-out episodes, training layouts): 0.21") in conclusions
+    assert ("is not distinguishable from kmax_dash on EE (Kbits/J) (held-out episodes, "
+            "unseen layouts)") in conclusions
+    assert "FedAvg's federated" not in conclusions     # the bar is FedDPR's
 
 
 @pytest.mark.parametrize("diffs, higher, p, word", [
