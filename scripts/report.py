@@ -828,13 +828,22 @@ def section_conclusions(res: Results, counts: dict[str, int], num_claims: int,
                 f"{fmt(t.test.ci.hi)}] ({fmt_pct(t.test.rel_diff)}), Holm-adjusted p "
                 f"{fmt(t.p_holm, 4)}, n = {t.test.n}.")
     for t in critic:
-        if t.method == "FedDPR":
+        if t.a == "FedDPR" and t.b == "kmax_dash":
             lines.append(
                 f"- **FedDPR's federated target critic** is "
                 f"{_direction_word(t.test, True, t.p_holm)} kmax_dash on {t.metric} "
                 f"(held-out episodes, {t.layout}): {fmt(t.test.mean_diff)} "
                 f"[{fmt(t.test.ci.lo)}, {fmt(t.test.ci.hi)}] ({fmt_pct(t.test.rel_diff)}), "
                 f"Holm-adjusted p {fmt(t.p_holm, 4)}, n = {t.test.n}.")
+    versus = [t for t in critic if t.a == "FedDPR" and t.b != "kmax_dash"]
+    if versus:
+        equivalent = [f"{t.b} ({t.metric}, {t.layout})" for t in versus
+                      if st.tost_p(t.test, EQUIVALENCE_MARGIN * abs(t.test.mean_b)) < 0.05]
+        differ = [f"{t.b} ({t.metric}, {t.layout})" for t in versus if t.p_holm < 0.05]
+        lines.append(
+            f"- **FedDPR's target critic against the other methods' critics**: equivalent "
+            f"within ±{100 * EQUIVALENCE_MARGIN:.0f}% (TOST) to {', '.join(equivalent) or 'none'}"
+            f"; it differs (Holm p < 0.05) from {', '.join(differ) or 'none'}.")
     lines.append("")
     return lines
 
@@ -925,9 +934,10 @@ TARGET_CRITIC_LAYOUTS = (("fixed", "training layouts"), ("per_episode", "unseen 
 
 
 class CriticTest(NamedTuple):
-    """One paired test of the target critic's study: a method's critic − kmax_dash."""
+    """One paired test of the target critic's study: ``a`` − ``b`` on one metric."""
 
-    method: str
+    a: str                      # a method's critic
+    b: str                      # "kmax_dash", or another method's critic
     layout: str                 # the episodes' display name
     metric: str
     test: st.PairedResult
@@ -935,10 +945,11 @@ class CriticTest(NamedTuple):
 
 
 def target_critic_tests(out: Path) -> list[CriticTest]:
-    """Test each method's federated target critic against kmax_dash, Holm over all of them.
+    """Test the federated target critics as one family, with Holm's adjustment over all of it.
 
-    From ``scripts/target_critic.py``'s per-seed table; [] where it was not run. kmax_dash
-    is deterministic, so each test is of the seeds' differences from its one value.
+    Each method's critic against kmax_dash (deterministic: the seeds' differences from its
+    one value), and FedDPR's against each other method's, paired by seed. From
+    ``scripts/target_critic.py``'s per-seed table; [] where it was not run.
     """
     path = out / TARGET_CRITIC_CSV
     if not path.exists():
@@ -946,15 +957,23 @@ def target_critic_tests(out: Path) -> list[CriticTest]:
     with open(path, newline="", encoding="utf-8") as f:
         rows = list(csv.DictReader(f))
     floor = next(r for r in rows if r["method"] == "kmax_dash")
+    by_method = {}
+    for r in rows:
+        if r["method"] != "kmax_dash":
+            by_method.setdefault(r["method"], {})[int(r["seed"])] = r
+    pairs = [(method, None) for method in by_method]
+    pairs += [("feddpr", other) for other in by_method if "feddpr" in by_method
+              and other != "feddpr"]
     found = []
-    for method in dict.fromkeys(r["method"] for r in rows if r["method"] != "kmax_dash"):
-        mine = {int(r["seed"]): r for r in rows if r["method"] == method}
+    for a, b in pairs:
         for layout, label in TARGET_CRITIC_LAYOUTS:
             for metric, name, _ in LEARNER_METRICS[:2]:
                 key = f"{metric}_{layout}"
-                found.append((method_label(method), label, name, st.paired_test(
-                    {seed: float(r[key]) for seed, r in mine.items()},
-                    {seed: float(floor[key]) for seed in mine})))
+                values = {seed: float(r[key]) for seed, r in by_method[a].items()}
+                others = ({seed: float(floor[key]) for seed in values} if b is None else
+                          {seed: float(r[key]) for seed, r in by_method[b].items()})
+                found.append((method_label(a), "kmax_dash" if b is None else method_label(b),
+                              label, name, st.paired_test(values, others)))
     adjusted = st.holm([t.p_t for *_, t in found])
     return [CriticTest(*row, p_holm) for row, p_holm in zip(found, adjusted)]
 
@@ -970,7 +989,7 @@ def section_target_critic(res: Results, tests: list[CriticTest]) -> list[str]:
     rows = []
     for t in tests:
         margin = EQUIVALENCE_MARGIN * abs(t.test.mean_b)
-        rows.append([t.method, t.layout, t.metric, t.test.n, fmt(t.test.mean_a),
+        rows.append([f"{t.a} − {t.b}", t.layout, t.metric, t.test.n, fmt(t.test.mean_a),
                      fmt(t.test.mean_b), fmt(t.test.mean_diff),
                      f"[{fmt(t.test.ci.lo)}, {fmt(t.test.ci.hi)}]", fmt_pct(t.test.rel_diff),
                      fmt(t.test.p_t, 4), fmt(t.p_holm, 4), fmt(t.test.p_perm, 4),
@@ -991,11 +1010,12 @@ def section_target_critic(res: Results, tests: list[CriticTest]) -> list[str]:
         "training UE layouts and with unseen ones (`scripts/feddpr target_critic`, "
         f"`{TARGET_CRITIC_CSV.parent}/table.md`). {best_line}",
         "",
-        "Each test is of the seeds' critics against kmax_dash's one value; Holm's adjustment "
-        "runs over this table. `p (TOST)` tests equivalence within "
-        f"± {100 * EQUIVALENCE_MARGIN:.0f}% of kmax_dash.",
+        "A test against kmax_dash is of the seeds' critics against its one value; FedDPR's "
+        "critic against another method's is paired by seed. Holm's adjustment runs over this "
+        f"table. `p (TOST)` tests equivalence within ± {100 * EQUIVALENCE_MARGIN:.0f}% of the "
+        "second mean.",
         "",
-        md_table(["critic", "episodes", "metric", "n", "critic", "kmax_dash", "mean diff",
+        md_table(["pair", "episodes", "metric", "n", "mean a", "mean b", "mean diff",
                   "95% CI", "relative", "p (t)", "p (t, Holm)", "p (sign-flip)",
                   "smallest sign-flip p", "p (TOST)"], rows),
         "",

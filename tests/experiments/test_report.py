@@ -286,7 +286,7 @@ def test_the_target_critic_is_tested_against_kmax_dash_and_concluded(results_dir
     section = text[text.index("## The federated target critic"):text.index("## Communication")]
     assert "the best on EE is densest_hover and on reward densest_hover" in section
     row = next(line for line in section.splitlines()
-               if line.startswith("| FedDPR | training layouts | reward |"))
+               if line.startswith("| FedDPR − kmax_dash | training layouts | reward |"))
     assert "| 3 | 11760.00 | 11500.00 | 260.00 |" in row
     conclusions = text[text.index("## Conclusions"):text.index("## Deviations")]
     assert ("**FedDPR's federated target critic** is better than kmax_dash on EE (Kbits/J) "
@@ -294,6 +294,12 @@ def test_the_target_critic_is_tested_against_kmax_dash_and_concluded(results_dir
     assert ("is not distinguishable from kmax_dash on EE (Kbits/J) (held-out episodes, "
             "unseen layouts)") in conclusions
     assert "FedAvg's federated" not in conclusions     # the bar is FedDPR's
+    # FedDPR's critic against FedAvg's, paired by seed: +0.11 EE and +160 reward (training
+    # layouts), equal on unseen layouts in mean (EE 20.0 against 20.0)
+    versus = next(line for line in conclusions.splitlines() if "other methods' critics" in line)
+    assert "FedAvg (EE (Kbits/J), unseen layouts)" in versus.split("; it differs")[0]
+    assert "from FedAvg (EE (Kbits/J), training layouts), FedAvg (reward, training layouts)" \
+        in versus
 
 
 @pytest.mark.parametrize("diffs, higher, p, word", [
