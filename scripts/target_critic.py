@@ -38,6 +38,7 @@ if str(SCRIPTS) not in sys.path:
 LAYOUTS = (("fixed", "held-out episodes, training layouts"),
            ("per_episode", "held-out episodes, unseen layouts"))
 EXPLORE = 0.3
+ROUNDS = 200
 
 
 def _config(method: str, layout: str = "fixed", overrides: dict | None = None):
@@ -162,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
                                      description=__doc__.split("\n\n")[0])
     parser.add_argument("--methods", nargs="+", default=["feddpr", "fedprox", "fedavg"])
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
-    parser.add_argument("--rounds", type=int, default=200)
+    parser.add_argument("--rounds", type=int, default=ROUNDS)
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         type=_key_value, metavar="method.KEY=VALUE",
                         help="a method setting, e.g. method.mu_global_init=0.5 or "
