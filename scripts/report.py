@@ -47,6 +47,7 @@ PCT_TOL = 0.10             # "+61%" = within +-10 percentage points
 COMPARABLE_TOL = 0.05      # "comparable": no more than 5% below
 EQUIVALENCE_MARGIN = 0.02  # TOST: "no difference" is said within +-2% of the other's mean
 FLOOR_FILE = "floor.json"
+CRITIC_FILE = "critic.json"      # a target-critic job's (reproduce.run_critic)
 SOURCES = ("train", "eval")
 METHOD_ORDER = ("feddpr", "fedavg", "fedprox", "fedkl", "fmarl")
 METHOD_NAMES = {"feddpr": "FedDPR", "fedavg": "FedAvg", "fedprox": "FedProx",
@@ -118,6 +119,15 @@ def load_results(out: Path) -> Results:
     points, incomplete = [], []
     for job in manifest.get("jobs", []):
         run_dir = out / "runs" / job["id"]
+        if job["kind"] == "critic":      # scripts/target_critic.py's numbers, as they are
+            path = run_dir / CRITIC_FILE
+            data = json.loads(path.read_text(encoding="utf-8")) if path.exists() else {}
+            if not data.get("complete"):
+                incomplete.append(job["id"])
+                continue
+            points.append(Point(job["id"], "critic", job["attrs"], job["experiments"], data,
+                                summary=data))
+            continue
         if job["kind"] == "floor":
             path = run_dir / FLOOR_FILE
             data = json.loads(path.read_text(encoding="utf-8")) if path.exists() else {}
@@ -929,7 +939,6 @@ def section_learner(res: Results, tables: Path, figures: Path,
     ]
 
 
-TARGET_CRITIC_CSV = Path("target_critic") / "table.csv"    # scripts/target_critic.py --out
 TARGET_CRITIC_LAYOUTS = (("fixed", "training layouts"), ("per_episode", "unseen layouts"))
 
 
@@ -944,23 +953,21 @@ class CriticTest(NamedTuple):
     p_holm: float               # Holm-adjusted over the study's tests
 
 
-def target_critic_tests(out: Path) -> list[CriticTest]:
+def target_critic_tests(res: Results) -> list[CriticTest]:
     """Test the federated target critics as one family, with Holm's adjustment over all of it.
 
     Each method's critic against kmax_dash (deterministic: the seeds' differences from its
-    one value), and FedDPR's against each other method's, paired by seed. From
-    ``scripts/target_critic.py``'s per-seed table; [] where it was not run.
+    one value), and FedDPR's against each other method's, paired by seed. From the
+    "critic" jobs; [] where there are none.
     """
-    path = out / TARGET_CRITIC_CSV
-    if not path.exists():
+    points = res.select("critic", kind="critic")
+    floor = next((p.values for p in points if p.attrs["method"] == "kmax_dash"), None)
+    if floor is None:
         return []
-    with open(path, newline="", encoding="utf-8") as f:
-        rows = list(csv.DictReader(f))
-    floor = next(r for r in rows if r["method"] == "kmax_dash")
-    by_method = {}
-    for r in rows:
-        if r["method"] != "kmax_dash":
-            by_method.setdefault(r["method"], {})[int(r["seed"])] = r
+    by_method: dict[str, dict[int, dict]] = {}
+    for p in points:
+        if p.attrs["method"] != "kmax_dash":
+            by_method.setdefault(p.attrs["method"], {})[int(p.attrs["seed"])] = p.values
     pairs = [(method, None) for method in by_method]
     pairs += [("feddpr", other) for other in by_method if "feddpr" in by_method
               and other != "feddpr"]
@@ -997,6 +1004,8 @@ def section_target_critic(res: Results, tests: list[CriticTest]) -> list[str]:
                      fmt(st.tost_p(t.test, margin), 4)])
     best_line = (f"Among the learner preset's floors, the best on EE is {best['EE (Kbits/J)']} "
                  f"and on reward {best['reward']}." if best else "")
+    rounds = sorted({p.attrs["rounds"] for p in res.select("critic", kind="critic")
+                     if p.attrs["method"] != "kmax_dash"})
     return [
         "## The federated target critic (ours) against the best floor",
         "",
@@ -1005,10 +1014,11 @@ def section_target_critic(res: Results, tests: list[CriticTest]) -> list[str]:
         "with a linear critic of the reward, data and energy a candidate gives; it flies the "
         "best predicted reward whose predicted EE is at least kmax_dash's. Each UAV fits the "
         "critic under its FL method's local objective (ridge loss plus the method's proximal "
-        "terms) and the server aggregates by weighted FedAvg, 200 rounds of one episode. The "
+        f"terms) and the server aggregates by weighted FedAvg, {', '.join(map(str, rounds))}"
+        " rounds of one episode. The "
         "global critic and kmax_dash fly the learner preset's held-out episodes, with the "
-        "training UE layouts and with unseen ones (`scripts/feddpr target_critic`, "
-        f"`{TARGET_CRITIC_CSV.parent}/table.md`). {best_line}",
+        "training UE layouts and with unseen ones (`runs/critic-*`; the same study alone: "
+        f"`scripts/feddpr target_critic`). {best_line}",
         "",
         "A test against kmax_dash is of the seeds' critics against its one value; FedDPR's "
         "critic against another method's is paired by seed. Holm's adjustment runs over this "
@@ -1198,7 +1208,11 @@ def _verification_lines(out: Path) -> list[str]:
         line += (f"; of another numeric class ({'; '.join(klass['differences'])}), "
                  f"{train.get('agree', 0)} training runs and {floor.get('agree', 0)} floors "
                  "agree within the numeric contract")
-    differ = train["differ"] + floor["differ"]
+    critic = v.get("critic") or {"compared": 0, "differ": []}
+    if critic["compared"]:
+        line += (f"; {critic['identical']} of {critic['compared']} target-critic runs bit for "
+                 f"bit ({critic.get('agree', 0)} agree)")
+    differ = train["differ"] + floor["differ"] + critic["differ"]
     if differ:
         line += "; **differ:** " + ", ".join(f"{d['id']} ({d['why']})" for d in differ)
     return [line]
@@ -1215,7 +1229,7 @@ def generate_report(out: str | Path) -> Path:
     map_md = table_methods(res, "mapsize", "map_size_m", tables, "mapsize_sweep")
     paired_md, paired_tests = table_paired(res, tables)
     learner = learner_tests(res)
-    critic = target_critic_tests(out)
+    critic = target_critic_tests(res)
     ablation_md = table_ablation(res, tables)
     hetero_md = table_heterogeneity(res, tables)
     comm_md, comm_notes = table_communication(res, tables)

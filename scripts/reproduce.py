@@ -15,7 +15,11 @@ What runs (docs/experiments.md has the sizes and the time it takes):
   seeds --seeds;
 - floors: the scripted policies of feddpr_sim.scripted (hover, uniform random acceleration,
   lawnmower sweep, densest disc then hover, then orbit, or reached at full speed) on the same
-  held-out layouts (fl.eval_seed + k) for every environment setting above.
+  held-out layouts (fl.eval_seed + k) for every environment setting above;
+- critic: the federated target critics of FedDPR, FedProx and FedAvg (scripts/target_critic.py,
+  feddpr_agents/target_critic.py) under the learner preset, CRITIC_ROUNDS rounds, seeds
+  --seeds, and kmax_dash by the same code, on the held-out episodes with the training UE
+  layouts and with unseen ones.
 
 Jobs are deduplicated by configuration hash (the K_max = 10 and L = 300 points are the fig3
 runs), run in parallel in separate processes (one torch thread each) and resume: a run whose
@@ -73,8 +77,11 @@ import feddpr_results as results  # noqa: E402
 
 METHODS = ("feddpr", "fedavg", "fedprox", "fedkl", "fmarl")
 FLOOR_POLICIES = SCRIPTED_POLICIES   # every scripted policy is a floor
-EXPERIMENTS = ("fig3", "kmax", "mapsize", "ablation", "heterogeneity", "learner", "floors")
+EXPERIMENTS = ("fig3", "kmax", "mapsize", "ablation", "heterogeneity", "learner", "floors",
+               "critic")
 FLOOR_FILE = "floor.json"
+CRITIC_FILE = "critic.json"
+RESULT_FILES = {"floor": FLOOR_FILE, "critic": CRITIC_FILE}   # the jobs that write one file
 
 # FedDPR ablations: name -> overrides on top of the base configuration.
 FEDDPR_VARIANTS = {
@@ -87,6 +94,10 @@ HETEROGENEITY_METHODS = ("feddpr", "fedprox")
 # The learner experiment: these methods under the packaged preset of that name.
 LEARNER_PRESET = "learner"
 LEARNER_METHODS = ("feddpr", "fedavg")
+# The target-critic study (scripts/target_critic.py): these methods' federated critics under
+# the learner preset, CRITIC_ROUNDS rounds, and kmax_dash flown by the same code.
+CRITIC_METHODS = ("feddpr", "fedprox", "fedavg")
+CRITIC_ROUNDS = 200
 
 
 @dataclass(frozen=True)
@@ -118,7 +129,7 @@ class Sizes:
 @dataclass
 class Job:
     id: str
-    kind: str                      # "train" | "floor"
+    kind: str                      # "train" | "floor" | "critic"
     overrides: dict                # dotted overrides on top of --config
     attrs: dict                    # method, variant, k_max, map_size_m, alpha, seed, policy
     experiments: list = field(default_factory=list)
@@ -201,6 +212,27 @@ def build_plan(sizes: Sizes, methods: Sequence[str], config_path: Path | None,
     jobs = list(by_key.values())
     if "floors" in experiments:
         jobs += _floor_jobs(jobs, config_path, sizes, user_overrides)
+    if "critic" in experiments:
+        jobs += _critic_jobs(methods, config_path, sizes, user_overrides)
+    return jobs
+
+
+def _critic_jobs(methods: Sequence[str], config_path: Path | None, sizes: Sizes,
+                 user_overrides: dict) -> list[Job]:
+    """Return the target-critic jobs: each critic method per seed, and kmax_dash once."""
+    preset = preset_overrides(LEARNER_PRESET)
+    jobs = []
+    for method in (None, *[m for m in CRITIC_METHODS if m in methods]):
+        for seed in (sizes.seeds if method else sizes.seeds[:1]):
+            overrides = {**preset, "fl.rounds": CRITIC_ROUNDS, **sizes.base_overrides,
+                         **user_overrides, "method.name": method or "feddpr", "fl.seed": seed}
+            cfg = _resolve(config_path, overrides)
+            digest = config_hash(cfg)
+            name = method or "kmax_dash"
+            attrs = {"method": name, "variant": "critic", "seed": seed,
+                     "rounds": cfg.fl.rounds if method else 0}
+            jobs.append(Job(f"critic-{name}-s{seed}-{digest[:8]}", "critic", overrides, attrs,
+                            ["critic"], digest))
     return jobs
 
 
@@ -251,10 +283,22 @@ def run_floor(cfg: ExperimentConfig, policy: str) -> dict[str, Any]:
 
 
 # ------------------------------------------------------------------------------- workers
+def run_critic(cfg: ExperimentConfig, method: str) -> dict[str, Any]:
+    """Run one target-critic job (scripts/target_critic.py); method "kmax_dash": the floor."""
+    import feddpr_agents  # noqa: F401 -- the fingerprint's MKL mode is the workers'
+    from feddpr_core import numerics
+    from feddpr_sim import native
+    from target_critic import run_critic as study
+
+    return {"complete": True, "method": method, "seed": cfg.fl.seed,
+            "config_hash": config_hash(cfg), **study(cfg, kmax_dash=method == "kmax_dash"),
+            "numerics": numerics.fingerprint(native.step_kind())}
+
+
 def job_is_done(job: Job, out: Path) -> bool:
     run_dir = job.run_dir(out)
-    if job.kind == "floor":
-        path = run_dir / FLOOR_FILE
+    if job.kind in RESULT_FILES:
+        path = run_dir / RESULT_FILES[job.kind]
         if not path.exists():
             return False
         try:
@@ -281,6 +325,9 @@ def run_job(task: tuple[dict, str, str | None]) -> dict[str, Any]:
         if job.kind == "floor":
             results.atomic_write_json(run_dir / FLOOR_FILE, run_floor(cfg, job.attrs["policy"]))
             rounds = 0
+        elif job.kind == "critic":
+            results.atomic_write_json(run_dir / CRITIC_FILE, run_critic(cfg, job.attrs["method"]))
+            rounds = job.attrs["rounds"]
         else:
             from feddpr_server.trainer import run_training
 
@@ -532,9 +579,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"[reproduce] refused: {exc}", file=sys.stderr)
         return 2
     out = args.out.resolve()
-    n_train = sum(j.kind == "train" for j in jobs)
-    print(f"[reproduce] {sizes.name} size: {n_train} training runs + "
-          f"{len(jobs) - n_train} floor evaluations into {out}", flush=True)
+    n_kind = {kind: sum(j.kind == kind for j in jobs) for kind in ("train", "floor", "critic")}
+    print(f"[reproduce] {sizes.name} size: {n_kind['train']} training runs + "
+          f"{n_kind['floor']} floor evaluations + {n_kind['critic']} target-critic runs into "
+          f"{out}", flush=True)
     if args.dry_run:
         for job in jobs:
             print(f"  {job.kind:5s} {job.id}  [{', '.join(job.experiments)}]")

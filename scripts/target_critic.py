@@ -41,11 +41,11 @@ EXPLORE = 0.3
 ROUNDS = 200
 
 
-def _config(method: str, layout: str = "fixed", overrides: dict | None = None):
+def _config(method: str, overrides: dict | None = None):
     from feddpr_core.config import load_config, preset_path
 
-    return load_config(preset_path("learner"), overrides={
-        "method.name": method, "env.ue_layout": layout, **(overrides or {})})
+    return load_config(preset_path("learner"), overrides={"method.name": method,
+                                                          **(overrides or {})})
 
 
 def train(cfg, world, seed: int, rounds: int) -> tuple[np.ndarray | None, float]:
@@ -100,20 +100,33 @@ def evaluate(cfg, world, global_params: np.ndarray | None) -> tuple[float, float
     return float(np.mean(ee)), float(np.mean(reward))
 
 
-def job(task: tuple[str | None, int, int, dict]) -> dict:
-    """Train one (method, seed) and evaluate it on both layouts; method None: kmax_dash."""
+def run_critic(cfg, kmax_dash: bool = False) -> dict:
+    """Train cfg's method's critic and evaluate it on both episode sets (``LAYOUTS``).
+
+    It trains for ``fl.rounds`` rounds from seed ``fl.seed``; with ``kmax_dash`` it does not
+    train, and every UAV flies candidate 0: kmax_dash itself. Returns the held-out
+    ``ee_<layout>`` [Kbits/J] and ``reward_<layout>``, and the local critics' ``spread``
+    (None for kmax_dash).
+    """
     from feddpr_sim.world import FleetWorld
 
-    method, seed, rounds, overrides = task
-    cfg = _config(method or "feddpr", overrides=overrides)
-    params, spread = (None, float("nan")) if method is None else \
-        train(cfg, FleetWorld(cfg.env), seed, rounds)
-    row = {"method": method or "kmax_dash", "seed": seed, "spread": spread}
+    params, spread = (None, None) if kmax_dash else \
+        train(cfg, FleetWorld(cfg.env), cfg.fl.seed, cfg.fl.rounds)
+    row = {"spread": spread}
     for layout, _ in LAYOUTS:
-        layout_cfg = _config(method or "feddpr", layout, overrides)
+        layout_cfg = cfg.replace(**{"env.ue_layout": layout})
         row[f"ee_{layout}"], row[f"reward_{layout}"] = evaluate(
             layout_cfg, FleetWorld(layout_cfg.env), params)
     return row
+
+
+def job(task: tuple[str | None, int, int, dict]) -> dict:
+    """Run one (method, seed, rounds, overrides) of the study; method None: kmax_dash."""
+    method, seed, rounds, overrides = task
+    trained = {"fl.rounds": rounds} if method else {}     # kmax_dash trains nothing
+    cfg = _config(method or "feddpr", overrides={**overrides, **trained, "fl.seed": seed})
+    return {"method": method or "kmax_dash", "seed": seed,
+            **run_critic(cfg, kmax_dash=method is None)}
 
 
 def table(rows: list[dict], methods: list[str]) -> list[str]:

@@ -38,7 +38,7 @@ if str(SCRIPTS) not in sys.path:
 
 import feddpr_results as results  # noqa: E402
 from feddpr_core import numerics  # noqa: E402
-from reproduce import FLOOR_FILE  # noqa: E402
+from reproduce import RESULT_FILES  # noqa: E402
 
 VERIFICATION_FILE = "verification.json"
 AGREE_Z = 3.0          # a rerun's last-window means within 3 seed standard deviations
@@ -53,25 +53,35 @@ def _read_json(path: Path) -> Any:
         return None
 
 
+def _result_file(run: Path) -> tuple[str, Path] | None:
+    """Return (kind, path) of a job that writes one result file (a floor, a critic), or None."""
+    for kind, name in RESULT_FILES.items():
+        if (run / name).exists():
+            return kind, run / name
+    return None
+
+
 def run_fingerprint(run: Path) -> dict | None:
     """Return the numeric fingerprint a run or floor recorded (None: made before fingerprints)."""
-    data = _read_json(run / FLOOR_FILE) if (run / FLOOR_FILE).exists() else \
-        results.read_summary(run)
+    found = _result_file(run)
+    data = _read_json(found[1]) if found else results.read_summary(run)
     return (data or {}).get("numerics")
 
 
-def _floor_numbers(run: Path) -> Any:
-    data = _read_json(run / FLOOR_FILE)
+def _file_numbers(path: Path) -> Any:
+    data = _read_json(path)
     return {k: v for k, v in data.items() if k != "numerics"} if isinstance(data, dict) else data
 
 
 def compare_run(rerun: Path, committed: Path) -> tuple[str, str | None]:
-    """("train" | "floor" | "skip", why it differs or None)."""
-    if (rerun / FLOOR_FILE).exists():
-        if not (committed / FLOOR_FILE).exists():
-            return "floor", "no committed floor.json"
-        same = _floor_numbers(rerun) == _floor_numbers(committed)
-        return "floor", None if same else "floor.json differs"
+    """("train" | "floor" | "critic" | "skip", why it differs or None)."""
+    found = _result_file(rerun)
+    if found:
+        kind, path = found
+        if not (committed / path.name).exists():
+            return kind, f"no committed {path.name}"
+        same = _file_numbers(path) == _file_numbers(committed / path.name)
+        return kind, None if same else f"{path.name} differs"
     if not results.is_complete(rerun):
         return "skip", None              # the rerun did not finish this job
     if not results.is_complete(committed):
@@ -109,7 +119,7 @@ def seed_spreads(committed_runs: Path) -> dict[str, dict[str, float]]:
     """
     groups: dict[str, list[dict]] = {}
     for run in committed_runs.iterdir():
-        if run.is_dir() and results.is_complete(run) and not (run / FLOOR_FILE).exists():
+        if run.is_dir() and results.is_complete(run) and not _result_file(run):
             window = results.read_summary(run).get("train_last_rounds") or {}
             groups.setdefault(_SEED_PART.sub("", run.name), []).append(window)
     return {key: {m: statistics.stdev(w[m] for w in windows)
@@ -119,10 +129,12 @@ def seed_spreads(committed_runs: Path) -> dict[str, dict[str, float]]:
 
 def run_agrees(rerun: Path, committed: Path, spreads: dict) -> str | None:
     """Why a run that is not bit-identical is outside the contract's agreement, or None."""
-    if (rerun / FLOOR_FILE).exists():
-        return None if numbers_agree(_floor_numbers(rerun), _floor_numbers(committed),
+    found = _result_file(rerun)
+    if found:
+        _, path = found
+        return None if numbers_agree(_file_numbers(path), _file_numbers(committed / path.name),
                                      FLOOR_RTOL) \
-            else f"floor.json differs beyond rtol {FLOOR_RTOL:g}"
+            else f"{path.name} differs beyond rtol {FLOOR_RTOL:g}"
     spread = spreads.get(_SEED_PART.sub("", committed.name))
     if not spread:
         return "no other committed seeds of this configuration to judge the drift by"
@@ -142,7 +154,7 @@ def verify(rerun: Path, committed: Path) -> dict[str, Any]:
         raise SystemExit(f"[verify_results] {rerun_runs} does not exist: run scripts/feddpr "
                          f"reproduce --out {rerun} first")
     counts = {kind: {"compared": 0, "identical": 0, "agree": 0, "differ": []}
-              for kind in ("train", "floor")}
+              for kind in ("train", "floor", "critic")}
     manifest = _read_json(rerun / "manifest.json") or {}
     spreads = None                     # read only once a run of another class needs them
     classes_apart: set[str] = set()
@@ -183,6 +195,7 @@ def verify(rerun: Path, committed: Path) -> dict[str, Any]:
             {k: h.get(k) for k in ("command", "git_commit", "started_utc", "updated_utc")}
             for h in manifest.get("history") or []],
         "rerun_dir": str(rerun), "train": counts["train"], "floor": counts["floor"],
+        "critic": counts["critic"],
         "numeric_class": {"same": not classes_apart, "differences": sorted(classes_apart)},
         "rerun_jobs_not_in_results": not_committed,
     }
@@ -191,14 +204,18 @@ def verify(rerun: Path, committed: Path) -> dict[str, Any]:
 def verdict(report: dict[str, Any]) -> str:
     """One line: what was reproduced, and which promise applied."""
     train, floor = report["train"], report["floor"]
+    critic = report.get("critic") or {"compared": 0, "identical": 0, "differ": []}
     counts = (f"training runs {train['identical']} of {train['compared']} bit-identical, "
               f"{train.get('agree', 0)} agree; floors {floor['identical']} of "
               f"{floor['compared']} bit-identical, {floor.get('agree', 0)} agree")
+    if critic["compared"]:
+        counts += (f"; target-critic runs {critic['identical']} of {critic['compared']} "
+                   f"bit-identical, {critic.get('agree', 0)} agree")
     klass = report.get("numeric_class") or {"same": True}
     promise = ("same numeric class as the results: bits promised" if klass["same"] else
                "another numeric class (" + "; ".join(klass["differences"]) + "): agreement "
                f"within the seed spread promised (|Δ| ≤ {AGREE_Z:g} sd of the committed seeds)")
-    differ = len(train["differ"]) + len(floor["differ"])
+    differ = len(train["differ"]) + len(floor["differ"]) + len(critic["differ"])
     return (f"{'REPRODUCED' if not differ else f'{differ} DIFFER'}: {counts}; {promise}")
 
 
@@ -212,8 +229,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     report = verify(args.rerun.resolve(), args.results.resolve())
     results.atomic_write_json(args.results / VERIFICATION_FILE, report)
-    compared = report["train"]["compared"] + report["floor"]["compared"]
-    differ = report["train"]["differ"] + report["floor"]["differ"]
+    kinds = ("train", "floor", "critic")
+    compared = sum(report[kind]["compared"] for kind in kinds)
+    differ = [item for kind in kinds for item in report[kind]["differ"]]
     print(f"[verify_results] {verdict(report)} -> {args.results / VERIFICATION_FILE}")
     for item in differ:
         print(f"  DIFFERS {item['id']}: {item['why']}")

@@ -109,19 +109,26 @@ def results_dir(tmp_path_factory):
                          "attrs": {"policy": policy, "method": f"floor:{policy}",
                                    "variant": "floor", "k_max": 10, "map_size_m": 300.0,
                                    "alpha": 0.03, "seed": seed, "preset": "learner"}})
-    # scripts/target_critic.py's table: FedDPR's critic above kmax_dash on the training
-    # layouts (0.20-0.22 EE, +250-270 reward), not distinguishable on unseen ones
-    critic = root / "target_critic"
-    critic.mkdir()
-    with open(critic / "table.csv", "w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(["method", "seed", "spread", "ee_fixed", "reward_fixed",
-                         "ee_per_episode", "reward_per_episode"])
-        writer.writerow(["kmax_dash", 0, "nan", 22.6, 11_500.0, 20.0, 9_000.0])
-        for seed in SEEDS:
-            writer.writerow(["feddpr", seed, 0.3, 22.8 + 0.01 * seed, 11_750.0 + 10 * seed,
-                             20.0 + 0.1 * (seed - 1), 9_000.0 + 100 * (seed - 1)])
-            writer.writerow(["fedavg", seed, 0.6, 22.7, 11_600.0, 20.0, 9_000.0])
+    # the target-critic jobs: FedDPR's critic above kmax_dash on the training layouts
+    # (0.20-0.22 EE, +250-270 reward), not distinguishable on unseen ones
+
+    def critic_job(method, seed, ee, reward, ee_unseen, reward_unseen):
+        job_id = f"critic-{method}-s{seed}"
+        (root / "runs" / job_id).mkdir(parents=True)
+        (root / "runs" / job_id / "critic.json").write_text(json.dumps(
+            {"complete": True, "method": method, "seed": seed, "spread": 0.3,
+             "ee_fixed": ee, "reward_fixed": reward, "ee_per_episode": ee_unseen,
+             "reward_per_episode": reward_unseen}))
+        jobs.append({"id": job_id, "kind": "critic", "overrides": {}, "config_hash": "",
+                     "experiments": ["critic"], "attrs": {
+                         "method": method, "variant": "critic", "seed": seed,
+                         "rounds": 0 if method == "kmax_dash" else 200}})
+
+    critic_job("kmax_dash", 0, 22.6, 11_500.0, 20.0, 9_000.0)
+    for seed in SEEDS:
+        critic_job("feddpr", seed, 22.8 + 0.01 * seed, 11_750.0 + 10 * seed,
+                   20.0 + 0.1 * (seed - 1), 9_000.0 + 100 * (seed - 1))
+        critic_job("fedavg", seed, 22.7, 11_600.0, 20.0, 9_000.0)
     (root / "manifest.json").write_text(json.dumps({
         "status": "complete", "command": "scripts/feddpr reproduce --test-fixture",
         "git_commit": "0123456789abcdef", "git_dirty": False, "started_utc": "t0",
@@ -285,6 +292,8 @@ def test_the_target_critic_is_tested_against_kmax_dash_and_concluded(results_dir
     text = (results_dir / "report.md").read_text()
     section = text[text.index("## The federated target critic"):text.index("## Communication")]
     assert "the best on EE is densest_hover and on reward densest_hover" in section
+    assert "weighted FedAvg, 200 rounds of one episode" in section
+    assert "critic-" not in text[:text.index("## Conclusions")]     # no "incomplete" jobs
     row = next(line for line in section.splitlines()
                if line.startswith("| FedDPR − kmax_dash | training layouts | reward |"))
     assert "| 3 | 11760.00 | 11500.00 | 260.00 |" in row

@@ -124,7 +124,8 @@ def test_quick_reproduction_end_to_end(tmp_path):
             assert feddpr_results.is_complete(run_dir), job["id"]
             assert (run_dir / "metrics.csv").exists()
         else:
-            assert json.loads((run_dir / "floor.json").read_text())["complete"]
+            result = "critic.json" if job["kind"] == "critic" else "floor.json"
+            assert json.loads((run_dir / result).read_text())["complete"], job["id"]
     for name in ("fig3_learning_curves", "fig3_eval_curves", "fig4_kmax", "fig4_kmax_eval",
                  "fig5_mapsize", "fig5_mapsize_eval", "ablations", "heterogeneity"):
         assert (out / "figures" / f"{name}.png").read_bytes()[:4] == b"\x89PNG", name
@@ -133,6 +134,10 @@ def test_quick_reproduction_end_to_end(tmp_path):
         assert (out / "tables" / f"{name}.csv").stat().st_size > 0, name
     text = (out / "report.md").read_text()
     assert manifest["git_commit"] in text and "## Verdicts on the paper's claims" in text
+    # the target critics of FedDPR, FedProx and FedAvg (2 seeds each) and kmax_dash
+    assert sorted(j["attrs"]["method"] for j in jobs if j["kind"] == "critic") == [
+        "fedavg", "fedavg", "feddpr", "feddpr", "fedprox", "fedprox", "kmax_dash"]
+    assert "| FedDPR − kmax_dash | unseen layouts | reward | 2 |" in text
     assert not list(out.rglob("*.tmp"))
 
     # the committed models and floors on their training layout and on unseen ones

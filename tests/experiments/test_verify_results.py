@@ -149,3 +149,21 @@ def test_the_verified_line_gives_the_reruns_elapsed_time(tmp_path):
     assert "(2026-12-15T04:47:06+00:00 → 2026-12-15T06:39:40+00:00, 1 h 53 min)" in text
     assert report.time_span("2026-12-15T04:47:06+00:00", "2026-12-15T05:29:00+00:00").endswith(
         ", 42 min")
+
+
+def test_target_critic_runs_are_compared_like_floors(tmp_path):
+    committed, rerun = tmp_path / "results", tmp_path / "rerun"
+    for root, ee in ((committed, 22.8), (rerun, 22.8)):
+        make_results(root)
+        for job_id, value in (("critic-feddpr-s0", ee), ("critic-feddpr-s1", 22.7)):
+            (root / "runs" / job_id).mkdir(parents=True)
+            (root / "runs" / job_id / "critic.json").write_text(json.dumps(
+                {"complete": True, "ee_fixed": value, "numerics": INTEL}))
+    (rerun / "runs" / "critic-feddpr-s1" / "critic.json").write_text(json.dumps(
+        {"complete": True, "ee_fixed": 22.9, "numerics": INTEL}))
+    assert verify_results.main(["--rerun", str(rerun), "--results", str(committed)]) == 1
+    record = json.loads((committed / "verification.json").read_text())
+    assert record["critic"]["compared"] == 2 and record["critic"]["identical"] == 1
+    assert record["critic"]["differ"] == [{"id": "critic-feddpr-s1", "why": "critic.json "
+                                           "differs (same numeric class: bits promised)"}]
+    assert record["floor"]["compared"] == 1        # the floor is still a floor
