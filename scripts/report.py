@@ -773,6 +773,17 @@ def _direction_word(test: st.PairedResult, higher_is_better: bool, p_adjusted: f
     return "better than" if (test.mean_diff > 0) == higher_is_better else "worse than"
 
 
+def _equivalence_sentence(subject: str,
+                          labelled: Sequence[tuple[str, st.PairedResult, float]]) -> str:
+    """Return "- <subject> is equivalent to ...; it differs from ..." for (label, test, p_holm)."""
+    equivalent = [label for label, test, _ in labelled
+                  if st.tost_p(test, EQUIVALENCE_MARGIN * abs(test.mean_b)) < 0.05]
+    differ = [label for label, _, p_holm in labelled if p_holm < 0.05]
+    return (f"- {subject} is equivalent within ±{100 * EQUIVALENCE_MARGIN:.0f}% (TOST) to "
+            f"{', '.join(equivalent) or 'none'}; it differs (Holm p < 0.05) from "
+            f"{', '.join(differ) or 'none'}.")
+
+
 def section_conclusions(res: Results, counts: dict[str, int], num_claims: int,
                         paired: list[tuple[str, str, st.PairedResult]],
                         learner: list[LearnerTest],
@@ -822,13 +833,8 @@ def section_conclusions(res: Results, counts: dict[str, int], num_claims: int,
             f"{', '.join(different) or 'none'}; neither shown for {', '.join(open_) or 'none'}.")
     methods = [t for t in learner if not t.is_floor]
     if methods:
-        equivalent = [f"{t.other} ({t.metric})" for t in methods
-                      if st.tost_p(t.test, EQUIVALENCE_MARGIN * abs(t.test.mean_b)) < 0.05]
-        differ = [f"{t.other} ({t.metric})" for t in methods if t.p_holm < 0.05]
-        lines.append(
-            f"- **Under the learner preset**, FedDPR is equivalent within "
-            f"±{100 * EQUIVALENCE_MARGIN:.0f}% (TOST) to {', '.join(equivalent) or 'none'}; "
-            f"it differs (Holm p < 0.05) from {', '.join(differ) or 'none'}.")
+        lines.append(_equivalence_sentence("**Under the learner preset**, FedDPR", [
+            (f"{t.other} ({t.metric})", t.test, t.p_holm) for t in methods]))
     for t in learner:
         if t.is_floor:
             lines.append(
@@ -847,13 +853,9 @@ def section_conclusions(res: Results, counts: dict[str, int], num_claims: int,
                 f"Holm-adjusted p {fmt(t.p_holm, 4)}, n = {t.test.n}.")
     versus = [t for t in critic if t.a == "FedDPR" and t.b != "kmax_dash"]
     if versus:
-        equivalent = [f"{t.b} ({t.metric}, {t.layout})" for t in versus
-                      if st.tost_p(t.test, EQUIVALENCE_MARGIN * abs(t.test.mean_b)) < 0.05]
-        differ = [f"{t.b} ({t.metric}, {t.layout})" for t in versus if t.p_holm < 0.05]
-        lines.append(
-            f"- **FedDPR's target critic against the other methods' critics**: equivalent "
-            f"within ±{100 * EQUIVALENCE_MARGIN:.0f}% (TOST) to {', '.join(equivalent) or 'none'}"
-            f"; it differs (Holm p < 0.05) from {', '.join(differ) or 'none'}.")
+        lines.append(_equivalence_sentence(
+            "**FedDPR's target critic**, against the other methods' critics,",
+            [(f"{t.b} ({t.metric}, {t.layout})", t.test, t.p_holm) for t in versus]))
     lines.append("")
     return lines
 

@@ -97,7 +97,7 @@ LEARNER_METHODS = ("feddpr", "fedavg")
 # The target-critic study (scripts/target_critic.py): these methods' federated critics under
 # the learner preset, CRITIC_ROUNDS rounds, and kmax_dash flown by the same code.
 CRITIC_METHODS = ("feddpr", "fedprox", "fedavg")
-CRITIC_ROUNDS = 200
+from target_critic import ROUNDS as CRITIC_ROUNDS  # noqa: E402
 
 
 @dataclass(frozen=True)

@@ -1,18 +1,18 @@
-"""scripts/target_critic.py: the federated critic's study in miniature, and its committed table.
+"""scripts/target_critic.py: the federated critic's study in miniature, and its committed runs.
 
-The committed table (results/target_critic/table.csv) is checked by retraining FedDPR's seed 0
-in full (200 rounds, about a minute). The study is numpy alone: on another CPU its ridge
-solves may differ in the last bits, which moves the held-out means by far less than RTOL
-unless a near tie between two candidates flips; a changed rule, feature or objective moves
-them by more than 1e-3.
+The committed results (results/runs/critic-*, written by scripts/feddpr reproduce) are
+checked by retraining FedDPR's seed 0 in full (200 rounds, about a minute). The study is numpy
+alone: on another CPU its ridge solves may differ in the last bits, which moves the held-out
+means by far less than RTOL unless a near tie between two candidates flips; a changed rule,
+feature or objective moves them by more than 1e-3.
 """
-import csv
+import json
 import sys
 from pathlib import Path
 
 import pytest
 
-RESULTS = Path(__file__).resolve().parents[2] / "results" / "target_critic" / "table.csv"
+RUNS = Path(__file__).resolve().parents[2] / "results" / "runs"
 RTOL = 1e-6
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "scripts"))
@@ -51,12 +51,17 @@ def test_the_study_starts_at_kmax_dash_is_reproducible_and_tabulates_each_method
     assert "must be >= 0" in capsys.readouterr().err
 
 
-def test_the_committed_table_is_what_the_code_gives_now():
+def test_the_committed_critic_is_what_the_code_gives_now():
+    import reproduce
     import target_critic
 
-    with open(RESULTS, newline="") as f:
-        committed = next(r for r in csv.DictReader(f) if r["method"] == "feddpr"
-                         and r["seed"] == "0")
-    ours = target_critic.job(("feddpr", 0, target_critic.ROUNDS, {}))
+    matches = sorted(RUNS.glob("critic-feddpr-s0-*"))
+    assert len(matches) == 1, f"expected one committed FedDPR seed-0 critic, got {matches}"
+    committed = json.loads((matches[0] / "critic.json").read_text())
+    assert committed["config_hash"] == next(
+        j.config_hash for j in reproduce._critic_jobs(["feddpr"], None,
+                                                      reproduce.Sizes.full(), {})
+        if j.id == matches[0].name), "the committed critic's configuration is not today's"
+    ours = target_critic.job(("feddpr", 0, reproduce.CRITIC_ROUNDS, {}))
     for key in ("ee_fixed", "reward_fixed", "ee_per_episode", "reward_per_episode", "spread"):
         assert ours[key] == pytest.approx(float(committed[key]), rel=RTOL), key
