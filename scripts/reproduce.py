@@ -524,24 +524,29 @@ def execute(jobs: list[Job], out: Path, workers: int, config_path: Path | None,
     tasks = [(asdict(j), str(out), None if config_path is None else str(config_path))
              for j in todo]
     start = time.perf_counter()
-    train_total = sum(1 for j in todo if j.kind == "train")
     train_time: list[float] = []
+    # the ETA counts the jobs of minutes (training runs, target critics); floors take seconds
+    long_kinds = ("train", "critic")
+    long_total = sum(1 for j in todo if j.kind in long_kinds)
+    long_time: list[float] = []
 
     def record(result: dict[str, Any]) -> None:
         counts["ran"] += 1
         if result["ok"]:
             if result["kind"] == "train":
                 train_time.append(result["wall_s"])
+            if result["kind"] in long_kinds:
+                long_time.append(result["wall_s"])
         else:
             counts["failed"] += 1
             counts["failures"].append({"id": result["id"], "kind": result["kind"],
                                        "error": result["error"]})
             log(f"[reproduce] FAILED {result['id']}: {result['error']}\n{result['traceback']}")
         elapsed = time.perf_counter() - start
-        left_train = train_total - len(train_time) - sum(
-            1 for f in counts["failures"] if f["kind"] == "train")
-        per_job = (sum(train_time) / len(train_time)) if train_time else math.nan
-        eta = per_job * max(left_train, 0) / max(1, min(workers, len(todo)))
+        left = long_total - len(long_time) - sum(
+            1 for f in counts["failures"] if f["kind"] in long_kinds)
+        per_job = (sum(long_time) / len(long_time)) if long_time else math.nan
+        eta = per_job * max(left, 0) / max(1, min(workers, len(todo)))
         log(f"[reproduce] {counts['ran'] + skipped}/{len(jobs)} done "
             f"({counts['ran']} ran, {skipped} skipped, {counts['failed']} failed) | "
             f"{result['id']} {result['wall_s']:.1f}s | elapsed {_eta(elapsed)}, ETA {_eta(eta)}")

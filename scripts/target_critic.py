@@ -2,7 +2,7 @@
 """The federated target critic against kmax_dash, the best floor (issue #17's bar).
 
     scripts/feddpr target_critic [--methods feddpr fedprox fedavg] [--seeds 0 1 2 3 4]
-                                 [--rounds 200] [--set method.KEY=VALUE]
+                                 [--rounds 200] [--set SECTION.KEY=VALUE]
                                  [--out results/target_critic]
 
 For each FL method and seed, ``--rounds`` rounds of the learner preset's fleet: in each,
@@ -159,12 +159,17 @@ def table(rows: list[dict], methods: list[str]) -> list[str]:
     return lines
 
 
+PER_JOB_KEYS = {"method.name": "--methods", "fl.seed": "--seeds", "fl.rounds": "--rounds"}
+
+
 def _key_value(text: str) -> tuple[str, object]:
     import yaml
 
     key, sep, value = text.partition("=")
-    if not sep or not key.startswith("method."):
-        raise argparse.ArgumentTypeError(f"expected method.KEY=VALUE, got {text!r}")
+    if not sep or "." not in key:
+        raise argparse.ArgumentTypeError(f"expected SECTION.KEY=VALUE, got {text!r}")
+    if key in PER_JOB_KEYS:
+        raise argparse.ArgumentTypeError(f"{key} is chosen per job; use {PER_JOB_KEYS[key]}")
     return key, yaml.safe_load(value)     # typed as in a config file; load_config checks it
 
 
@@ -178,9 +183,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
     parser.add_argument("--rounds", type=int, default=ROUNDS)
     parser.add_argument("--set", dest="overrides", action="append", default=[],
-                        type=_key_value, metavar="method.KEY=VALUE",
-                        help="a method setting, e.g. method.mu_global_init=0.5 or "
-                             "method.mu_global_schedule=constant")
+                        type=_key_value, metavar="SECTION.KEY=VALUE",
+                        help="any config key over the learner preset, for every job (kmax_dash "
+                             "too), e.g. method.mu_global_init=0.5, env.heterogeneity_alpha="
+                             "0.06; env.ue_layout sets the training layouts (the evaluation "
+                             "flies both)")
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--out", type=Path, help="write table.md and table.csv here")
     args = parser.parse_args(argv)

@@ -44,11 +44,13 @@ def test_the_study_starts_at_kmax_dash_is_reproducible_and_tabulates_each_method
     text = (tmp_path / "table.md").read_text()
     assert "| feddpr (n=2) | held-out episodes, unseen layouts |" in text
     assert (tmp_path / "table.csv").read_text().count("\n") == 4     # header, floor, 2 seeds
-    for bad in (["--set", "method.mu_local=-1"], ["--methods", "fedkl"]):
+    for bad in (["--set", "method.mu_local=-1"], ["--methods", "fedkl"],
+                ["--set", "fl.seed=1"]):        # a per-job key: --seeds says it
         with pytest.raises(SystemExit) as refused:     # before any episode is flown
             target_critic.main(bad)
         assert refused.value.code == 2
-    assert "must be >= 0" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "must be >= 0" in err and "fl.seed is chosen per job; use --seeds" in err
 
 
 def test_the_committed_critic_is_what_the_code_gives_now():
