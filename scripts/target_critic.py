@@ -48,6 +48,21 @@ def _config(method: str, overrides: dict | None = None):
                                                           **(overrides or {})})
 
 
+def fly_chosen(cfg, world, clients, seed: int, training: bool) -> tuple[list, np.ndarray]:
+    """Fly episode ``seed`` with each UAV to the candidate ``clients`` choose for it.
+
+    Returns the flown candidates' features, one (F,) per UAV, and fly_to's outcomes.
+    """
+    from feddpr_agents import target_critic
+
+    world.reset(seed)
+    per_row = [target_critic.candidates(world, row) for row in range(world.num_uavs)]
+    picks = clients.choices([features for _, features in per_row], training)
+    targets = np.array([t[i] for (t, _), i in zip(per_row, picks)])
+    outcome = target_critic.fly_to(cfg, world, seed, targets)
+    return [features[i] for (_, features), i in zip(per_row, picks)], outcome
+
+
 def train(cfg, world, seed: int, rounds: int) -> tuple[np.ndarray | None, float]:
     """Return the global critic after ``rounds`` rounds, and the last round's spread.
 
@@ -62,14 +77,10 @@ def train(cfg, world, seed: int, rounds: int) -> tuple[np.ndarray | None, float]
     global_params, spread = None, 0.0
     for r in range(rounds):
         clients.start_round(r, global_params, schedule.mu_global(r))
-        episode = 3_000_000 + 10_000 * seed + r
-        world.reset(episode)
-        per_row = [target_critic.candidates(world, row) for row in range(world.num_uavs)]
-        picks = clients.choices([features for _, features in per_row], training=True)
-        targets = np.array([t[i] for (t, _), i in zip(per_row, picks)])
-        outcome = target_critic.fly_to(cfg, world, episode, targets)
-        for row, ((_, features), i) in enumerate(zip(per_row, picks)):
-            clients.record(row, features[i], outcome[:, row])
+        flown, outcome = fly_chosen(cfg, world, clients, 3_000_000 + 10_000 * seed + r,
+                                    training=True)
+        for row, features in enumerate(flown):
+            clients.record(row, features, outcome[:, row])
         uploads = clients.update()
         global_params = weighted_fedavg(uploads, clients.num_samples())
         schedule.observe_round(uploads, clients.num_samples())
@@ -89,14 +100,10 @@ def evaluate(cfg, world, global_params: np.ndarray | None) -> tuple[float, float
     clients.start_round(0, global_params, 0.0)
     ee, reward = [], []
     for k in range(cfg.fl.eval_episodes):
-        seed = cfg.fl.eval_seed + k
-        world.reset(seed)
-        per_row = [target_critic.candidates(world, row) for row in range(world.num_uavs)]
-        picks = clients.choices([features for _, features in per_row], training=False)
-        targets = np.array([t[i] for (t, _), i in zip(per_row, picks)])
-        episode_reward, data_kb, energy_j = target_critic.fly_to(cfg, world, seed, targets)
-        ee.append(8.0 * data_kb.sum() / energy_j.sum())
-        reward.append(episode_reward.mean())
+        fly_chosen(cfg, world, clients, cfg.fl.eval_seed + k, training=False)
+        fleet = world.episode_metrics().fleet
+        ee.append(fleet.energy_efficiency_kbits_per_j)
+        reward.append(fleet.cumulative_reward)
     return float(np.mean(ee)), float(np.mean(reward))
 
 

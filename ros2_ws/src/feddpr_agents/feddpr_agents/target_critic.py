@@ -136,17 +136,17 @@ def local_fit(gram: np.ndarray, moments: np.ndarray,
 
 
 def _objective_is_proximal_only(method: FLMethod) -> bool:
-    base = FLMethod
     cls = type(method)
-    return all(getattr(cls, name) is getattr(base, name)
+    return all(getattr(cls, name) is getattr(FLMethod, name)
                for name in ("extra_loss", "step_scale", "after_iteration")) and \
         not cls.needs_global_policy
 
 
 class TargetCriticClients:
-    """The clients' side: each UAV's samples, its local fits, and its choices of target."""
+    """The clients' side: each UAV's samples, its local fits, and its choices of target.
 
-    size = len(FEATURES) * len(HEADS)     # the federated vector: W (F, len(HEADS)), flat
+    The federated vector is W (len(FEATURES), len(HEADS)), flat.
+    """
 
     def __init__(self, cfg: ExperimentConfig, num_clients: int, seed: int,
                  explore: float = 0.3):
@@ -200,7 +200,7 @@ class TargetCriticClients:
         return [(float(mu), ref) for mu, ref in self.method.proximal_anchors(ctx) if mu]
 
     def update(self) -> np.ndarray:
-        """Each client's local fit (Algorithm 1's local iterations); returns (C, size) float32.
+        """Each client's local fit (Algorithm 1's local iterations); returns (C, F·H) float32.
 
         A client starts from the global critic and runs ``fl.local_iterations`` exact
         minimisations of its objective, each anchored at the iterate before it (W_old).
