@@ -38,6 +38,7 @@ import numpy as np  # noqa: E402
 
 import feddpr_plots as plots  # noqa: E402
 import feddpr_stats as st  # noqa: E402
+from reproduce import RESULT_FILES  # noqa: E402 -- the jobs that write one file (floor, critic)
 from feddpr_core import numerics  # noqa: E402
 from feddpr_results import (METRICS, RunData, atomic_write_text, last_window,  # noqa: E402
                             load_run, window_means)
@@ -46,8 +47,6 @@ REL_TOL = 0.10             # "approximately v" = within +-10% of v
 PCT_TOL = 0.10             # "+61%" = within +-10 percentage points
 COMPARABLE_TOL = 0.05      # "comparable": no more than 5% below
 EQUIVALENCE_MARGIN = 0.02  # TOST: "no difference" is said within +-2% of the other's mean
-FLOOR_FILE = "floor.json"
-CRITIC_FILE = "critic.json"      # a target-critic job's (reproduce.run_critic)
 SOURCES = ("train", "eval")
 METHOD_ORDER = ("feddpr", "fedavg", "fedprox", "fedkl", "fmarl")
 METHOD_NAMES = {"feddpr": "FedDPR", "fedavg": "FedAvg", "fedprox": "FedProx",
@@ -119,25 +118,18 @@ def load_results(out: Path) -> Results:
     points, incomplete = [], []
     for job in manifest.get("jobs", []):
         run_dir = out / "runs" / job["id"]
-        if job["kind"] == "critic":      # scripts/target_critic.py's numbers, as they are
-            path = run_dir / CRITIC_FILE
+        if job["kind"] in RESULT_FILES:
+            path = run_dir / RESULT_FILES[job["kind"]]
             data = json.loads(path.read_text(encoding="utf-8")) if path.exists() else {}
             if not data.get("complete"):
                 incomplete.append(job["id"])
                 continue
-            points.append(Point(job["id"], "critic", job["attrs"], job["experiments"], data,
-                                summary=data))
-            continue
-        if job["kind"] == "floor":
-            path = run_dir / FLOOR_FILE
-            data = json.loads(path.read_text(encoding="utf-8")) if path.exists() else {}
-            if not data.get("complete"):
-                incomplete.append(job["id"])
-                continue
-            values = {f"eval_{m}": float(data.get(f"eval_{m}", math.nan)) for m in METRICS}
-            values.update({f"train_{m}": math.nan for m in METRICS})
-            points.append(Point(job["id"], "floor", job["attrs"], job["experiments"], values,
-                                summary=data))
+            values = data        # a critic's numbers (scripts/target_critic.py), as they are
+            if job["kind"] == "floor":
+                values = {f"eval_{m}": float(data.get(f"eval_{m}", math.nan)) for m in METRICS}
+                values.update({f"train_{m}": math.nan for m in METRICS})
+            points.append(Point(job["id"], job["kind"], job["attrs"], job["experiments"],
+                                values, summary=data))
             continue
         if not (run_dir / "metrics.csv").exists():
             incomplete.append(job["id"])

@@ -74,6 +74,7 @@ from feddpr_core.hashing import config_hash  # noqa: E402
 from feddpr_sim.scripted import POLICIES as SCRIPTED_POLICIES  # noqa: E402
 
 import feddpr_results as results  # noqa: E402
+from target_critic import ROUNDS as CRITIC_ROUNDS  # noqa: E402
 
 METHODS = ("feddpr", "fedavg", "fedprox", "fedkl", "fmarl")
 FLOOR_POLICIES = SCRIPTED_POLICIES   # every scripted policy is a floor
@@ -97,7 +98,6 @@ LEARNER_METHODS = ("feddpr", "fedavg")
 # The target-critic study (scripts/target_critic.py): these methods' federated critics under
 # the learner preset, CRITIC_ROUNDS rounds, and kmax_dash flown by the same code.
 CRITIC_METHODS = ("feddpr", "fedprox", "fedavg")
-from target_critic import ROUNDS as CRITIC_ROUNDS  # noqa: E402
 
 
 @dataclass(frozen=True)
@@ -269,30 +269,33 @@ def _floor_jobs(train_jobs: list[Job], config_path: Path | None, sizes: Sizes,
 
 
 # ------------------------------------------------------------------------------- floors
+def _fingerprinted(result: dict[str, Any]) -> dict[str, Any]:
+    """Return ``result`` with the numeric fingerprint of the machine that computed it."""
+    import feddpr_agents  # noqa: F401 -- the fingerprint's MKL mode is the workers'
+    from feddpr_core import numerics
+    from feddpr_sim import native
+
+    return {**result, "numerics": numerics.fingerprint(native.step_kind())}
+
+
 def run_floor(cfg: ExperimentConfig, policy: str) -> dict[str, Any]:
     """Run a scripted policy (feddpr_sim.scripted) on the held-out layouts fl.eval_seed + k.
 
     The result carries the numeric fingerprint of the machine that evaluated it.
     """
-    import feddpr_agents  # noqa: F401 -- the fingerprint's MKL mode is the workers'
-    from feddpr_core import numerics
-    from feddpr_sim import native
     from feddpr_sim.scripted import evaluate_floor
 
-    return {**evaluate_floor(cfg, policy), "numerics": numerics.fingerprint(native.step_kind())}
+    return _fingerprinted(evaluate_floor(cfg, policy))
 
 
 # ------------------------------------------------------------------------------- workers
 def run_critic(cfg: ExperimentConfig, method: str) -> dict[str, Any]:
     """Run one target-critic job (scripts/target_critic.py); method "kmax_dash": the floor."""
-    import feddpr_agents  # noqa: F401 -- the fingerprint's MKL mode is the workers'
-    from feddpr_core import numerics
-    from feddpr_sim import native
     from target_critic import run_critic as study
 
-    return {"complete": True, "method": method, "seed": cfg.fl.seed,
-            "config_hash": config_hash(cfg), **study(cfg, kmax_dash=method == "kmax_dash"),
-            "numerics": numerics.fingerprint(native.step_kind())}
+    return _fingerprinted({"complete": True, "method": method, "seed": cfg.fl.seed,
+                           "config_hash": config_hash(cfg),
+                           **study(cfg, kmax_dash=method == "kmax_dash")})
 
 
 def job_is_done(job: Job, out: Path) -> bool:
