@@ -192,12 +192,16 @@ def densest_point(size_m: float, ues: np.ndarray, radius_m: float, centers: np.n
     return grid[best[np.argmin(travel[best])]]
 
 
+def area_densest_point(world: FleetWorld, row: int, cap: int | None = None) -> np.ndarray:
+    """Return (2,) [m] the densest_point of area ``row``'s UEs, clear of all its no-fly discs."""
+    return densest_point(world.cfg.map_size_m, world.ue_positions_m[row],
+                         float(world.coverage_radius_m[row]), *world.obstacles(row),
+                         world.position_m[row], cap)
+
+
 def densest_points(world: FleetWorld, cap: int | None = None) -> np.ndarray:
     """Return per area (J, 2) the densest_point of its UEs, clear of all its no-fly discs."""
-    return np.stack([densest_point(world.cfg.map_size_m, world.ue_positions_m[row],
-                                   float(world.coverage_radius_m[row]), *world.obstacles(row),
-                                   world.position_m[row], cap)
-                     for row in range(world.num_uavs)])
+    return np.stack([area_densest_point(world, row, cap) for row in range(world.num_uavs)])
 
 
 class ScriptedPolicy:
@@ -315,11 +319,11 @@ class TargetDash(DensestDash):
         self.given = np.asarray(targets, dtype=float)
 
     def reset(self, world):
-        own = densest_points(world, cap=self.cfg.k_max)
         self.targets = []
         for row, target in enumerate(self.given):
-            blocked = too_near_discs(target[None], *world.obstacles(row))[0]
-            self.targets.append(complex(*(own[row] if blocked else target)))
+            if too_near_discs(target[None], *world.obstacles(row))[0]:   # rare: search then
+                target = area_densest_point(world, row, cap=self.cfg.k_max)
+            self.targets.append(complex(*target))
 
 
 class DensestOrbit(DensestHover):
