@@ -138,6 +138,10 @@ class Started:
         except ProcessLookupError:
             pass
 
+    def signal_leader(self, sig: int) -> None:
+        """Signal the started process alone, as ``kill PID`` does."""
+        self.proc.send_signal(sig)
+
     def wait(self, timeout_s: float) -> int:
         return self.proc.wait(timeout=timeout_s)
 

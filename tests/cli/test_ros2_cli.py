@@ -212,30 +212,45 @@ def test_launch_train_ends_by_itself(cli_env, tmp_path, layout, namespace):
     assert "training complete" in launch.output()
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_launch_sim_stops_cleanly_on_signal(cli_env, tmp_path, sig):
-    """Stop the real-time sim under ros2 launch with a signal to the launch's group.
+@pytest.mark.parametrize("sig, to", [(signal.SIGINT, "group"), (signal.SIGTERM, "launch")])
+def test_launch_train_stops_cleanly_mid_training(cli_env, tmp_path, sig, to):
+    """A signal while the graph trains ends the launch and every node with exit code 0.
 
-    The installed params file loads; SIGINT (Ctrl-C) ends everything with exit code 0.
-    ros2 launch answers SIGTERM by cancelling itself at once (its own "terminating ... can
-    result in orphaned processes" path, exit -15), so there the test checks what is ours:
-    the sim ends on it without a traceback and nothing of the group is left running.
+    Ctrl-C reaches the whole group (a terminal's signal); SIGTERM, as ``kill`` sends it,
+    reaches the launch alone, which must stop its nodes itself.
+    """
+    values = {**TINY, "fl": {**TINY["fl"], "rounds": 100000}}
+    with started(["ros2", "launch", "feddpr_server", "train.launch.py",
+                  f"params_file:={params_file(tmp_path, values)}", "num_uavs:=2",
+                  f"out_dir:={tmp_path / 'run'}"], tmp_path / "launch.log") as launch:
+        launch.wait_for_output("round 2/100000 aggregated", timeout_s=180)
+        if to == "group":
+            launch.signal_group(sig)
+        else:
+            launch.signal_leader(sig)
+        assert_clean_exit(launch, 0, timeout_s=60)
+
+
+@pytest.mark.parametrize("sig, to", [(signal.SIGINT, "group"), (signal.SIGTERM, "group"),
+                                     (signal.SIGINT, "launch"), (signal.SIGTERM, "launch")])
+def test_launch_sim_stops_cleanly_on_signal(cli_env, tmp_path, sig, to):
+    """Stop the real-time sim under ros2 launch with a signal to its group or to it alone.
+
+    The installed params file loads. Ctrl-C (SIGINT) and SIGTERM, as a terminal, ``kill``
+    or a service manager send them, end everything with exit code 0 and leave no orphan:
+    Jazzy's launch alone dies by SIGTERM and leaves its nodes running
+    (``feddpr_core.launch_signals``).
     """
     with started(["ros2", "launch", "feddpr_sim", "sim.launch.py", "num_uavs:=2",
                   "rate_hz:=20.0"], tmp_path / "launch.log") as launch:
         wait_for_node(SIM)
         assert "Double value is: 20.0" in ros2("param", "get", SIM, "rate_hz").stdout
-        launch.signal_group(sig)
-        if sig == signal.SIGINT:
-            assert_clean_exit(launch, 0)
-            assert "process has finished cleanly" in launch.output()
+        if to == "group":
+            launch.signal_group(sig)
         else:
-            launch.wait(20)
-            deadline = time.monotonic() + 20
-            while launch.group_alive() and time.monotonic() < deadline:
-                time.sleep(0.1)
-            assert not launch.group_alive(), "a process of the launch outlived SIGTERM"
-            assert "Traceback" not in launch.output()
+            launch.signal_leader(sig)
+        assert_clean_exit(launch, 0)
+        assert "process has finished cleanly" in launch.output()
 
 
 def test_launch_files_are_installed_with_their_params(cli_env):

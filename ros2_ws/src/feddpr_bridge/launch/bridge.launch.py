@@ -27,6 +27,8 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
 
+from feddpr_core.launch_signals import shutdown_on_sigterm
+
 ARGS = ("stack", "num_vehicles", "vehicle_namespace", "namespace", "params_file", "layout",
         "config_file", "emulate", "domain_id")
 LAYOUTS = ("one_process", "per_vehicle")
@@ -74,6 +76,7 @@ def _bridges(context):
 
 def generate_launch_description():
     return LaunchDescription([
+        shutdown_on_sigterm(),
         DeclareLaunchArgument("stack", default_value="mavros",
                               description="mavros | ardupilot | as2 | px4"),
         DeclareLaunchArgument("num_vehicles", default_value="10",

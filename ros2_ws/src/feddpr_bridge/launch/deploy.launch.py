@@ -35,6 +35,8 @@ from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
+from feddpr_core.launch_signals import shutdown_on_sigterm
+
 ARGS = ("model", "stack", "vehicle_namespace", "emulate", "action", "episodes", "steps",
         "domain_id", "train_rounds", "run_dir")
 
@@ -93,6 +95,7 @@ def _deploy(context):
 
 def generate_launch_description():
     return LaunchDescription([
+        shutdown_on_sigterm(),
         DeclareLaunchArgument("model", description="trained model (.npz)"),
         DeclareLaunchArgument("stack", default_value="mavros",
                               description="mavros | ardupilot | as2 | px4"),

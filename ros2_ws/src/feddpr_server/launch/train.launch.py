@@ -30,6 +30,8 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
 
+from feddpr_core.launch_signals import shutdown_on_sigterm
+
 LAYOUTS = ("sim_with_agents", "agents", "per_uav")
 
 
@@ -98,6 +100,7 @@ def _num_uavs(params_file: str) -> int:
 def generate_launch_description():
     default_params = [FindPackageShare("feddpr_server"), "/config/train.yaml"]
     return LaunchDescription([
+        shutdown_on_sigterm(),
         DeclareLaunchArgument("params_file", default_value=default_params,
                               description="ROS parameters file for every node"),
         DeclareLaunchArgument("layout", default_value="sim_with_agents", choices=LAYOUTS,

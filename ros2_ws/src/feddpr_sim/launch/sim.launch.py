@@ -21,6 +21,8 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
 
+from feddpr_core.launch_signals import shutdown_on_sigterm
+
 
 def _sim(context):
     arg = {name: LaunchConfiguration(name).perform(context)
@@ -40,6 +42,7 @@ def _sim(context):
 
 def generate_launch_description():
     return LaunchDescription([
+        shutdown_on_sigterm(),
         DeclareLaunchArgument("params_file",
                               default_value=[FindPackageShare("feddpr_sim"),
                                              "/config/realtime.yaml"],
