@@ -80,6 +80,7 @@ METHODS = ("feddpr", "fedavg", "fedprox", "fedkl", "fmarl")
 FLOOR_POLICIES = SCRIPTED_POLICIES   # every scripted policy is a floor
 EXPERIMENTS = ("fig3", "kmax", "mapsize", "ablation", "heterogeneity", "learner", "floors",
                "critic")
+OWN_JOBS = ("floors", "critic")     # experiments that add jobs of their own kind
 FLOOR_FILE = "floor.json"
 CRITIC_FILE = "critic.json"
 RESULT_FILES = {"floor": FLOOR_FILE, "critic": CRITIC_FILE}   # the jobs that write one file
@@ -211,7 +212,10 @@ def build_plan(sizes: Sizes, methods: Sequence[str], config_path: Path | None,
 
     jobs = list(by_key.values())
     if "floors" in experiments:
-        jobs += _floor_jobs(jobs, config_path, sizes, user_overrides)
+        # the floors of the chosen experiments' settings; `--only floors` alone: every setting
+        settings_of = jobs or build_plan(sizes, methods, config_path, user_overrides,
+                                         [e for e in EXPERIMENTS if e not in OWN_JOBS])
+        jobs += _floor_jobs(settings_of, config_path, sizes, user_overrides)
     if "critic" in experiments:
         jobs += _critic_jobs(methods, config_path, sizes, user_overrides)
     return jobs

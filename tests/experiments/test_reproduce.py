@@ -81,6 +81,14 @@ def test_the_learner_experiment_runs_the_preset_with_floors_on_its_own_layouts()
         assert load_config(None, floor.overrides).fl.eval_episodes == cfg.fl.eval_episodes == 10
 
 
+def test_only_floors_plans_the_floors_of_every_setting_and_nothing_else():
+    _, _, everything = reproduce.validate(reproduce.parse_args(["--quick"]))
+    _, _, floors_only = reproduce.validate(reproduce.parse_args(["--quick", "--only", "floors"]))
+    assert {j.kind for j in floors_only} == {"floor"}
+    assert sorted(j.id for j in floors_only) == sorted(j.id for j in everything
+                                                        if j.kind == "floor")
+
+
 def test_interrupted_run_resumes(tmp_path, capsys):
     argv = ["--quick", "--only", "fig3", "--methods", "feddpr", "--seeds", "0",
             "--out", str(tmp_path / "res"), "--jobs", "1", "--no-report"]
