@@ -1176,16 +1176,28 @@ def time_span(started: Any, updated: Any) -> str:
 
 
 def _verification_lines(out: Path) -> list[str]:
-    """Return the header line citing verification.json (scripts/verify_results.py), if present."""
+    """Return the header lines citing verification.json (scripts/verify_results.py), if present.
+
+    One line per rerun it records (a rerun of part of the plan stands beside earlier ones).
+    """
     path = out / "verification.json"
     if not path.exists():
         return []
     try:
         v = json.loads(path.read_text(encoding="utf-8"))
-        rerun, train, floor = v["rerun"], v["train"], v["floor"]
-    except (OSError, json.JSONDecodeError, KeyError, TypeError):
+        records = v["verifications"] if v.get("version", 1) >= 2 else [v]
+        lines = [_rerun_sentence(record) for record in records]
+    except (OSError, json.JSONDecodeError, KeyError, TypeError, AttributeError):
         return ["- **Verified:** verification.json is unreadable"]
-    line = (f"- **Verified:** a rerun at commit `{rerun.get('git_commit')}`"
+    if len(lines) == 1:
+        return [f"- **Verified:** {lines[0]}"]
+    return ["- **Verified,** by reruns of parts of the plan:",
+            *(f"  - {line}" for line in lines)]
+
+
+def _rerun_sentence(v: dict) -> str:
+    rerun, train, floor = v["rerun"], v["train"], v["floor"]
+    line = (f"a rerun at commit `{rerun.get('git_commit')}`"
             + dirty_note(rerun, "its working tree")
             + f", `{rerun.get('command')}` "
             f"({time_span(rerun.get('started_utc'), rerun.get('updated_utc'))}), "
@@ -1209,7 +1221,7 @@ def _verification_lines(out: Path) -> list[str]:
     differ = train["differ"] + floor["differ"] + critic["differ"]
     if differ:
         line += "; **differ:** " + ", ".join(f"{d['id']} ({d['why']})" for d in differ)
-    return [line]
+    return line
 
 
 def generate_report(out: str | Path) -> Path:

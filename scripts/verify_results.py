@@ -9,7 +9,8 @@ configuration hash) is compared: a training run by its final model hash and the 
 metrics.csv (every round's metrics at full precision, so the whole trajectory), a floor by
 its floor.json. The outcome, with the rerun's commit and command from its manifest, is written
 to ``<results>/verification.json``, which the report cites next to the commit that produced
-the results.
+the results. A rerun of part of the plan (``reproduce --only``) is recorded beside the
+earlier reruns and replaces those whose jobs it compared all of again.
 
 What counts as reproduced is the numeric contract's (docs/experiments.md): where a rerun's
 run is of its committed run's numeric class (the ``numerics`` each summary.json and
@@ -159,6 +160,7 @@ def verify(rerun: Path, committed: Path) -> dict[str, Any]:
     spreads = None                     # read only once a run of another class needs them
     classes_apart: set[str] = set()
     not_committed = 0
+    ids: dict[str, list[str]] = {kind: [] for kind in counts}
     for run in sorted(p for p in rerun_runs.iterdir() if p.is_dir()):
         if not (committed_runs / run.name).is_dir():
             not_committed += 1
@@ -167,6 +169,7 @@ def verify(rerun: Path, committed: Path) -> dict[str, Any]:
         if kind == "skip":
             continue
         counts[kind]["compared"] += 1
+        ids[kind].append(run.name)
         apart = numerics.differences(run_fingerprint(committed_runs / run.name),
                                      run_fingerprint(run))
         classes_apart.update(apart)
@@ -198,7 +201,45 @@ def verify(rerun: Path, committed: Path) -> dict[str, Any]:
         "critic": counts["critic"],
         "numeric_class": {"same": not classes_apart, "differences": sorted(classes_apart)},
         "rerun_jobs_not_in_results": not_committed,
+        "ids": ids,
     }
+
+
+def committed_ids(committed: Path) -> dict[str, set[str]]:
+    """Map each kind of job to the ids of the committed jobs of that kind."""
+    ids: dict[str, set[str]] = {"train": set(), "floor": set(), "critic": set()}
+    runs = committed / "runs"
+    for run in (p for p in runs.iterdir() if p.is_dir()) if runs.is_dir() else ():
+        found = _result_file(run)
+        ids[found[0] if found else "train"].add(run.name)
+    return ids
+
+
+def recorded_verifications(committed: Path) -> list[dict]:
+    """Return the reruns verification.json records, oldest first (a version 1 file: one)."""
+    data = _read_json(committed / VERIFICATION_FILE)
+    if not isinstance(data, dict):
+        return []
+    return list(data.get("verifications") or []) if data.get("version", 1) >= 2 else [data]
+
+
+def merged(earlier: list[dict], record: dict, committed: Path) -> list[dict]:
+    """Add a rerun's record to the earlier ones, dropping those it covers.
+
+    A rerun of part of the results (``--only``, fewer seeds) stands beside the earlier
+    reruns: it replaces an earlier record only when it compared every job that one did.
+    A record of before the job ids were kept counts as covered by a rerun of every
+    committed job alone.
+    """
+    new_ids = {kind: set(ids) for kind, ids in record["ids"].items()}
+    everything = committed_ids(committed)
+    full = all(new_ids.get(kind, set()) >= ids for kind, ids in everything.items())
+
+    def covered(old: dict) -> bool:
+        if "ids" not in old:
+            return full
+        return all(set(ids) <= new_ids.get(kind, set()) for kind, ids in old["ids"].items())
+    return [old for old in earlier if not covered(old)] + [record]
 
 
 def verdict(report: dict[str, Any]) -> str:
@@ -228,7 +269,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="committed results directory (default results/)")
     args = parser.parse_args(argv)
     report = verify(args.rerun.resolve(), args.results.resolve())
-    results.atomic_write_json(args.results / VERIFICATION_FILE, report)
+    records = merged(recorded_verifications(args.results), report, args.results)
+    results.atomic_write_json(args.results / VERIFICATION_FILE, {
+        "format": "feddpr-verification", "version": 2, "verifications": records})
     kinds = ("train", "floor", "critic")
     compared = sum(report[kind]["compared"] for kind in kinds)
     differ = [item for kind in kinds for item in report[kind]["differ"]]

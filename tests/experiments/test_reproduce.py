@@ -85,8 +85,8 @@ def test_only_floors_plans_the_floors_of_every_setting_and_nothing_else():
     _, _, everything = reproduce.validate(reproduce.parse_args(["--quick"]))
     _, _, floors_only = reproduce.validate(reproduce.parse_args(["--quick", "--only", "floors"]))
     assert {j.kind for j in floors_only} == {"floor"}
-    assert sorted(j.id for j in floors_only) == sorted(j.id for j in everything
-                                                        if j.kind == "floor")
+    floors_of_everything = [j.id for j in everything if j.kind == "floor"]
+    assert sorted(j.id for j in floors_only) == sorted(floors_of_everything)
 
 
 def test_interrupted_run_resumes(tmp_path, capsys):

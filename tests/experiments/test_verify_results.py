@@ -16,6 +16,11 @@ AMD = {**INTEL, "cpu": {"vendor": "AuthenticAMD", "family": "23", "model": "1",
                         "isa": ["avx2"]}, "aten_cpu_capability": "AVX2"}
 
 
+def latest(committed):
+    """The newest rerun's record in committed/verification.json."""
+    return verify_results.recorded_verifications(committed)[-1]
+
+
 def make_results(root, with_floor=True, fingerprint=INTEL):
     jobs = []
     for method, seed in (("feddpr", 0), ("fedavg", 0), ("fedkl", 1)):
@@ -41,7 +46,7 @@ def test_identical_rerun_is_verified_and_cited_in_the_report(tmp_path, capsys):
     make_results(rerun)
     shutil.rmtree(rerun / "runs" / "fedkl-s1")        # the rerun covered a subset
     assert verify_results.main(["--rerun", str(rerun), "--results", str(committed)]) == 0
-    record = json.loads((committed / "verification.json").read_text())
+    record = latest(committed)
     assert record["train"] == {"compared": 2, "identical": 2, "agree": 0, "differ": []}
     assert record["floor"] == {"compared": 1, "identical": 1, "agree": 0, "differ": []}
     assert record["rerun"]["git_commit"] == "feedc0de"
@@ -81,7 +86,7 @@ def test_a_changed_trajectory_or_floor_is_reported(tmp_path):
     (rerun / "runs" / "floor-hover-s0" / "floor.json").write_text(
         json.dumps({"complete": True, "eval_ee": 0.6, "numerics": INTEL}))
     assert verify_results.main(["--rerun", str(rerun), "--results", str(committed)]) == 1
-    record = json.loads((committed / "verification.json").read_text())
+    record = latest(committed)
     promised = " (same numeric class: bits promised)"
     assert record["train"]["differ"] == [{"id": "fedavg-s0", "why": "metrics.csv differs"
                                           + promised}]
@@ -119,7 +124,7 @@ def test_another_cpu_is_judged_by_the_seed_spread_not_by_bits(tmp_path, capsys):
     # last-bits drift amplified over the rounds: other hashes, means well inside the spread
     seeds_of_one_configuration(rerun, AMD, {0: 17.05, 1: 17.38}, floor_ee=0.5 * (1 + 1e-9))
     assert verify_results.main(["--rerun", str(rerun), "--results", str(committed)]) == 0
-    record = json.loads((committed / "verification.json").read_text())
+    record = latest(committed)
     assert record["train"] == {"compared": 2, "identical": 0, "agree": 2, "differ": []}
     assert record["floor"] == {"compared": 1, "identical": 0, "agree": 1, "differ": []}
     assert any("vendor" in d for d in record["numeric_class"]["differences"])
@@ -129,7 +134,7 @@ def test_another_cpu_is_judged_by_the_seed_spread_not_by_bits(tmp_path, capsys):
     shutil.rmtree(rerun)
     seeds_of_one_configuration(rerun, AMD, {0: 17.05, 1: 18.9}, floor_ee=0.55)
     assert verify_results.main(["--rerun", str(rerun), "--results", str(committed)]) == 1
-    record = json.loads((committed / "verification.json").read_text())
+    record = latest(committed)
     assert [d["id"] for d in record["train"]["differ"]] == [
         "fedavg-k10-L300-a0.03-s1-0123abcd"]
     assert "seed standard deviations apart" in record["train"]["differ"][0]["why"]
@@ -162,8 +167,51 @@ def test_target_critic_runs_are_compared_like_floors(tmp_path):
     (rerun / "runs" / "critic-feddpr-s1" / "critic.json").write_text(json.dumps(
         {"complete": True, "ee_fixed": 22.9, "numerics": INTEL}))
     assert verify_results.main(["--rerun", str(rerun), "--results", str(committed)]) == 1
-    record = json.loads((committed / "verification.json").read_text())
+    record = latest(committed)
     assert record["critic"]["compared"] == 2 and record["critic"]["identical"] == 1
     assert record["critic"]["differ"] == [{"id": "critic-feddpr-s1", "why": "critic.json "
                                            "differs (same numeric class: bits promised)"}]
     assert record["floor"]["compared"] == 1        # the floor is still a floor
+
+
+def test_a_partial_rerun_stands_beside_the_earlier_ones(tmp_path):
+    """A rerun of part of the plan adds its record; one that covers an earlier one replaces it.
+
+    A version-1 file (one rerun, no job ids) stays until a rerun compares every job again.
+    """
+    committed, rerun = tmp_path / "results", tmp_path / "rerun"
+    make_results(committed)
+    old = {"format": "feddpr-verification", "version": 1, "date_utc": "2026-12-15",
+           "rerun": {"command": "scripts/feddpr reproduce", "git_commit": "b0d6d08",
+                     "started_utc": "t0", "updated_utc": "t1"},
+           "train": {"compared": 2, "identical": 2, "differ": []},
+           "floor": {"compared": 0, "identical": 0, "differ": []}}
+    (committed / "verification.json").write_text(json.dumps(old))
+
+    def rerun_of(*job_ids, commit):
+        shutil.rmtree(rerun, ignore_errors=True)
+        make_results(rerun)
+        for run in (rerun / "runs").iterdir():
+            if run.name not in job_ids:
+                shutil.rmtree(run)
+        manifest = json.loads((rerun / "manifest.json").read_text())
+        (rerun / "manifest.json").write_text(json.dumps({**manifest, "git_commit": commit}))
+        assert verify_results.main(["--rerun", str(rerun), "--results", str(committed)]) == 0
+        return [r["rerun"]["git_commit"] for r in
+                verify_results.recorded_verifications(committed)]
+
+    assert rerun_of("fedkl-s1", "floor-hover-s0", commit="c0ffee1") == ["b0d6d08", "c0ffee1"]
+    text = report.generate_report(committed).read_text()
+    assert "- **Verified,** by reruns of parts of the plan:" in text
+    assert "  - a rerun at commit `b0d6d08`" in text and "reproduced 2 of 2 training" in text
+    assert ("  - a rerun at commit `c0ffee1`, `scripts/feddpr reproduce --seeds 0` (t0 → t1), "
+            "reproduced 1 of 1 training runs") in text
+    # a rerun of another part stands beside both; one covering c0ffee1's jobs replaces it
+    assert rerun_of("feddpr-s0", commit="c0ffee2") == ["b0d6d08", "c0ffee1", "c0ffee2"]
+    assert rerun_of("fedkl-s1", "floor-hover-s0", "fedavg-s0",
+                    commit="c0ffee3") == ["b0d6d08", "c0ffee2", "c0ffee3"]
+    # every committed job again: the one record left
+    assert rerun_of("feddpr-s0", "fedavg-s0", "fedkl-s1", "floor-hover-s0",
+                    commit="c0ffee4") == ["c0ffee4"]
+    assert "- **Verified:** a rerun at commit `c0ffee4`" in report.generate_report(
+        committed).read_text()
