@@ -17,7 +17,7 @@ AMD = {**INTEL, "cpu": {"vendor": "AuthenticAMD", "family": "23", "model": "1",
 
 
 def latest(committed):
-    """The newest rerun's record in committed/verification.json."""
+    """Return the newest rerun's record in committed/verification.json."""
     return verify_results.recorded_verifications(committed)[-1]
 
 

@@ -155,6 +155,7 @@ def test_max_episodes_ends_the_run_after_that_many():
 
 def test_the_twin_starts_where_the_vehicles_are_and_steps_their_measured_motion():
     loop, out, clock = make_loop(mode="twin", measured_deadline_s=1.0)
+    loop.set_controlled(np.ones(J, bool))
     loop.realtime_tick()
     assert out.published == [] and "UAVs [1, 2, 3]" in out.logs[-1][1]
     starts = np.array([[50.0, 60.0], [70.0, 80.0], [90.0, 100.0]])
@@ -174,6 +175,25 @@ def test_the_twin_starts_where_the_vehicles_are_and_steps_their_measured_motion(
     loop.realtime_tick()
     np.testing.assert_allclose(loop.world.position_m[:2], starts[:2] + [2.0, 0.0])
     assert loop.active.tolist() == [True, True, False]
+
+
+def test_a_twin_on_the_clock_starts_an_episode_once_every_uav_has_a_controller():
+    """A pilot slower to start than the vehicles (torch's import) still flies step 0."""
+    loop, out, clock = make_loop(mode="twin", max_episodes=1)
+    for row in range(J):
+        loop.take_measured(row, 50.0 + 10 * row, 50.0, 0.0, 0.0)
+    loop.set_controlled(np.array([True, False, True]))
+    loop.realtime_tick()
+    assert out.published == []
+    assert out.logs[-1][1] == ("twin: episode 0 waits for a controller of UAVs [2] (a "
+                               "publisher on uav_<j>/action: the pilot, the agents or your "
+                               "own)")
+    loop.set_controlled(np.ones(J, bool))
+    clock.now += 0.5
+    for row in range(J):
+        loop.take_measured(row, 50.0 + 10 * row, 50.0, 0.0, 0.0)
+    loop.realtime_tick()
+    assert out.published == [(0, 0, False)]
 
 
 def test_a_twin_paced_by_training_agents_steps_at_a_tick_once_all_answered():

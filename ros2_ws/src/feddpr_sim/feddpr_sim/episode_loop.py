@@ -145,6 +145,7 @@ class EpisodeLoop:
         self.barrier = LockstepBarrier(j, lockstep=self.lockstep, now=clock())
         self.measured = MeasuredFleet(j, measured_deadline_s) if mode == "twin" else None
         self.awaiting_vehicles = False
+        self.controlled = np.zeros(j, dtype=bool)   # twin: a publisher on each action topic
         self.said_waiting_at = -math.inf
         self.active = np.ones(j, dtype=bool)
         self.last_reward = np.zeros(j)
@@ -294,6 +295,10 @@ class EpisodeLoop:
         return len(refused) < len(rows)
 
     # ------------------------------------------------------------------ stepping
+    def set_controlled(self, controlled: np.ndarray) -> None:
+        """Record which UAVs have a publisher on their action topic (a twin on the clock)."""
+        self.controlled = np.asarray(controlled, dtype=bool)
+
     def set_alive(self, alive: np.ndarray) -> None:
         """Record which agents are on the graph (a publisher on their action topic)."""
         back, gone = self.barrier.set_alive(alive)
@@ -354,11 +359,17 @@ class EpisodeLoop:
     def realtime_tick(self, deadline_s: float = 5.0) -> None:
         """Realtime and twin timer: one step (the twin's step 0 waits for every vehicle).
 
+        A twin on the clock also waits at step 0 for a controller of every UAV.
+
         A twin paced by its agents steps only once each live agent answered, or past
         ``deadline_s`` mid-episode.
         """
         if self.awaiting_vehicles:
-            if self.place_measured_vehicles():
+            # a twin on the clock starts an episode only with every UAV controlled, or a
+            # pilot still importing torch would see its first steps flown without it
+            uncontrolled = [] if self.lockstep else [
+                u for u, ok in zip(self.uav_ids, self.controlled) if not ok]
+            if not uncontrolled and self.place_measured_vehicles():
                 self.awaiting_vehicles = False
                 self.publish()
             else:
@@ -367,8 +378,12 @@ class EpisodeLoop:
                     self.said_waiting_at = now
                     silent = [u for u, ok in zip(self.uav_ids, self.measured.fresh(now))
                               if not ok]
-                    self.out.log("info", f"twin: episode {self.episode} waits for the "
-                                 f"measured state of UAVs {silent}")
+                    waits = [f"the measured state of UAVs {silent}"] if silent else []
+                    if uncontrolled:
+                        waits.append(f"a controller of UAVs {uncontrolled} (a publisher on "
+                                     "uav_<j>/action: the pilot, the agents or your own)")
+                    self.out.log("info", f"twin: episode {self.episode} waits for "
+                                 + " and ".join(waits))
             return
         if self.world.done:
             self.next_episode()

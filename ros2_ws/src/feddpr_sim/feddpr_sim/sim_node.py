@@ -48,7 +48,9 @@ Modes:
             A vehicle not heard from within ``measured_deadline_s`` stays put and is
             reported inactive. ``twin_pacing:=agents``: agents train online with the
             vehicles in the loop (a tick steps once every live agent answered; the server's
-            round_status is followed as in lockstep); ``clock`` (default): every tick steps.
+            round_status is followed as in lockstep); ``clock`` (default): every tick steps,
+            and an episode starts once every UAV also has a controller (a publisher on
+            its ``uav_<j>/action``: the pilot, or your own).
 
 What is flown and when it steps (the modes above, the deadline, the end of a run) is the
 ROS-free ``EpisodeLoop``; this node hands it the actions, measured states, round_status, the
@@ -295,6 +297,9 @@ class SimNode(Node):
             return
         if self.loop.lockstep:
             self.refresh_agents()
+        elif self.loop.awaiting_vehicles:   # a twin on the clock, at an episode's start
+            self.loop.set_controlled(np.array([self.count_publishers(t) > 0
+                                               for t in self.action_topics]))
         self.refresh_listeners()
         self.loop.realtime_tick(self.step_deadline_s)
 
