@@ -71,7 +71,7 @@ def seed_band(curves: Sequence[tuple[np.ndarray, np.ndarray]], level: float = 0.
     return grid, mean, mean - half, mean + half
 
 
-def _save(fig, out_png: str | Path) -> Path:
+def save_figure(fig, out_png: str | Path) -> Path:
     out_png = Path(out_png)
     atomic_write_with(out_png, lambda fh: fig.savefig(fh, format="png", dpi=110))
     plt.close(fig)
@@ -119,7 +119,7 @@ def plot_learning_curves(runs: Mapping[str, object], out_png: str | Path, title:
     band = "mean and 95% CI over seeds" if any(len(g) > 1 for g in loaded.values()) else ""
     fig.suptitle(f"{title}" + (f" — {band}" if band else ""))
     fig.tight_layout()
-    return _save(fig, out_png)
+    return save_figure(fig, out_png)
 
 
 def plot_sweep(points: Mapping[str, Mapping[float, Mapping[str, tuple[float, float, float]]]],
@@ -150,7 +150,7 @@ def plot_sweep(points: Mapping[str, Mapping[float, Mapping[str, tuple[float, flo
     axes[0].legend(fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
-    return _save(fig, out_png)
+    return save_figure(fig, out_png)
 
 
 def plot_bars(groups: Mapping[str, Mapping[str, tuple[float, float, float]]],
@@ -172,4 +172,4 @@ def plot_bars(groups: Mapping[str, Mapping[str, tuple[float, float, float]]],
         ax.grid(alpha=0.3, axis="y")
     fig.suptitle(title)
     fig.tight_layout()
-    return _save(fig, out_png)
+    return save_figure(fig, out_png)

@@ -38,6 +38,7 @@ import numpy as np  # noqa: E402
 
 import feddpr_plots as plots  # noqa: E402
 import feddpr_stats as st  # noqa: E402
+import report_studies  # noqa: E402
 from reproduce import RESULT_FILES  # noqa: E402 -- the jobs that write one file (floor, critic)
 from feddpr_core import numerics  # noqa: E402
 from feddpr_results import (METRICS, RunData, atomic_write_text, last_window,  # noqa: E402
@@ -1384,6 +1385,7 @@ def generate_report(out: str | Path) -> Path:
         "",
         *section_learner(res, tables, figures, learner),
         *section_target_critic(res, critic),
+        *report_studies.sections(out, figures),
         "## Communication",
         "",
         comm_md,
