@@ -22,6 +22,7 @@ from typing import Sequence
 
 import numpy as np
 
+import feddpr_plots as plots
 import feddpr_stats as st
 
 SWEEP_SETTINGS = re.compile(r"(\{[^{}]*\});")     # the overrides in a table.md's first line
@@ -45,6 +46,12 @@ def _fmt_ci(c: tuple[float, float, float], digits: int) -> str:
     return f"{mean:+.{digits}f} [{lo:+.{digits}f}, {hi:+.{digits}f}]"
 
 
+def _section(title: str, prose: str, figure: Path | None, caption: str,
+             table: str) -> list[str]:
+    return [f"## {title}", "", prose, "",
+            f"![{caption}](figures/{figure.name})" if figure else "", "", table, ""]
+
+
 def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
@@ -65,9 +72,7 @@ def section_proximal_sweep(out: Path, figures: Path) -> list[str]:
     held = sorted((float(r["predicted_pull_first_round"]), r["label"]) for r in rows
                   if float(r["drift_vs_fedavg"]) < 0.9)
     paper = next((r for r in rows if r["label"] == PAPER_FEDDPR), None)
-    return [
-        "## Can the proximal terms act? The μ sweep of the PPO learners",
-        "",
+    prose = (
         "Under SGD at learning rate lr a proximal term μ/2·‖θ − θ_anchor‖² moves θ towards "
         "its anchor by lr·μ of the gap at each step, so the steps of a round remove at most "
         "1 − (1 − lr·μ)^steps of the drift (*SGD pull per round, predicted*: an upper bound, "
@@ -81,17 +86,12 @@ def section_proximal_sweep(out: Path, figures: Path) -> list[str]:
            "No setting brings the drift below 0.9 of FedAvg's. ")
         + "(`results/proximal/`, `scripts/feddpr proximal_sweep`, "
         f"{', '.join(rounds)} rounds, the paper's configuration otherwise; docs/learning.md, "
-        "\"Can the proximal terms act?\")",
-        "",
-        f"![The PPO learners' μ sweep](figures/{figure.name})" if figure else "",
-        "",
-        table,
-        "",
-    ]
+        "\"Can the proximal terms act?\")")
+    return _section("Can the proximal terms act? The μ sweep of the PPO learners", prose,
+                    figure, "The PPO learners' μ sweep", table)
 
 
 def _plot_proximal(rows: list[dict], png: Path) -> Path | None:
-    import feddpr_plots as plots
     plt = plots.plt
     pull = np.array([float(r["predicted_pull_first_round"]) for r in rows])
     if not len(pull):
@@ -188,9 +188,7 @@ def section_critic_sweep(out: Path, figures: Path) -> list[str]:
              _fmt_ci(p["reward_per_episode"], 0),
              f"{p['floor'][0]:.2f} / {p['floor'][1]:,.0f}"] for i, p in enumerate(points, 1)]
     figure = _plot_critic(points, figures / "target_critic_sweep.png")
-    return [
-        "## The target critic's μ sweep",
-        "",
+    prose = (
         "The critic's local fit is exact: (G + (ridge + Σμ)·I)⁻¹ (M + Σ μ·anchor), so a μ "
         "outweighs the data along every direction where the features' second moments G are "
         "smaller than it (their eigenvalues run from 5·10⁻⁴ to 4·10²), unlike the PPO "
@@ -200,18 +198,14 @@ def section_critic_sweep(out: Path, figures: Path) -> list[str]:
         "FedDPR (μ_global 5·10⁻³ → 10⁻⁴, μ_local 10⁻³) and FedProx (μ 10⁻³). "
         "(`results/target_critic/`, `scripts/feddpr target_critic --set KEY=VALUE`, 200 "
         "rounds, the learner preset; docs/learning.md, \"A federated critic above "
-        "kmax_dash\".)",
-        "",
-        f"![The target critic's μ sweep](figures/{figure.name})" if figure else "",
-        "",
-        _table(["#", "critic", "n", "local spread", "EE − kmax_dash", "reward − kmax_dash",
-                "unseen layouts: EE −", "unseen: reward −", "kmax_dash EE / reward"], rows),
-        "",
-    ]
+        "kmax_dash\".)")
+    table = _table(["#", "critic", "n", "local spread", "EE − kmax_dash", "reward − kmax_dash",
+                    "unseen layouts: EE −", "unseen: reward −", "kmax_dash EE / reward"], rows)
+    return _section("The target critic's μ sweep", prose, figure,
+                    "The target critic's μ sweep", table)
 
 
 def _plot_critic(points: list[dict], png: Path) -> Path | None:
-    import feddpr_plots as plots
     plt = plots.plt
     if not points:
         return None
@@ -246,24 +240,17 @@ def section_generalisation(out: Path, figures: Path) -> list[str]:
     rows = _rows(path)
     table = (out / "generalisation" / "table.md").read_text(encoding="utf-8").strip()
     figure = _plot_generalisation(rows, figures / "generalisation.png")
-    return [
-        "## Generalisation: the training layout against unseen ones",
-        "",
+    prose = (
         "Every run trains on one UE layout per area (`env.ue_layout: fixed`). Here each "
         "Fig. 3 global model and each floor flies the held-out episodes twice: with the "
         "training layouts, and with UE layouts drawn anew per episode (`per_episode`). "
         "(`results/generalisation/`, `scripts/feddpr generalisation`; the target critic's "
-        "unseen-layout columns are in its sections above.)",
-        "",
-        f"![Training layout against unseen ones](figures/{figure.name})" if figure else "",
-        "",
-        table,
-        "",
-    ]
+        "unseen-layout columns are in its sections above.)")
+    return _section("Generalisation: the training layout against unseen ones", prose, figure,
+                    "Training layout against unseen ones", table)
 
 
 def _plot_generalisation(rows: list[dict], png: Path) -> Path | None:
-    import feddpr_plots as plots
     plt = plots.plt
     labels = list(dict.fromkeys(r["row"] for r in rows))
     if not labels:
