@@ -161,6 +161,12 @@ class FleetMessages:
                              uav_ids=self.uav_ids, uav_active=active.tolist(),
                              uav_energy_efficiency=per_uav.energy_efficiency_kbits_per_j.tolist(),
                              uav_average_aoi=per_uav.avg_aoi_s.tolist(),
-                             uav_cumulative_reward=per_uav.cumulative_reward.tolist())
+                             uav_cumulative_reward=per_uav.cumulative_reward.tolist(),
+                             energy_j=float(fleet.total_energy_j),
+                             data_kbit=8.0 * float(fleet.total_data_kb),
+                             collisions=int(fleet.collisions),
+                             uav_energy_j=per_uav.total_energy_j.tolist(),
+                             uav_data_kbit=(8.0 * per_uav.total_data_kb).tolist(),
+                             uav_collisions=per_uav.collisions.astype(int).tolist())
         msg.header.stamp, msg.header.frame_id = stamp, self.frame_id
         return msg
