@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import ast
 import csv
+import json
 import math
 import re
 from pathlib import Path
@@ -24,8 +25,10 @@ import numpy as np
 
 import feddpr_plots as plots
 import feddpr_stats as st
+from target_critic import LAYOUTS
 
 SWEEP_SETTINGS = re.compile(r"(\{[^{}]*\});")     # the overrides in a table.md's first line
+RESULT_KEYS = tuple(f"{metric}_{layout}" for layout, _ in LAYOUTS for metric in ("ee", "reward"))
 PAPER_FEDDPR = "feddpr mu_global=0.005->0.0001, mu_local=0.001"   # proximal_sweep's label
 
 
@@ -125,7 +128,7 @@ def critic_sweep_points(out: Path) -> list[dict]:
     each study directory, in name order.
     """
     sources: list[tuple[str, dict, list[dict]]] = []
-    plan = [json_row(p) for p in sorted((out / "runs").glob("critic-*/critic.json"))]
+    plan = [_plan_row(p) for p in sorted((out / "runs").glob("critic-*/critic.json"))]
     if plan:
         sources.append(("the plan (`runs/critic-*`)", {}, plan))
     for kind in ("sweep", "heterogeneity"):
@@ -144,19 +147,18 @@ def critic_sweep_points(out: Path) -> list[dict]:
             point = {"source": name, "method": method, "settings": settings,
                      "n": len(mine), "spread": float(np.mean([float(r["spread"])
                                                               for r in mine]))}
-            for key in ("ee_fixed", "reward_fixed", "ee_per_episode", "reward_per_episode"):
+            for key in RESULT_KEYS:
                 point[key] = _ci([float(r[key]) - float(floor[key]) for r in mine])
             point["floor"] = (float(floor["ee_fixed"]), float(floor["reward_fixed"]))
             points.append(point)
     return points
 
 
-def json_row(path: Path) -> dict:
-    import json
+def _plan_row(path: Path) -> dict:
+    """Return a plan's critic.json as the row of a study's table.csv (None as "nan")."""
     data = json.loads(path.read_text(encoding="utf-8"))
-    return {k: (data.get(k) if data.get(k) is not None else "nan")
-            for k in ("method", "seed", "spread", "ee_fixed", "reward_fixed",
-                      "ee_per_episode", "reward_per_episode")}
+    return {key: "nan" if data.get(key) is None else data[key]
+            for key in ("method", "seed", "spread", *RESULT_KEYS)}
 
 
 def _study_settings(study: Path) -> dict:
