@@ -1192,7 +1192,8 @@ def _verification_lines(out: Path) -> list[str]:
         return ["- **Verified:** verification.json is unreadable"]
     if len(lines) == 1:
         return [f"- **Verified:** {lines[0]}"]
-    return ["- **Verified,** by reruns of parts of the plan:",
+    return ["- **Verified,** by these reruns (a rerun of part of the plan stands beside the "
+            "earlier ones):",
             *(f"  - {line}" for line in lines)]
 
 
@@ -1212,9 +1213,13 @@ def _rerun_sentence(v: dict) -> str:
             f"({time_span(h.get('started_utc'), h.get('updated_utc'))})" for h in earlier))
     klass = v.get("numeric_class") or {"same": True}
     if not klass["same"]:
-        line += (f"; of another numeric class ({'; '.join(klass['differences'])}), "
-                 f"{train.get('agree', 0)} training runs and {floor.get('agree', 0)} floors "
-                 "agree within the numeric contract")
+        agree = train.get("agree", 0) + floor.get("agree", 0) + (v.get("critic") or {}).get(
+            "agree", 0)
+        line += ("; its machine and the committed runs' differ in numeric class ("
+                 f"{'; '.join(klass['differences'])}), where the contract promises agreement, "
+                 "not bits" + (f": {train.get('agree', 0)} training runs and "
+                               f"{floor.get('agree', 0)} floors that differ in bits agree "
+                               "within it" if agree else ""))
     critic = v.get("critic") or {"compared": 0, "differ": []}
     if critic["compared"]:
         line += (f"; {critic['identical']} of {critic['compared']} target-critic runs bit for "

@@ -130,6 +130,9 @@ def test_another_cpu_is_judged_by_the_seed_spread_not_by_bits(tmp_path, capsys):
     assert any("vendor" in d for d in record["numeric_class"]["differences"])
     out = capsys.readouterr().out
     assert "REPRODUCED" in out and "another numeric class" in out
+    text = report.generate_report(committed).read_text()
+    assert "differ in numeric class (" in text
+    assert "2 training runs and 1 floors that differ in bits agree within it" in text
     # a real change (here seed 1's EE 1.5 Kbits/J off, > 3 sd of 0.31) is still caught
     shutil.rmtree(rerun)
     seeds_of_one_configuration(rerun, AMD, {0: 17.05, 1: 18.9}, floor_ee=0.55)
@@ -202,7 +205,7 @@ def test_a_partial_rerun_stands_beside_the_earlier_ones(tmp_path):
 
     assert rerun_of("fedkl-s1", "floor-hover-s0", commit="c0ffee1") == ["b0d6d08", "c0ffee1"]
     text = report.generate_report(committed).read_text()
-    assert "- **Verified,** by reruns of parts of the plan:" in text
+    assert "- **Verified,** by these reruns (a rerun of part of the plan stands beside" in text
     assert "  - a rerun at commit `b0d6d08`" in text and "reproduced 2 of 2 training" in text
     assert ("  - a rerun at commit `c0ffee1`, `scripts/feddpr reproduce --seeds 0` (t0 → t1), "
             "reproduced 1 of 1 training runs") in text
