@@ -108,6 +108,10 @@ def ros2(*args: str, timeout_s: float = 60.0, env: dict | None = None
                           timeout=timeout_s)
 
 
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 class Started:
     """A process started in its own group, its output in a log file."""
 
@@ -115,8 +119,12 @@ class Started:
         self.cmd, self.log = cmd, log
         log.parent.mkdir(parents=True, exist_ok=True)
         with open(log, "w") as fh:
+            # With Ctrl-C's default disposition, as a terminal starts it: a suite run in the
+            # background (nohup, a CI runner) passes SIGINT down ignored, and a process
+            # started so rightly ignores a SIGINT sent to it alone.
             self.proc = subprocess.Popen(cmd, env=env, cwd=cwd, stdout=fh,
-                                         stderr=subprocess.STDOUT, start_new_session=True)
+                                         stderr=subprocess.STDOUT, start_new_session=True,
+                                         preexec_fn=_default_sigint)
 
     def output(self) -> str:
         return self.log.read_text(errors="replace")

@@ -6,15 +6,17 @@ from pathlib import Path
 
 from workspace_packages import PYTHON_PACKAGES as PACKAGES, SRC
 
-# The thin adapters, the ROS helpers they share and the message builders (the sim's, a model
-# chunk's): the only modules allowed to use rclpy or the generated interfaces.
+# The thin adapters, the ROS helpers they share (the launch files' SIGTERM route among them)
+# and the message builders (the sim's, a model chunk's): the only modules allowed to use
+# rclpy, launch or the generated interfaces.
 ROS_LAYER = {"feddpr_sim.sim_node", "feddpr_sim.sim_messages", "feddpr_core.ros_params",
+             "feddpr_core.launch_signals",
              "feddpr_core.lean_wait", "feddpr_core.qos", "feddpr_agents.agent_node",
              "feddpr_core.model_transfer", "feddpr_server.server_node",
              "feddpr_bridge.bridge_node", "feddpr_bridge.emulator_node",
              "feddpr_bridge.pilot_node"}
 ROS_ROOTS = {"rclpy", "feddpr_msgs", "std_msgs", "geometry_msgs", "nav_msgs", "builtin_interfaces",
-             "rcl_interfaces", "std_srvs"}
+             "rcl_interfaces", "std_srvs", "launch"}
 
 
 def modules():

@@ -12,7 +12,7 @@
   <depend>rcl_interfaces</depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <exec_depend>launch</exec_depend>           <!-- launch_signals, for the launch files only -->
+  <exec_depend>ros2launch</exec_depend>       <!-- launch_signals, for the launch files only -->
   <test_depend>python3-pytest</test_depend>
 
   <export>
