@@ -12,7 +12,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -160,6 +160,13 @@ def window_means(run: RunData, window: int | None = None) -> dict[str, float]:
 
 
 # ---- atomic writes: a crash never leaves a half-written output file ---------------------
+def md_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    """Return a Markdown table of ``header`` and ``rows`` (cells as str())."""
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     atomic_write_with(path, lambda fh: fh.write(data))
 

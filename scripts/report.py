@@ -39,10 +39,11 @@ import numpy as np  # noqa: E402
 import feddpr_plots as plots  # noqa: E402
 import feddpr_stats as st  # noqa: E402
 import report_studies  # noqa: E402
+from verify_results import recorded_verifications  # noqa: E402
 from reproduce import RESULT_FILES  # noqa: E402 -- the jobs that write one file (floor, critic)
 from feddpr_core import numerics  # noqa: E402
 from feddpr_results import (METRICS, RunData, atomic_write_text, last_window,  # noqa: E402
-                            load_run, window_means)
+                            load_run, md_table, window_means)
 
 REL_TOL = 0.10             # "approximately v" = within +-10% of v
 PCT_TOL = 0.10             # "+61%" = within +-10 percentage points
@@ -163,12 +164,6 @@ def fmt_ci(ci: st.MeanCI, nd: int = 2) -> str:
 
 def fmt_pct(x: float) -> str:
     return "—" if not math.isfinite(x) else f"{100 * x:+.1f}%"
-
-
-def md_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
-    return "\n".join(lines)
 
 
 def write_csv(path: Path, header: Sequence[str], rows: Sequence[Sequence[Any]]) -> None:
@@ -1185,10 +1180,10 @@ def _verification_lines(out: Path) -> list[str]:
     if not path.exists():
         return []
     try:
-        v = json.loads(path.read_text(encoding="utf-8"))
-        records = v["verifications"] if v.get("version", 1) >= 2 else [v]
-        lines = [_rerun_sentence(record) for record in records]
-    except (OSError, json.JSONDecodeError, KeyError, TypeError, AttributeError):
+        lines = [_rerun_sentence(record) for record in recorded_verifications(out)]
+    except (KeyError, TypeError, AttributeError):
+        lines = []
+    if not lines:
         return ["- **Verified:** verification.json is unreadable"]
     if len(lines) == 1:
         return [f"- **Verified:** {lines[0]}"]
@@ -1213,13 +1208,11 @@ def _rerun_sentence(v: dict) -> str:
             f"({time_span(h.get('started_utc'), h.get('updated_utc'))})" for h in earlier))
     klass = v.get("numeric_class") or {"same": True}
     if not klass["same"]:
-        agree = train.get("agree", 0) + floor.get("agree", 0) + (v.get("critic") or {}).get(
-            "agree", 0)
         line += ("; its machine and the committed runs' differ in numeric class ("
                  f"{'; '.join(klass['differences'])}), where the contract promises agreement, "
                  "not bits" + (f": {train.get('agree', 0)} training runs and "
                                f"{floor.get('agree', 0)} floors that differ in bits agree "
-                               "within it" if agree else ""))
+                               "within it" if train.get("agree") or floor.get("agree") else ""))
     critic = v.get("critic") or {"compared": 0, "differ": []}
     if critic["compared"]:
         line += (f"; {critic['identical']} of {critic['compared']} target-critic runs bit for "

@@ -25,6 +25,7 @@ import numpy as np
 
 import feddpr_plots as plots
 import feddpr_stats as st
+from feddpr_results import md_table
 from target_critic import LAYOUTS
 
 SWEEP_SETTINGS = re.compile(r"(\{[^{}]*\});")     # the overrides in a table.md's first line
@@ -53,12 +54,6 @@ def _section(title: str, prose: str, figure: Path | None, caption: str,
              table: str) -> list[str]:
     return [f"## {title}", "", prose, "",
             f"![{caption}](figures/{figure.name})" if figure else "", "", table, ""]
-
-
-def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
-    return "\n".join(lines)
 
 
 # ------------------------------------------------------------------ the PPO learners
@@ -201,8 +196,9 @@ def section_critic_sweep(out: Path, figures: Path) -> list[str]:
         "(`results/target_critic/`, `scripts/feddpr target_critic --set KEY=VALUE`, 200 "
         "rounds, the learner preset; docs/learning.md, \"A federated critic above "
         "kmax_dash\".)")
-    table = _table(["#", "critic", "n", "local spread", "EE − kmax_dash", "reward − kmax_dash",
-                    "unseen layouts: EE −", "unseen: reward −", "kmax_dash EE / reward"], rows)
+    header = ["#", "critic", "n", "local spread", "EE − kmax_dash", "reward − kmax_dash",
+              "unseen layouts: EE −", "unseen: reward −", "kmax_dash EE / reward"]
+    table = md_table(header, rows)
     return _section("The target critic's μ sweep", prose, figure,
                     "The target critic's μ sweep", table)
 

@@ -188,7 +188,6 @@ def verify(rerun: Path, committed: Path) -> dict[str, Any]:
         else:
             counts[kind]["differ"].append({"id": run.name, "why": beyond})
     return {
-        "format": "feddpr-verification", "version": 1,
         "date_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "rerun": {k: manifest.get(k) for k in ("command", "git_commit", "git_dirty",
                                                "git_dirty_paths", "started_utc",
