@@ -114,7 +114,7 @@ def _safe_action(want: complex, here: complex, vel: complex, amax: float, cfg: E
     """
     step_s = cfg.step_s
     ideal = (want - vel) / (step_s * amax)
-    ideal = complex(np.clip(ideal.real, -1, 1), np.clip(ideal.imag, -1, 1))
+    ideal = complex(min(max(ideal.real, -1.0), 1.0), min(max(ideal.imag, -1.0), 1.0))
     actions = np.concatenate([[ideal], CANDIDATE_ACTIONS])
     actions = np.clip(actions.real, -1, 1) + 1j * np.clip(actions.imag, -1, 1)
     new_vel = vel + amax * actions * step_s
@@ -125,7 +125,12 @@ def _safe_action(want: complex, here: complex, vel: complex, amax: float, cfg: E
     end = np.clip(end.real, 0, cfg.map_size_m) + 1j * np.clip(end.imag, 0, cfg.map_size_m)
     clearance = np.full(actions.shape, np.inf)
     move = end - here
-    for c, r in zip(centers, radii):
+    # A disc farther than any move plus the largest braking margin leaves every action's
+    # clearance above its margin, so it cannot decide the choice: skip it (same result).
+    reach = (np.abs(move).max() + BRAKE_CLEARANCE_M + 0.5 * np.abs(new_vel).max() ** 2 / amax
+             + 1.0)
+    near = np.abs(centers[:, 0] + 1j * centers[:, 1] - here) - radii <= reach
+    for c, r in zip(centers[near], radii[near]):
         to_c = complex(*c) - here
         t = np.clip((to_c * np.conj(move)).real / np.maximum(np.abs(move) ** 2, 1e-12), 0, 1)
         clearance = np.minimum(clearance, np.abs(to_c - t * move) - r)
