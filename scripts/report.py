@@ -1146,6 +1146,19 @@ def _wall_time_line(res: Results) -> str:
             "core-hours in all (summaries' wall_time_s)")
 
 
+def _date_line(m: dict) -> str:
+    """Return the date line: this invocation's dates, and how many wrote the directory."""
+    line = (f"- **Date (UTC):** {m.get('started_utc')} → {m.get('updated_utc')}; status "
+            f"`{m.get('status')}`")
+    history = m.get("history") or []
+    if history:
+        commits = {h.get("git_commit") for h in history} | {m.get("git_commit")}
+        line += (f". The results were written by {len(history) + 1} invocations at "
+                 f"{len(commits)} commits, the first started "
+                 f"{history[0].get('started_utc')} (`manifest.json`, `history`)")
+    return line
+
+
 def dirty_note(manifest: dict, subject: str = "working tree") -> str:
     """Return " (<subject> had uncommitted changes[: paths])" or "" for a manifest.
 
@@ -1192,15 +1205,22 @@ def _verification_lines(out: Path) -> list[str]:
             *(f"  - {line}" for line in lines)]
 
 
+def _and_list(items: list[str]) -> str:
+    return ", ".join(items[:-1]) + (" and " if len(items) > 1 else "") + items[-1]
+
+
 def _rerun_sentence(v: dict) -> str:
     rerun, train, floor = v["rerun"], v["train"], v["floor"]
+    critic = v.get("critic") or {"compared": 0, "identical": 0, "differ": []}
+    parts = [f"{kind['identical']} of {kind['compared']} {name}"
+             for kind, name in ((train, "training runs (final model hash and metrics.csv "
+                                 "bytes)"), (floor, "floors"), (critic, "target-critic runs"))
+             if kind["compared"]] or ["nothing (no job in common)"]
     line = (f"a rerun at commit `{rerun.get('git_commit')}`"
             + dirty_note(rerun, "its working tree")
             + f", `{rerun.get('command')}` "
             f"({time_span(rerun.get('started_utc'), rerun.get('updated_utc'))}), "
-            f"reproduced {train['identical']} of "
-            f"{train['compared']} training runs (final model hash and metrics.csv bytes) and "
-            f"{floor['identical']} of {floor['compared']} floors bit for bit")
+            "reproduced " + _and_list(parts) + " bit for bit")
     earlier = v.get("rerun_earlier_invocations") or []
     if earlier:
         line += ("; the rerun resumed runs of earlier invocations: " + ", ".join(
@@ -1213,10 +1233,8 @@ def _rerun_sentence(v: dict) -> str:
                  "not bits" + (f": {train.get('agree', 0)} training runs and "
                                f"{floor.get('agree', 0)} floors that differ in bits agree "
                                "within it" if train.get("agree") or floor.get("agree") else ""))
-    critic = v.get("critic") or {"compared": 0, "differ": []}
-    if critic["compared"]:
-        line += (f"; {critic['identical']} of {critic['compared']} target-critic runs bit for "
-                 f"bit ({critic.get('agree', 0)} agree)")
+    if critic.get("agree"):
+        line += f"; {critic['agree']} target-critic runs differ in bits and agree"
     differ = train["differ"] + floor["differ"] + critic["differ"]
     if differ:
         line += "; **differ:** " + ", ".join(f"{d['id']} ({d['why']})" for d in differ)
@@ -1269,11 +1287,10 @@ def generate_report(out: str | Path) -> Path:
     lines = [
         "# FedDPR reproduction report",
         "",
-        f"- **Commit:** `{m.get('git_commit')}`" + dirty_note(m),
+        f"- **Commit (the last invocation):** `{m.get('git_commit')}`" + dirty_note(m),
         f"- **Command:** `{m.get('command')}`",
         *_verification_lines(out),
-        f"- **Date (UTC):** {m.get('started_utc')} → {m.get('updated_utc')}; status "
-        f"`{m.get('status')}`",
+        _date_line(m),
         f"- **Machine:** {machine.get('hostname')}, {machine.get('platform')}, "
         f"{machine.get('cpu_count')} CPUs, Python {machine.get('python')}, torch "
         f"{machine.get('torch')}",

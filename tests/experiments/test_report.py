@@ -320,3 +320,14 @@ def test_the_target_critic_is_tested_against_kmax_dash_and_concluded(results_dir
 def test_direction_words_follow_the_adjusted_p_and_the_metric(diffs, higher, p, word):
     test = report.st.paired_test({s: d for s, d in enumerate(diffs)}, {s: 0.0 for s in range(3)})
     assert report._direction_word(test, higher, p) == word
+
+
+def test_the_date_line_counts_every_invocation_that_wrote_the_results():
+    last = {"started_utc": "t2", "updated_utc": "t3", "status": "complete", "git_commit": "c",
+            "history": [{"started_utc": "t0", "git_commit": "a"},
+                        {"started_utc": "t1", "git_commit": "b"}]}
+    assert report._date_line(last) == (
+        "- **Date (UTC):** t2 → t3; status `complete`. The results were written by 3 "
+        "invocations at 3 commits, the first started t0 (`manifest.json`, `history`)")
+    alone = {k: v for k, v in last.items() if k != "history"}
+    assert report._date_line(alone) == "- **Date (UTC):** t2 → t3; status `complete`"

@@ -211,8 +211,13 @@ def test_a_partial_rerun_stands_beside_the_earlier_ones(tmp_path):
             "reproduced 1 of 1 training runs") in text
     # a rerun of another part stands beside both; one covering c0ffee1's jobs replaces it
     assert rerun_of("feddpr-s0", commit="c0ffee2") == ["b0d6d08", "c0ffee1", "c0ffee2"]
+    # a rerun of floors only names what it compared, not "0 of 0 training runs"
+    assert rerun_of("floor-hover-s0", commit="c0ffee5")[-1] == "c0ffee5"
+    text = report.generate_report(committed).read_text()
+    assert "(t0 → t1), reproduced 1 of 1 floors bit for bit" in text
+    assert "0 of 0" not in text
     assert rerun_of("fedkl-s1", "floor-hover-s0", "fedavg-s0",
-                    commit="c0ffee3") == ["b0d6d08", "c0ffee2", "c0ffee3"]
+                    commit="c0ffee3") == ["b0d6d08", "c0ffee2", "c0ffee3"]    # and c0ffee5
     # every committed job again: the one record left
     assert rerun_of("feddpr-s0", "fedavg-s0", "fedkl-s1", "floor-hover-s0",
                     commit="c0ffee4") == ["c0ffee4"]
