@@ -86,3 +86,12 @@ def test_second_setup_with_nothing_changed_does_no_work():
                           capture_output=True, text=True, cwd=REPO, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert "installing" not in proc.stdout and "building" not in proc.stdout, proc.stdout
+
+
+def test_the_test_command_runs_two_workers_unless_the_caller_chose():
+    parallel = bootstrap_module().parallel_args
+    assert parallel([]) == ["-n", "2", "--dist", "loadfile"]
+    assert parallel(["-k", "lint", "-q"]) == ["-n", "2", "--dist", "loadfile"]
+    for chosen in (["-n", "0"], ["-n4"], ["--numprocesses=1"], ["--dist", "load"],
+                   ["-p", "no:xdist"]):
+        assert parallel(chosen) == [], chosen
