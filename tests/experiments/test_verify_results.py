@@ -177,6 +177,30 @@ def test_target_critic_runs_are_compared_like_floors(tmp_path):
     assert record["floor"]["compared"] == 1        # the floor is still a floor
 
 
+def test_critic_runs_alone_that_agree_on_another_cpu_are_said_so(tmp_path):
+    committed, rerun = tmp_path / "results", tmp_path / "rerun"
+    make_results(committed)
+    (rerun / "runs" / "critic-feddpr-s0").mkdir(parents=True)
+    shutil.copy(committed / "manifest.json", rerun / "manifest.json")
+    for root, ee, numerics in ((committed, 22.8, INTEL), (rerun, 22.8 * (1 + 1e-9), AMD)):
+        (root / "runs" / "critic-feddpr-s0").mkdir(parents=True, exist_ok=True)
+        (root / "runs" / "critic-feddpr-s0" / "critic.json").write_text(json.dumps(
+            {"complete": True, "ee_fixed": ee, "numerics": numerics}))
+    assert verify_results.main(["--rerun", str(rerun), "--results", str(committed)]) == 0
+    record = latest(committed)
+    assert record["critic"] == {"compared": 1, "identical": 0, "agree": 1, "differ": []}
+    assert record["train"]["compared"] == record["floor"]["compared"] == 0
+    text = report.generate_report(committed).read_text()
+    assert "reproduced 0 of 1 target-critic runs bit for bit" in text
+    assert "1 target-critic runs differ in bits and agree" in text
+    assert "training runs and" not in text.split("**Verified")[1].split("\n- ")[0]
+    # one beyond the floors' tolerance is caught
+    (rerun / "runs" / "critic-feddpr-s0" / "critic.json").write_text(json.dumps(
+        {"complete": True, "ee_fixed": 22.9, "numerics": AMD}))
+    assert verify_results.main(["--rerun", str(rerun), "--results", str(committed)]) == 1
+    assert latest(committed)["critic"]["differ"][0]["id"] == "critic-feddpr-s0"
+
+
 def test_a_partial_rerun_stands_beside_the_earlier_ones(tmp_path):
     """A rerun of part of the plan adds its record; one that covers an earlier one replaces it.
 
