@@ -4,6 +4,7 @@
     scripts/feddpr target_choice            (about 5 minutes on one core)
     scripts/feddpr target_choice --fixed    (about 6 minutes more)
     scripts/feddpr target_choice --bandit   (about 5 minutes more)
+    scripts/feddpr target_choice --set env.heterogeneity_alpha=0.06   (any key over the preset)
 
 kmax_dash flies each UAV to the nearest point whose disc holds the most UEs, counted up to
 K_max, and hovers there. Here each UAV of an episode has 40 candidate targets instead: the
@@ -13,6 +14,8 @@ preset's ten held-out episodes and on twenty other episodes (seeds 2000000-20000
 nothing else uses. Printed, as fleet EE and reward on the held-out episodes:
 - kmax_dash (candidate 0);
 - the oracle: the best candidate of each UAV and episode, known after the fact;
+- the EE-safe oracle: the same among the candidates whose EE for that UAV is at least
+  candidate 0's (the room a learner has that never trades the floor's EE for reward);
 - a linear critic: a ridge regression of each candidate's reward over candidate 0's, on 8
   features of the candidate (count, travel, UEs passed on the way, ...), fitted on the other
   episodes, then the argmax on the held-out ones;
@@ -35,9 +38,10 @@ import numpy as np
 
 from feddpr_agents import target_critic
 from feddpr_agents.target_critic import capped_counts, fly_to
-from feddpr_core.config import load_config, preset_path
+from feddpr_core.config import ConfigError, load_config, preset_path
 from feddpr_sim.scripted import _grid
 from feddpr_sim.world import FleetWorld
+from target_critic import config_override
 
 OTHER_SEEDS = range(2_000_000, 2_000_020)
 RIDGE = 0.1
@@ -81,6 +85,12 @@ def fleet(episodes: list[dict], picks: list[np.ndarray]) -> tuple[float, float]:
         ee.append(8.0 * ep["data"][pick, cols].sum() / ep["energy"][pick, cols].sum())
         reward.append(ep["reward"][pick, cols].mean())
     return float(np.mean(ee)), float(np.mean(reward))
+
+
+def ee_safe_best(episode: dict) -> np.ndarray:
+    """Per UAV, the candidate of the highest reward whose EE is at least candidate 0's."""
+    ee = episode["data"] / episode["energy"]                      # (candidate, J)
+    return np.where(ee >= ee[0], episode["reward"], -np.inf).argmax(0)
 
 
 def fixed_per_area(cfg, world: FleetWorld, held_seeds) -> tuple[float, float]:
@@ -156,8 +166,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--bandit", action="store_true",
                         help="also the critic learned from its own episodes, 5 seeds "
                              "(about 5 minutes more)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        type=config_override, metavar="SECTION.KEY=VALUE",
+                        help="any config key over the learner preset, e.g. "
+                             "env.heterogeneity_alpha=0.06")
     args = parser.parse_args(argv)
-    cfg = load_config(preset_path("learner"))
+    try:
+        cfg = load_config(preset_path("learner"), overrides=dict(args.overrides))
+    except ConfigError as exc:
+        parser.error(str(exc))
     world = FleetWorld(cfg.env)
     held_seeds = [cfg.fl.eval_seed + k for k in range(cfg.fl.eval_episodes)]
     start = time.monotonic()
@@ -173,6 +190,8 @@ def main(argv: list[str] | None = None) -> int:
     weights = np.linalg.solve(x.T @ x + RIDGE * np.eye(x.shape[1]), x.T @ gain)
     rows = [("kmax_dash (candidate 0)", [np.zeros(ep["reward"].shape[1], int) for ep in held]),
             ("oracle: best candidate, after the fact", [ep["reward"].argmax(0) for ep in held]),
+            ("EE-safe oracle: best candidate at least as efficient as candidate 0",
+             [ee_safe_best(ep) for ep in held]),
             ("linear critic fitted on the other episodes",
              [(ep["features"] @ weights).argmax(0) for ep in held])]
     print("| choice of target | EE (Kbits/J) | reward |\n|---|---|---|")

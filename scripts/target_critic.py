@@ -169,15 +169,21 @@ def table(rows: list[dict], methods: list[str]) -> list[str]:
 PER_JOB_KEYS = {"method.name": "--methods", "fl.seed": "--seeds", "fl.rounds": "--rounds"}
 
 
-def _key_value(text: str) -> tuple[str, object]:
+def config_override(text: str) -> tuple[str, object]:
+    """Parse ``--set SECTION.KEY=VALUE`` into (key, value), the value typed as YAML types it."""
     import yaml
 
     key, sep, value = text.partition("=")
     if not sep or "." not in key:
         raise argparse.ArgumentTypeError(f"expected SECTION.KEY=VALUE, got {text!r}")
+    return key, yaml.safe_load(value)     # load_config checks the key and the value
+
+
+def _study_override(text: str) -> tuple[str, object]:
+    key, value = config_override(text)
     if key in PER_JOB_KEYS:
         raise argparse.ArgumentTypeError(f"{key} is chosen per job; use {PER_JOB_KEYS[key]}")
-    return key, yaml.safe_load(value)     # typed as in a config file; load_config checks it
+    return key, value
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -190,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
     parser.add_argument("--rounds", type=int, default=ROUNDS)
     parser.add_argument("--set", dest="overrides", action="append", default=[],
-                        type=_key_value, metavar="SECTION.KEY=VALUE",
+                        type=_study_override, metavar="SECTION.KEY=VALUE",
                         help="any config key over the learner preset, for every job (kmax_dash "
                              "too), e.g. method.mu_global_init=0.5, env.heterogeneity_alpha="
                              "0.06; env.ue_layout sets the training layouts (the evaluation "

@@ -25,6 +25,12 @@ def test_candidate_zero_flies_the_kmax_dash_floor_and_the_oracle_is_no_worse(mon
     assert np.isclose(reward, floor["eval_reward"], rtol=1e-12)
     oracle = target_choice.fleet(held, [ep["reward"].argmax(0) for ep in held])
     assert oracle[1] >= reward
+    # the EE-safe oracle: per UAV, no less efficient than candidate 0 and no less reward
+    for ep in held:
+        pick, uavs = target_choice.ee_safe_best(ep), np.arange(cfg.env.num_uavs)
+        ee_per_uav = ep["data"] / ep["energy"]
+        assert np.all(ee_per_uav[pick, uavs] >= ee_per_uav[0])
+        assert np.all(ep["reward"][pick, uavs] >= ep["reward"][0])
     # the features of a candidate: the bias, its count up to K_max, its travel in 100 m
     assert held[0]["features"].shape == (3, cfg.env.num_uavs, 8)
     assert np.all(held[0]["features"][..., 0] == 1.0)
@@ -44,3 +50,14 @@ def test_the_bandit_critic_flies_kmax_dash_until_its_first_fit(monkeypatch):
     floor = evaluate_floor(cfg, "kmax_dash")
     assert np.isclose(ee, floor["eval_ee"], rtol=1e-12)
     assert np.isclose(reward, floor["eval_reward"], rtol=1e-12)
+
+
+def test_ee_safe_oracle_takes_the_best_reward_among_the_efficient_candidates():
+    import target_choice
+
+    episode = {"reward": np.array([[10.0, 5.0], [30.0, 9.0], [20.0, 7.0]]),   # (cand, J)
+               "data": np.array([[10.0, 10.0], [9.0, 12.0], [12.0, 11.0]]),
+               "energy": np.ones((3, 2))}
+    # UAV 0: candidate 1 has more reward but less EE than candidate 0, so candidate 2
+    # UAV 1: candidates 1 and 2 are both more efficient; 1 has more reward
+    assert target_choice.ee_safe_best(episode).tolist() == [2, 1]
