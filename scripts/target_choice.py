@@ -19,6 +19,8 @@ nothing else uses. Printed, as fleet EE and reward on the held-out episodes:
 - a linear critic: a ridge regression of each candidate's reward over candidate 0's, on 8
   features of the candidate (count, travel, UEs passed on the way, ...), fitted on the other
   episodes, then the argmax on the held-out ones;
+- the federated target critic's heads and EE-safe rule (``target_critic.choose``), fitted
+  on every candidate of the other episodes: what that critic could do with full information;
 - with --fixed, one target per area: the best of the area's points of the most UEs up to
   K_max on ten of the other episodes (where a no-fly disc covers it, kmax_dash's target);
 - with --bandit, the same critic learned from its own episodes only, as a learner would:
@@ -91,6 +93,22 @@ def ee_safe_best(episode: dict) -> np.ndarray:
     """Per UAV, the candidate of the highest reward whose EE is at least candidate 0's."""
     ee = episode["data"] / episode["energy"]                      # (candidate, J)
     return np.where(ee >= ee[0], episode["reward"], -np.inf).argmax(0)
+
+
+def ee_safe_critic_picks(fitted_on: list[dict], held: list[dict]) -> list[np.ndarray]:
+    """Return the target critic's choices (three heads, its EE-safe rule), fitted on all.
+
+    The heads of ``target_critic`` (reward, data, energy), fitted by its ridge on every
+    flown candidate of ``fitted_on``: full information, where the federated critic sees only
+    the candidates it flies.
+    """
+    x = np.concatenate([ep["features"].reshape(-1, ep["features"].shape[-1])
+                        for ep in fitted_on])
+    y = np.concatenate([np.stack([ep["reward"], ep["data"], ep["energy"]], -1).reshape(-1, 3)
+                        for ep in fitted_on])
+    heads = target_critic.local_fit(x.T @ x / len(x), x.T @ y / len(x), [])
+    return [np.array([target_critic.choose(ep["features"][:, j], heads)
+                      for j in range(ep["features"].shape[1])]) for ep in held]
 
 
 def fixed_per_area(cfg, world: FleetWorld, held_seeds) -> tuple[float, float]:
@@ -193,7 +211,9 @@ def main(argv: list[str] | None = None) -> int:
             ("EE-safe oracle: best candidate at least as efficient as candidate 0",
              [ee_safe_best(ep) for ep in held]),
             ("linear critic fitted on the other episodes",
-             [(ep["features"] @ weights).argmax(0) for ep in held])]
+             [(ep["features"] @ weights).argmax(0) for ep in held]),
+            ("EE-safe critic (the federated one's heads and rule) fitted on the other episodes",
+             ee_safe_critic_picks(other, held))]
     print("| choice of target | EE (Kbits/J) | reward |\n|---|---|---|")
     for name, picks in rows:
         ee, reward = fleet(held, picks)

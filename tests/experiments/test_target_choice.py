@@ -61,3 +61,26 @@ def test_ee_safe_oracle_takes_the_best_reward_among_the_efficient_candidates():
     # UAV 0: candidate 1 has more reward but less EE than candidate 0, so candidate 2
     # UAV 1: candidates 1 and 2 are both more efficient; 1 has more reward
     assert target_choice.ee_safe_best(episode).tolist() == [2, 1]
+
+
+def test_the_full_information_critic_finds_the_oracle_where_outcomes_are_linear():
+    import target_choice
+
+    rng = np.random.default_rng(5)
+    truth = np.array([[1000.0, 800.0, 2000.0], *rng.uniform(-20.0, 20.0, (7, 3))])
+
+    def episode():
+        features = np.concatenate([np.ones((40, 10, 1)), rng.uniform(0, 5, (40, 10, 7))], -1)
+        outcome = features @ truth                         # (cand, J, heads) exactly linear
+        return {"features": features, "reward": outcome[..., 0], "data": outcome[..., 1],
+                "energy": outcome[..., 2]}
+
+    fitted_on, held = [episode() for _ in range(5)], [episode() for _ in range(3)]
+    picks = target_choice.ee_safe_critic_picks(fitted_on, held)
+    oracle = [target_choice.ee_safe_best(ep) for ep in held]
+    # the ridge's shrinkage may flip a near tie; the fleet's outcome is the oracle's
+    assert np.mean([(p == o).mean() for p, o in zip(picks, oracle)]) > 0.8
+    assert np.allclose(target_choice.fleet(held, picks), target_choice.fleet(held, oracle),
+                       rtol=1e-3)
+    floor = target_choice.fleet(held, [np.zeros(10, int)] * 3)
+    assert target_choice.fleet(held, oracle)[1] > floor[1] * 1.01   # there was room to find
