@@ -95,6 +95,15 @@ def ee_safe_best(episode: dict) -> np.ndarray:
     return np.where(ee >= ee[0], episode["reward"], -np.inf).argmax(0)
 
 
+def full_information_heads(fitted_on: list[dict]) -> np.ndarray:
+    """Fit the target critic's heads (reward, data, energy) on every candidate flown."""
+    x = np.concatenate([ep["features"].reshape(-1, ep["features"].shape[-1])
+                        for ep in fitted_on])
+    y = np.concatenate([np.stack([ep["reward"], ep["data"], ep["energy"]], -1).reshape(-1, 3)
+                        for ep in fitted_on])
+    return target_critic.local_fit(x.T @ x / len(x), x.T @ y / len(x), [])
+
+
 def ee_safe_critic_picks(fitted_on: list[dict], held: list[dict]) -> list[np.ndarray]:
     """Return the target critic's choices (three heads, its EE-safe rule), fitted on all.
 
@@ -102,13 +111,26 @@ def ee_safe_critic_picks(fitted_on: list[dict], held: list[dict]) -> list[np.nda
     flown candidate of ``fitted_on``: full information, where the federated critic sees only
     the candidates it flies.
     """
-    x = np.concatenate([ep["features"].reshape(-1, ep["features"].shape[-1])
-                        for ep in fitted_on])
-    y = np.concatenate([np.stack([ep["reward"], ep["data"], ep["energy"]], -1).reshape(-1, 3)
-                        for ep in fitted_on])
-    heads = target_critic.local_fit(x.T @ x / len(x), x.T @ y / len(x), [])
+    heads = full_information_heads(fitted_on)
     return [np.array([target_critic.choose(ep["features"][:, j], heads)
                       for j in range(ep["features"].shape[1])]) for ep in held]
+
+
+def ee_gain_error(fitted_on: list[dict], held: list[dict]) -> float:
+    """Return the error of those heads' EE gain over candidate 0: its sd, / the mean EE.
+
+    Over every other candidate of every UAV of ``held``: how far the predicted difference
+    of the UAV's EE from candidate 0's is from the flown one, relative to candidate 0's EE.
+    """
+    heads = full_information_heads(fitted_on)
+    errors = []
+    for ep in held:
+        predicted = ep["features"] @ heads                  # (candidate, J, heads)
+        ee_predicted = predicted[..., 1] / predicted[..., 2]
+        ee_flown = ep["data"] / ep["energy"]
+        errors.append((((ee_predicted - ee_predicted[0]) - (ee_flown - ee_flown[0]))[1:]
+                       / ee_flown[0].mean()).ravel())
+    return float(np.concatenate(errors).std())
 
 
 def fixed_per_area(cfg, world: FleetWorld, held_seeds) -> tuple[float, float]:
@@ -222,6 +244,8 @@ def main(argv: list[str] | None = None) -> int:
         ee, reward = fixed_per_area(cfg, world, held_seeds)
         print(f"| one fixed target per area, chosen on ten other episodes | {ee:.2f} | "
               f"{reward:,.0f} |")
+    print(f"[target_choice] the EE-safe critic's predicted EE gain over candidate 0 is off by "
+          f"{100 * ee_gain_error(other, held):.1f} % of the EE (standard deviation)")
     print(f"[target_choice] critic weights {np.round(weights, 1).tolist()} "
           f"({time.monotonic() - start:.0f} s)")
     floor = fleet(held, rows[0][1])

@@ -84,3 +84,7 @@ def test_the_full_information_critic_finds_the_oracle_where_outcomes_are_linear(
                        rtol=1e-3)
     floor = target_choice.fleet(held, [np.zeros(10, int)] * 3)
     assert target_choice.fleet(held, oracle)[1] > floor[1] * 1.01   # there was room to find
+    assert target_choice.ee_gain_error(fitted_on, held) < 1e-3        # exact heads, no error
+    for ep in held:                                                    # 5 % noise on the data
+        ep["data"] = ep["data"] * rng.normal(1.0, 0.05, ep["data"].shape)
+    assert 0.03 < target_choice.ee_gain_error(fitted_on, held) < 0.2
