@@ -93,5 +93,5 @@ def test_the_test_command_runs_two_workers_unless_the_caller_chose():
     assert parallel([]) == ["-n", "2", "--dist", "loadfile"]
     assert parallel(["-k", "lint", "-q"]) == ["-n", "2", "--dist", "loadfile"]
     for chosen in (["-n", "0"], ["-n4"], ["--numprocesses=1"], ["--dist", "load"],
-                   ["-p", "no:xdist"]):
+                   ["--dist=load"], ["-p", "no:xdist"], ["-pno:xdist"]):
         assert parallel(chosen) == [], chosen
