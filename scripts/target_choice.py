@@ -43,7 +43,6 @@ from feddpr_agents.target_critic import capped_counts, fly_to
 from feddpr_core.config import ConfigError, load_config, preset_path
 from feddpr_sim.scripted import _grid
 from feddpr_sim.world import FleetWorld
-from target_critic import config_override
 
 OTHER_SEEDS = range(2_000_000, 2_000_020)
 RIDGE = 0.1
@@ -104,25 +103,22 @@ def full_information_heads(fitted_on: list[dict]) -> np.ndarray:
     return target_critic.local_fit(x.T @ x / len(x), x.T @ y / len(x), [])
 
 
-def ee_safe_critic_picks(fitted_on: list[dict], held: list[dict]) -> list[np.ndarray]:
-    """Return the target critic's choices (three heads, its EE-safe rule), fitted on all.
+def ee_safe_critic_picks(heads: np.ndarray, held: list[dict]) -> list[np.ndarray]:
+    """Return the target critic's choices on ``held``: its EE-safe rule over ``heads``.
 
-    The heads of ``target_critic`` (reward, data, energy), fitted by its ridge on every
-    flown candidate of ``fitted_on``: full information, where the federated critic sees only
-    the candidates it flies.
+    ``heads`` from full_information_heads: fitted on every flown candidate, where the
+    federated critic sees only the candidates it flies.
     """
-    heads = full_information_heads(fitted_on)
     return [np.array([target_critic.choose(ep["features"][:, j], heads)
                       for j in range(ep["features"].shape[1])]) for ep in held]
 
 
-def ee_gain_error(fitted_on: list[dict], held: list[dict]) -> float:
-    """Return the error of those heads' EE gain over candidate 0: its sd, / the mean EE.
+def ee_gain_error(heads: np.ndarray, held: list[dict]) -> float:
+    """Return the error of ``heads``' EE gain over candidate 0: its sd, / the mean EE.
 
     Over every other candidate of every UAV of ``held``: how far the predicted difference
     of the UAV's EE from candidate 0's is from the flown one, relative to candidate 0's EE.
     """
-    heads = full_information_heads(fitted_on)
     errors = []
     for ep in held:
         predicted = ep["features"] @ heads                  # (candidate, J, heads)
@@ -207,12 +203,12 @@ def main(argv: list[str] | None = None) -> int:
                         help="also the critic learned from its own episodes, 5 seeds "
                              "(about 5 minutes more)")
     parser.add_argument("--set", dest="overrides", action="append", default=[],
-                        type=config_override, metavar="SECTION.KEY=VALUE",
+                        metavar="SECTION.KEY=VALUE",
                         help="any config key over the learner preset, e.g. "
                              "env.heterogeneity_alpha=0.06")
     args = parser.parse_args(argv)
     try:
-        cfg = load_config(preset_path("learner"), overrides=dict(args.overrides))
+        cfg = load_config(preset_path("learner"), overrides=args.overrides)
     except ConfigError as exc:
         parser.error(str(exc))
     world = FleetWorld(cfg.env)
@@ -228,6 +224,7 @@ def main(argv: list[str] | None = None) -> int:
     x = np.concatenate([ep["features"].reshape(-1, ep["features"].shape[-1]) for ep in other])
     gain = np.concatenate([(ep["reward"] - ep["reward"][0]).reshape(-1) for ep in other])
     weights = np.linalg.solve(x.T @ x + RIDGE * np.eye(x.shape[1]), x.T @ gain)
+    heads = full_information_heads(other)
     rows = [("kmax_dash (candidate 0)", [np.zeros(ep["reward"].shape[1], int) for ep in held]),
             ("oracle: best candidate, after the fact", [ep["reward"].argmax(0) for ep in held]),
             ("EE-safe oracle: best candidate at least as efficient as candidate 0",
@@ -235,7 +232,7 @@ def main(argv: list[str] | None = None) -> int:
             ("linear critic fitted on the other episodes",
              [(ep["features"] @ weights).argmax(0) for ep in held]),
             ("EE-safe critic (the federated one's heads and rule) fitted on the other episodes",
-             ee_safe_critic_picks(other, held))]
+             ee_safe_critic_picks(heads, held))]
     print("| choice of target | EE (Kbits/J) | reward |\n|---|---|---|")
     for name, picks in rows:
         ee, reward = fleet(held, picks)
@@ -245,7 +242,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| one fixed target per area, chosen on ten other episodes | {ee:.2f} | "
               f"{reward:,.0f} |")
     print(f"[target_choice] the EE-safe critic's predicted EE gain over candidate 0 is off by "
-          f"{100 * ee_gain_error(other, held):.1f} % of the EE (standard deviation)")
+          f"{100 * ee_gain_error(heads, held):.1f} % of the EE (standard deviation)")
     print(f"[target_choice] critic weights {np.round(weights, 1).tolist()} "
           f"({time.monotonic() - start:.0f} s)")
     floor = fleet(held, rows[0][1])

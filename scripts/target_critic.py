@@ -169,18 +169,13 @@ def table(rows: list[dict], methods: list[str]) -> list[str]:
 PER_JOB_KEYS = {"method.name": "--methods", "fl.seed": "--seeds", "fl.rounds": "--rounds"}
 
 
-def config_override(text: str) -> tuple[str, object]:
-    """Parse ``--set SECTION.KEY=VALUE`` into (key, value), the value typed as YAML types it."""
-    import yaml
-
-    key, sep, value = text.partition("=")
-    if not sep or "." not in key:
-        raise argparse.ArgumentTypeError(f"expected SECTION.KEY=VALUE, got {text!r}")
-    return key, yaml.safe_load(value)     # load_config checks the key and the value
-
-
 def _study_override(text: str) -> tuple[str, object]:
-    key, value = config_override(text)
+    from feddpr_core.config import ConfigError, parse_override
+
+    try:
+        key, value = parse_override(text)     # load_config checks the key and the value
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
     if key in PER_JOB_KEYS:
         raise argparse.ArgumentTypeError(f"{key} is chosen per job; use {PER_JOB_KEYS[key]}")
     return key, value

@@ -76,7 +76,8 @@ def test_the_full_information_critic_finds_the_oracle_where_outcomes_are_linear(
                 "energy": outcome[..., 2]}
 
     fitted_on, held = [episode() for _ in range(5)], [episode() for _ in range(3)]
-    picks = target_choice.ee_safe_critic_picks(fitted_on, held)
+    heads = target_choice.full_information_heads(fitted_on)
+    picks = target_choice.ee_safe_critic_picks(heads, held)
     oracle = [target_choice.ee_safe_best(ep) for ep in held]
     # the ridge's shrinkage may flip a near tie; the fleet's outcome is the oracle's
     assert np.mean([(p == o).mean() for p, o in zip(picks, oracle)]) > 0.8
@@ -84,7 +85,7 @@ def test_the_full_information_critic_finds_the_oracle_where_outcomes_are_linear(
                        rtol=1e-3)
     floor = target_choice.fleet(held, [np.zeros(10, int)] * 3)
     assert target_choice.fleet(held, oracle)[1] > floor[1] * 1.01   # there was room to find
-    assert target_choice.ee_gain_error(fitted_on, held) < 1e-3        # exact heads, no error
+    assert target_choice.ee_gain_error(heads, held) < 1e-3        # exact heads, no error
     for ep in held:                                                    # 5 % noise on the data
         ep["data"] = ep["data"] * rng.normal(1.0, 0.05, ep["data"].shape)
-    assert 0.03 < target_choice.ee_gain_error(fitted_on, held) < 0.2
+    assert 0.03 < target_choice.ee_gain_error(heads, held) < 0.2

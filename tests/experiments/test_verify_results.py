@@ -241,7 +241,7 @@ def test_a_partial_rerun_stands_beside_the_earlier_ones(tmp_path):
     assert "(t0 → t1), reproduced 1 of 1 floors bit for bit" in text
     assert "0 of 0" not in text
     assert rerun_of("fedkl-s1", "floor-hover-s0", "fedavg-s0",
-                    commit="c0ffee3") == ["b0d6d08", "c0ffee2", "c0ffee3"]    # and c0ffee5
+                    commit="c0ffee3") == ["b0d6d08", "c0ffee2", "c0ffee3"]  # c0ffee1, 5 replaced
     # every committed job again: the one record left
     assert rerun_of("feddpr-s0", "fedavg-s0", "fedkl-s1", "floor-hover-s0",
                     commit="c0ffee4") == ["c0ffee4"]
