@@ -41,6 +41,7 @@ import feddpr_stats as st  # noqa: E402
 import report_studies  # noqa: E402
 from verify_results import recorded_verifications  # noqa: E402
 from reproduce import RESULT_FILES  # noqa: E402 -- the jobs that write one file (floor, critic)
+from target_critic import REFERENCES as CRITIC_REFERENCES  # noqa: E402
 from feddpr_core import numerics  # noqa: E402
 from feddpr_results import (METRICS, RunData, atomic_write_text, last_window,  # noqa: E402
                             load_run, md_table, window_means)
@@ -844,6 +845,7 @@ def section_conclusions(res: Results, counts: dict[str, int], num_claims: int,
         lines.append(_equivalence_sentence(
             "**FedDPR's target critic**, against the other methods' critics,",
             [(f"{t.b} ({t.metric}, {t.layout})", t.test, t.p_holm) for t in versus]))
+    lines += planner_sentences(res)
     lines.append("")
     return lines
 
@@ -956,7 +958,7 @@ def target_critic_tests(res: Results) -> list[CriticTest]:
         return []
     by_method: dict[str, dict[int, dict]] = {}
     for p in points:
-        if p.attrs["method"] != "kmax_dash":
+        if p.attrs["method"] not in CRITIC_REFERENCES:
             by_method.setdefault(p.attrs["method"], {})[int(p.attrs["seed"])] = p.values
     pairs = [(method, None) for method in by_method]
     pairs += [("feddpr", other) for other in by_method if "feddpr" in by_method
@@ -973,6 +975,62 @@ def target_critic_tests(res: Results) -> list[CriticTest]:
                               label, name, st.paired_test(values, others)))
     adjusted = st.holm([t.p_t for *_, t in found])
     return [CriticTest(*row, p_holm) for row, p_holm in zip(found, adjusted)]
+
+
+def critic_reference_table(points: list) -> list[str]:
+    """Return the means of the critics beside the two references, kmax_dash and the planner."""
+    groups: dict[str, list[dict]] = {}
+    for p in points:
+        groups.setdefault(p.attrs["method"], []).append(p.values)
+    if "planner" not in groups:
+        return []
+    order = [*CRITIC_REFERENCES, *[m for m in groups if m not in CRITIC_REFERENCES]]
+    rows = [[name if name in CRITIC_REFERENCES else f"{method_label(name)} critic",
+             len(groups[name]), *[fmt(np.mean([float(v[f"{metric}_{layout}"])
+                                               for v in groups[name]]))
+                                  for layout, _ in TARGET_CRITIC_LAYOUTS
+                                  for metric, _, _ in LEARNER_METRICS[:2]]]
+            for name in order if name in groups]
+    return [
+        "The planner (`runs/critic-planner-*`) is a reference, not a floor: each UAV flies "
+        "every candidate in the simulator first and applies the critic's rule to the flown "
+        "outcomes instead of predicted ones. The UAVs' areas do not interact, so this is "
+        "what a UAV carrying the simulator as its model could do; it bounds what a better "
+        "critic of the same candidates can reach. Means over seeds:",
+        "",
+        md_table(["", "n", *[f"{name}, {label}" for _, label in TARGET_CRITIC_LAYOUTS
+                             for _, name, _ in LEARNER_METRICS[:2]]], rows),
+        "",
+    ]
+
+
+def planner_sentences(res: Results) -> list[str]:
+    """Say where the planner reference lies, and what share of the room FedDPR's critic takes.
+
+    The room is kmax_dash's value to the planner's on each metric and episode set; the share
+    is (critic − kmax_dash) / (planner − kmax_dash) with the critic's mean over seeds. [] where
+    the plan has no planner job.
+    """
+    points = res.select("critic", kind="critic")
+    ref = {p.attrs["method"]: p.values for p in points if p.attrs["method"] in CRITIC_REFERENCES}
+    critic = [p.values for p in points if p.attrs["method"] == "feddpr"]
+    if "planner" not in ref or "kmax_dash" not in ref:
+        return []
+    cells = []
+    for layout, label in TARGET_CRITIC_LAYOUTS:
+        parts = []
+        for metric, name, _ in LEARNER_METRICS[:2]:
+            key = f"{metric}_{layout}"
+            floor, planner = float(ref["kmax_dash"][key]), float(ref["planner"][key])
+            part = f"{name} {fmt(planner)} (kmax_dash {fmt(floor)}"
+            if critic and planner != floor:
+                share = (np.mean([float(v[key]) for v in critic]) - floor) / (planner - floor)
+                part += f"; FedDPR's critic takes {100 * share:.0f}% of the room"
+            parts.append(part + ")")
+        cells.append(f"{label}: {', '.join(parts)}")
+    return [f"- **The planner**, a model-based reference and not a floor, flies each of a "
+            f"UAV's candidates in the simulator before it chooses (the critic's rule on the "
+            f"flown outcomes instead of predicted ones): {'; '.join(cells)}."]
 
 
 def section_target_critic(res: Results, tests: list[CriticTest]) -> list[str]:
@@ -994,8 +1052,9 @@ def section_target_critic(res: Results, tests: list[CriticTest]) -> list[str]:
                      fmt(st.tost_p(t.test, margin), 4)])
     best_line = (f"Among the learner preset's floors, the best on EE is {best['EE (Kbits/J)']} "
                  f"and on reward {best['reward']}." if best else "")
-    rounds = sorted({p.attrs["rounds"] for p in res.select("critic", kind="critic")
-                     if p.attrs["method"] != "kmax_dash"})
+    points = res.select("critic", kind="critic")
+    rounds = sorted({p.attrs["rounds"] for p in points
+                     if p.attrs["method"] not in CRITIC_REFERENCES})
     return [
         "## The federated target critic (ours) against the best floor",
         "",
@@ -1010,6 +1069,7 @@ def section_target_critic(res: Results, tests: list[CriticTest]) -> list[str]:
         "training UE layouts and with unseen ones (`runs/critic-*`; the same study alone: "
         f"`scripts/feddpr target_critic`). {best_line}",
         "",
+        *critic_reference_table(points),
         "A test against kmax_dash is of the seeds' critics against its one value; FedDPR's "
         "critic against another method's is paired by seed. Holm's adjustment runs over this "
         f"table. `p (TOST)` tests equivalence within ± {100 * EQUIVALENCE_MARGIN:.0f}% of the "

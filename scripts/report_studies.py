@@ -26,7 +26,7 @@ import numpy as np
 import feddpr_plots as plots
 import feddpr_stats as st
 from feddpr_results import md_table
-from target_critic import LAYOUTS
+from target_critic import LAYOUTS, REFERENCES
 
 SWEEP_SETTINGS = re.compile(r"(\{[^{}]*\});")     # the overrides in a table.md's first line
 RESULT_KEYS = tuple(f"{metric}_{layout}" for layout, _ in LAYOUTS for metric in ("ee", "reward"))
@@ -134,7 +134,7 @@ def critic_sweep_points(out: Path) -> list[dict]:
         floor = next((r for r in rows if r["method"] == "kmax_dash"), None)
         if floor is None:
             continue
-        methods = sorted({r["method"] for r in rows} - {"kmax_dash"},
+        methods = sorted({r["method"] for r in rows} - set(REFERENCES),
                          key=lambda m: ("feddpr", "fedprox", "fedavg").index(m)
                          if m in ("feddpr", "fedprox", "fedavg") else 9)
         for method in methods:

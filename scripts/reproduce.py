@@ -18,8 +18,9 @@ What runs (docs/experiments.md has the sizes and the time it takes):
   held-out layouts (fl.eval_seed + k) for every environment setting above;
 - critic: the federated target critics of FedDPR, FedProx and FedAvg (scripts/target_critic.py,
   feddpr_agents/target_critic.py) under the learner preset, CRITIC_ROUNDS rounds, seeds
-  --seeds, and kmax_dash by the same code, on the held-out episodes with the training UE
-  layouts and with unseen ones.
+  --seeds, kmax_dash by the same code, and the planner (every candidate flown in the
+  simulator first, the critic's rule on the flown outcomes), on the held-out episodes with
+  the training UE layouts and with unseen ones.
 
 Jobs are deduplicated by configuration hash (the K_max = 10 and L = 300 points are the fig3
 runs), run in parallel in separate processes (one torch thread each) and resume: a run whose
@@ -74,7 +75,7 @@ from feddpr_core.hashing import config_hash  # noqa: E402
 from feddpr_sim.scripted import POLICIES as SCRIPTED_POLICIES  # noqa: E402
 
 import feddpr_results as results  # noqa: E402
-from target_critic import ROUNDS as CRITIC_ROUNDS  # noqa: E402
+from target_critic import REFERENCES as CRITIC_REFERENCES, ROUNDS as CRITIC_ROUNDS  # noqa: E402
 
 METHODS = ("feddpr", "fedavg", "fedprox", "fedkl", "fmarl")
 FLOOR_POLICIES = SCRIPTED_POLICIES   # every scripted policy is a floor
@@ -97,7 +98,8 @@ HETEROGENEITY_METHODS = ("feddpr", "fedprox")
 LEARNER_PRESET = "learner"
 LEARNER_METHODS = ("feddpr", "fedavg")
 # The target-critic study (scripts/target_critic.py): these methods' federated critics under
-# the learner preset, CRITIC_ROUNDS rounds, and kmax_dash flown by the same code.
+# the learner preset, CRITIC_ROUNDS rounds, and the references (kmax_dash, the planner)
+# flown by the same code.
 CRITIC_METHODS = ("feddpr", "fedprox", "fedavg")
 
 
@@ -223,18 +225,22 @@ def build_plan(sizes: Sizes, methods: Sequence[str], config_path: Path | None,
 
 def _critic_jobs(methods: Sequence[str], config_path: Path | None, sizes: Sizes,
                  user_overrides: dict) -> list[Job]:
-    """Return the target-critic jobs: each critic method per seed, and kmax_dash once."""
+    """Return the target-critic jobs: each critic method per seed, and each reference once.
+
+    The references (CRITIC_REFERENCES: kmax_dash, the planner) train nothing.
+    """
     preset = preset_overrides(LEARNER_PRESET)
     jobs = []
-    for method in (None, *[m for m in CRITIC_METHODS if m in methods]):
-        for seed in (sizes.seeds if method else sizes.seeds[:1]):
+    for name in (*CRITIC_REFERENCES, *[m for m in CRITIC_METHODS if m in methods]):
+        trained = name not in CRITIC_REFERENCES
+        for seed in (sizes.seeds if trained else sizes.seeds[:1]):
             overrides = {**preset, "fl.rounds": CRITIC_ROUNDS, **sizes.base_overrides,
-                         **user_overrides, "method.name": method or "feddpr", "fl.seed": seed}
+                         **user_overrides, "method.name": name if trained else "feddpr",
+                         "fl.seed": seed}
             cfg = _resolve(config_path, overrides)
             digest = config_hash(cfg)
-            name = method or "kmax_dash"
             attrs = {"method": name, "variant": "critic", "seed": seed,
-                     "rounds": cfg.fl.rounds if method else 0}
+                     "rounds": cfg.fl.rounds if trained else 0}
             jobs.append(Job(f"critic-{name}-s{seed}-{digest[:8]}", "critic", overrides, attrs,
                             ["critic"], digest))
     return jobs
@@ -294,12 +300,12 @@ def run_floor(cfg: ExperimentConfig, policy: str) -> dict[str, Any]:
 
 # ------------------------------------------------------------------------------- workers
 def run_critic(cfg: ExperimentConfig, method: str) -> dict[str, Any]:
-    """Run one target-critic job (scripts/target_critic.py); method "kmax_dash": the floor."""
+    """Run one target-critic job (scripts/target_critic.py); a reference trains nothing."""
     from target_critic import run_critic as study
 
     return _fingerprinted({"complete": True, "method": method, "seed": cfg.fl.seed,
                            "config_hash": config_hash(cfg),
-                           **study(cfg, kmax_dash=method == "kmax_dash")})
+                           **study(cfg, method if method in CRITIC_REFERENCES else None)})
 
 
 def job_is_done(job: Job, out: Path) -> bool:

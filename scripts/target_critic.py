@@ -2,7 +2,7 @@
 """The federated target critic against kmax_dash, the best floor (issue #17's bar).
 
     scripts/feddpr target_critic [--methods feddpr fedprox fedavg] [--seeds 0 1 2 3 4]
-                                 [--rounds 200] [--set SECTION.KEY=VALUE]
+                                 [--rounds 200] [--set SECTION.KEY=VALUE] [--planner]
                                  [--out results/target_critic]
 
 For each FL method and seed, ``--rounds`` rounds of the learner preset's fleet: in each,
@@ -14,6 +14,9 @@ mu_global schedule. The global critic is then evaluated greedily, and so is kmax
 - on the held-out episodes of the reports (fl.eval_seed + k, k < fl.eval_episodes: the
   training layouts of the UEs, new starts and no-fly zones);
 - on the same episodes with unseen UE layouts (env.ue_layout: per_episode).
+With ``--planner`` the planner reference flies the same episodes too: each UAV flies all its
+candidates in the simulator first and keeps the critic's rule's pick of the flown outcomes
+(feddpr_agents.target_critic.planned_choices), the ceiling of a better critic.
 Printed and written to ``--out`` (table.md, table.csv): fleet EE and reward per method over
 the seeds, their paired differences from kmax_dash with 95 % CIs, t and sign-flip p-values,
 and how far the last round's local critics were from the global one (relative distance).
@@ -89,10 +92,13 @@ def train(cfg, world, seed: int, rounds: int) -> tuple[np.ndarray | None, float]
     return global_params, spread
 
 
-def evaluate(cfg, world, global_params: np.ndarray | None) -> tuple[float, float]:
+def evaluate(cfg, world, global_params: np.ndarray | None,
+             planner: bool = False) -> tuple[float, float]:
     """Fleet (EE [Kbits/J], reward) of the greedy critic on cfg's held-out episodes.
 
-    ``global_params`` None flies candidate 0 everywhere: kmax_dash itself.
+    ``global_params`` None flies candidate 0 everywhere: kmax_dash itself. With ``planner``
+    each UAV flies the candidate target_critic.planned_choices picks (the critic's rule on
+    outcomes flown in the simulator), a model-based reference above the critic.
     """
     from feddpr_agents import target_critic
 
@@ -100,40 +106,55 @@ def evaluate(cfg, world, global_params: np.ndarray | None) -> tuple[float, float
     clients.start_round(0, global_params, 0.0)
     ee, reward = [], []
     for k in range(cfg.fl.eval_episodes):
-        fly_chosen(cfg, world, clients, cfg.fl.eval_seed + k, training=False)
+        seed = cfg.fl.eval_seed + k
+        if planner:
+            world.reset(seed)
+            per_row = [target_critic.candidates(world, row) for row in range(world.num_uavs)]
+            picks = target_critic.planned_choices(cfg, world, seed, per_row)
+            target_critic.fly_to(cfg, world, seed,
+                                 np.array([t[i] for (t, _), i in zip(per_row, picks)]))
+        else:
+            fly_chosen(cfg, world, clients, seed, training=False)
         fleet = world.episode_metrics().fleet
         ee.append(fleet.energy_efficiency_kbits_per_j)
         reward.append(fleet.cumulative_reward)
     return float(np.mean(ee)), float(np.mean(reward))
 
 
-def run_critic(cfg, kmax_dash: bool = False) -> dict:
+REFERENCES = ("kmax_dash", "planner")     # rows that fly a fixed rule and train nothing
+
+
+def run_critic(cfg, reference: str | None = None) -> dict:
     """Train cfg's method's critic and evaluate it on both episode sets (``LAYOUTS``).
 
-    It trains for ``fl.rounds`` rounds from seed ``fl.seed``; with ``kmax_dash`` it does not
-    train, and every UAV flies candidate 0: kmax_dash itself. Returns the held-out
+    It trains for ``fl.rounds`` rounds from seed ``fl.seed``. A ``reference`` (one of
+    ``REFERENCES``) trains nothing: "kmax_dash" flies candidate 0 everywhere, "planner"
+    the candidates target_critic.planned_choices picks. Returns the held-out
     ``ee_<layout>`` [Kbits/J] and ``reward_<layout>``, and the local critics' ``spread``
-    (None for kmax_dash).
+    (None for a reference).
     """
     from feddpr_sim.world import FleetWorld
 
-    params, spread = (None, None) if kmax_dash else \
+    if reference not in (None, *REFERENCES):
+        raise ValueError(f"reference must be one of {REFERENCES} or None, not {reference!r}")
+    params, spread = (None, None) if reference else \
         train(cfg, FleetWorld(cfg.env), cfg.fl.seed, cfg.fl.rounds)
     row = {"spread": spread}
     for layout, _ in LAYOUTS:
         layout_cfg = cfg.replace(**{"env.ue_layout": layout})
         row[f"ee_{layout}"], row[f"reward_{layout}"] = evaluate(
-            layout_cfg, FleetWorld(layout_cfg.env), params)
+            layout_cfg, FleetWorld(layout_cfg.env), params, planner=reference == "planner")
     return row
 
 
-def job(task: tuple[str | None, int, int, dict]) -> dict:
-    """Run one (method, seed, rounds, overrides) of the study; method None: kmax_dash."""
+def job(task: tuple[str, int, int, dict]) -> dict:
+    """Run one (method or reference, seed, rounds, overrides) of the study."""
     method, seed, rounds, overrides = task
-    trained = {"fl.rounds": rounds} if method else {}     # kmax_dash trains nothing
-    cfg = _config(method or "feddpr", overrides={**overrides, **trained, "fl.seed": seed})
-    return {"method": method or "kmax_dash", "seed": seed,
-            **run_critic(cfg, kmax_dash=method is None)}
+    reference = method if method in REFERENCES else None
+    trained = {} if reference else {"fl.rounds": rounds}     # a reference trains nothing
+    cfg = _config("feddpr" if reference else method,
+                  overrides={**overrides, **trained, "fl.seed": seed})
+    return {"method": method, "seed": seed, **run_critic(cfg, reference)}
 
 
 def table(rows: list[dict], methods: list[str]) -> list[str]:
@@ -144,9 +165,11 @@ def table(rows: list[dict], methods: list[str]) -> list[str]:
     lines = ["| method | episodes | EE (Kbits/J) | minus kmax_dash | p (t), p (sign-flip) | "
              "reward | minus kmax_dash | p (t), p (sign-flip) | local spread |",
              "|---|---|---|---|---|---|---|---|---|"]
-    for layout, label in LAYOUTS:
-        lines.append(f"| kmax_dash | {label} | {floor[f'ee_{layout}']:.3f} | | | "
-                     f"{floor[f'reward_{layout}']:,.0f} | | | |")
+    for reference in (r for r in rows if r["method"] in REFERENCES):
+        for layout, label in LAYOUTS:
+            lines.append(f"| {reference['method']} | {label} | "
+                         f"{reference[f'ee_{layout}']:.3f} | | | "
+                         f"{reference[f'reward_{layout}']:,.0f} | | | |")
     for method in methods:
         mine = {r["seed"]: r for r in rows if r["method"] == method}
         spread = np.mean([r["spread"] for r in mine.values()])
@@ -196,6 +219,9 @@ def main(argv: list[str] | None = None) -> int:
                              "too), e.g. method.mu_global_init=0.5, env.heterogeneity_alpha="
                              "0.06; env.ue_layout sets the training layouts (the evaluation "
                              "flies both)")
+    parser.add_argument("--planner", action="store_true",
+                        help="also fly the planner reference (target_critic.planned_choices: "
+                             "every candidate flown in the simulator first; about 150 s)")
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--out", type=Path, help="write table.md and table.csv here")
     args = parser.parse_args(argv)
@@ -205,8 +231,10 @@ def main(argv: list[str] | None = None) -> int:
             TargetCriticClients(_config(method, overrides=overrides), 1, 0)
     except ConfigError as exc:
         parser.error(str(exc))
-    tasks = [(None, 0, 0, overrides)] + [(method, seed, args.rounds, overrides)
-                                         for method in args.methods for seed in args.seeds]
+    references = REFERENCES if args.planner else REFERENCES[:1]
+    tasks = [(name, 0, 0, overrides) for name in references]
+    tasks += [(method, seed, args.rounds, overrides)
+              for method in args.methods for seed in args.seeds]
     start, rows = time.monotonic(), []
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         for row in pool.map(job, tasks):

@@ -122,9 +122,10 @@ def results_dir(tmp_path_factory):
         jobs.append({"id": job_id, "kind": "critic", "overrides": {}, "config_hash": "",
                      "experiments": ["critic"], "attrs": {
                          "method": method, "variant": "critic", "seed": seed,
-                         "rounds": 0 if method == "kmax_dash" else 200}})
+                         "rounds": 0 if method in ("kmax_dash", "planner") else 200}})
 
     critic_job("kmax_dash", 0, 22.6, 11_500.0, 20.0, 9_000.0)
+    critic_job("planner", 0, 23.02, 12_020.0, 20.5, 9_500.0)     # the model-based reference
     for seed in SEEDS:
         critic_job("feddpr", seed, 22.8 + 0.01 * seed, 11_750.0 + 10 * seed,
                    20.0 + 0.1 * (seed - 1), 9_000.0 + 100 * (seed - 1))
@@ -303,6 +304,16 @@ def test_the_target_critic_is_tested_against_kmax_dash_and_concluded(results_dir
     assert ("is not distinguishable from kmax_dash on EE (Kbits/J) (held-out episodes, "
             "unseen layouts)") in conclusions
     assert "FedAvg's federated" not in conclusions     # the bar is FedDPR's
+    # the planner is a reference, tested against nothing; the critic takes half the room to
+    # it on the training layouts (+0.21 of 0.42 EE, +260 of 520 reward), none on unseen ones
+    assert "planner −" not in section and "− planner" not in section
+    assert "| planner | 1 | 23.02 | 12020.00 | 20.50 | 9500.00 |" in section
+    assert "| FedDPR critic | 3 | 22.81 | 11760.00 | 20.00 | 9000.00 |" in section
+    planner = next(line for line in conclusions.splitlines() if "**The planner**" in line)
+    assert ("training layouts: EE (Kbits/J) 23.02 (kmax_dash 22.60; FedDPR's critic takes 50% "
+            "of the room), reward 12020.00 (kmax_dash 11500.00; FedDPR's critic takes 50% of "
+            "the room); unseen layouts: EE (Kbits/J) 20.50 (kmax_dash 20.00; FedDPR's critic "
+            "takes 0% of the room)") in planner
     # FedDPR's critic against FedAvg's, paired by seed: +0.11 EE and +160 reward (training
     # layouts), equal on unseen layouts in mean (EE 20.0 against 20.0)
     versus = next(line for line in conclusions.splitlines() if "other methods' critics" in line)

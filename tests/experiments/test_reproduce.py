@@ -142,9 +142,9 @@ def test_quick_reproduction_end_to_end(tmp_path):
         assert (out / "tables" / f"{name}.csv").stat().st_size > 0, name
     text = (out / "report.md").read_text()
     assert manifest["git_commit"] in text and "## Verdicts on the paper's claims" in text
-    # the target critics of FedDPR, FedProx and FedAvg (2 seeds each) and kmax_dash
+    # the target critics of FedDPR, FedProx and FedAvg (2 seeds each), kmax_dash, the planner
     assert sorted(j["attrs"]["method"] for j in jobs if j["kind"] == "critic") == [
-        "fedavg", "fedavg", "feddpr", "feddpr", "fedprox", "fedprox", "kmax_dash"]
+        "fedavg", "fedavg", "feddpr", "feddpr", "fedprox", "fedprox", "kmax_dash", "planner"]
     assert "| FedDPR − kmax_dash | unseen layouts | reward | 2 |" in text
     assert not list(out.rglob("*.tmp"))
 

@@ -103,6 +103,30 @@ def fly_to(cfg: ExperimentConfig, world, seed: int, targets: np.ndarray) -> np.n
     return np.stack([m.cumulative_reward, m.total_data_kb, m.total_energy_j])
 
 
+def planned_choices(cfg: ExperimentConfig, world, seed: int,
+                    per_row: Sequence[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """Return per UAV the candidate a planner picks by flying each one first in a model.
+
+    The model here is the simulator itself; a UAV that knows what the critic's candidates
+    already use (the UEs and no-fly discs of its area, its own position and hardware) and
+    also its energy model and the reward could run it on board. Each candidate is flown
+    for the whole episode ``seed``, and the critic's rule (``choose``) is applied to the
+    flown outcomes instead of predicted ones: the highest reward among the candidates at
+    least as efficient as candidate 0. It is the critic's design with a perfect model, a
+    reference above it, not a learner. ``per_row`` is ``candidates`` of each UAV.
+
+    A UAV's area, UEs and discs are its own (no term of the step couples two UAVs), so
+    flying every UAV to its i-th candidate at once is flying each alone
+    (tests/agents/test_target_critic.py checks it), and the 40 candidates take 40 episodes.
+    """
+    number = min(len(targets) for targets, _ in per_row)
+    outcomes = np.array([fly_to(cfg, world, seed, np.array([t[i] for t, _ in per_row]))
+                         for i in range(number)])
+    reward, data, energy = outcomes[:, 0], outcomes[:, 1], outcomes[:, 2]   # (candidate, J)
+    ee = data / np.maximum(energy, 1e-9)
+    return np.where(ee >= ee[0], reward, -np.inf).argmax(0)
+
+
 def choose(features: np.ndarray, weights: np.ndarray | None) -> int:
     """Return the candidate of the highest predicted reward whose predicted EE >= candidate 0's.
 
