@@ -995,8 +995,10 @@ def critic_reference_table(points: list) -> list[str]:
         "The planner (`runs/critic-planner-*`) is a reference, not a floor: each UAV flies "
         "every candidate in the simulator first and applies the critic's rule to the flown "
         "outcomes instead of predicted ones. The UAVs' areas do not interact, so this is "
-        "what a UAV carrying the simulator as its model could do; it bounds what a better "
-        "critic of the same candidates can reach. Means over seeds:",
+        "what a UAV carrying the simulator as its model could do. It is each UAV's best "
+        "reward among the candidates at least as efficient as kmax_dash's own, the ceiling "
+        "of the critic's rule; a critic whose EE predictions err can pass it on reward only "
+        "by giving up EE. Means over seeds:",
         "",
         md_table(["", "n", *[f"{name}, {label}" for _, label in TARGET_CRITIC_LAYOUTS
                              for _, name, _ in LEARNER_METRICS[:2]]], rows),
