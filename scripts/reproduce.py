@@ -405,12 +405,23 @@ def machine_info() -> dict[str, Any]:
     return info
 
 
+def code_state(out: Path) -> dict[str, Any]:
+    """Return the checkout's commit and whether its code (not ``out``) has changes.
+
+    Taken once, when an invocation starts: the code its jobs run is the code checked out
+    then, whatever is committed while they run.
+    """
+    status_lines = _git("status", "--porcelain", "--untracked-files=no", "--", ".",
+                        *excluded_pathspec(out))
+    return {"git_commit": _git("rev-parse", "HEAD"),
+            "git_dirty": None if status_lines is None else bool(status_lines),
+            "git_dirty_paths": None if status_lines is None else dirty_paths(status_lines)}
+
+
 def write_manifest(out: Path, *, argv: list[str], sizes: Sizes, methods: Sequence[str],
                    experiments: Sequence[str], jobs: list[Job], status: str,
                    counts: dict[str, Any], config_path: Path | None, user_overrides: dict,
-                   started: str) -> None:
-    status_lines = _git("status", "--porcelain", "--untracked-files=no", "--", ".",
-                        *excluded_pathspec(out))
+                   started: str, code: dict[str, Any]) -> None:
     # Earlier invocations into the same directory stay on record (what ran when, how long).
     history = []
     previous_path = out / "manifest.json"
@@ -428,10 +439,7 @@ def write_manifest(out: Path, *, argv: list[str], sizes: Sizes, methods: Sequenc
     results.atomic_write_json(out / "manifest.json", {
         "format": "feddpr-reproduction", "version": 1, "status": status,
         "command": " ".join(["scripts/feddpr", "reproduce", *argv]), "argv": argv,
-        "git_commit": _git("rev-parse", "HEAD"),
-        "git_dirty": None if status_lines is None else bool(status_lines),
-        "git_dirty_paths": None if status_lines is None else dirty_paths(status_lines),
-        "started_utc": started,
+        **code, "started_utc": started,
         "updated_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "machine": machine_info(),
         "sizes": asdict(sizes), "methods": list(methods), "experiments": list(experiments),
@@ -608,7 +616,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     started = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     manifest_args = dict(argv=argv, sizes=sizes, methods=args.methods, experiments=args.only,
                          jobs=jobs, config_path=args.config, user_overrides=overrides,
-                         started=started)
+                         started=started, code=code_state(out))
     (out / "runs").mkdir(parents=True, exist_ok=True)
     write_manifest(out, status="running", counts={}, **manifest_args)
     # SIGTERM (CI timeouts, `kill`) stops like Ctrl-C: workers ended, manifest says so.

@@ -189,3 +189,18 @@ def test_dirty_paths_survive_the_stripped_first_line():
     # _git() strips the output, which eats the first line's leading status blank
     lines = "M docs/a.md\n M scripts/b.py\nR  old.py -> new.py"
     assert reproduce.dirty_paths(lines) == ["docs/a.md", "scripts/b.py", "old.py -> new.py"]
+
+
+def test_the_manifest_records_the_commit_the_jobs_started_from(tmp_path, monkeypatch):
+    # a commit made while the jobs run (a doc edit, say) is not the code that ran them
+    heads = iter(["a" * 40, "b" * 40])
+    real_git = reproduce._git
+    monkeypatch.setattr(reproduce, "_git", lambda *args: next(heads) if args == (
+        "rev-parse", "HEAD") else real_git(*args))
+    monkeypatch.setattr(reproduce, "execute", lambda *a, **kw: {
+        "total": 1, "ran": 1, "skipped": 0, "failed": 0, "failures": [],
+        "train_wall_s": [], "mean_train_wall_s": None})
+    argv = ["--quick", "--only", "fig3", "--methods", "feddpr", "--seeds", "0",
+            "--out", str(tmp_path), "--jobs", "1", "--no-report"]
+    assert reproduce.main(argv) == 0
+    assert json.loads((tmp_path / "manifest.json").read_text())["git_commit"] == "a" * 40
