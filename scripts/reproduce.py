@@ -418,6 +418,16 @@ def code_state(out: Path) -> dict[str, Any]:
             "git_dirty_paths": None if status_lines is None else dirty_paths(status_lines)}
 
 
+def jobs_left_out(out: Path, jobs: list[Job]) -> int:
+    """Return how many jobs ``out``'s manifest lists that ``jobs`` do not (0 without one)."""
+    try:
+        previous = json.loads((out / "manifest.json").read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError):
+        return 0
+    planned = {job.id for job in jobs}
+    return len({j.get("id") for j in previous.get("jobs", [])} - planned)
+
+
 def write_manifest(out: Path, *, argv: list[str], sizes: Sizes, methods: Sequence[str],
                    experiments: Sequence[str], jobs: list[Job], status: str,
                    counts: dict[str, Any], config_path: Path | None, user_overrides: dict,
@@ -613,6 +623,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         for job in jobs:
             print(f"  {job.kind:5s} {job.id}  [{', '.join(job.experiments)}]")
         return 0
+    left_out = jobs_left_out(out, jobs)
+    if left_out:
+        print(f"[reproduce] note: {out}/manifest.json lists {left_out} jobs this invocation "
+              "does not plan; they stay on disk, but the manifest and the report will cover "
+              "only this invocation's jobs (run without --only to report them all)",
+              file=sys.stderr, flush=True)
     started = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     manifest_args = dict(argv=argv, sizes=sizes, methods=args.methods, experiments=args.only,
                          jobs=jobs, config_path=args.config, user_overrides=overrides,

@@ -204,3 +204,18 @@ def test_the_manifest_records_the_commit_the_jobs_started_from(tmp_path, monkeyp
             "--out", str(tmp_path), "--jobs", "1", "--no-report"]
     assert reproduce.main(argv) == 0
     assert json.loads((tmp_path / "manifest.json").read_text())["git_commit"] == "a" * 40
+
+
+def test_a_partial_invocation_says_its_report_leaves_jobs_out(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(reproduce, "execute", lambda *a, **kw: {
+        "total": 1, "ran": 1, "skipped": 0, "failed": 0, "failures": [],
+        "train_wall_s": [], "mean_train_wall_s": None})
+    argv = ["--quick", "--only", "fig3", "--methods", "feddpr", "--seeds", "0",
+            "--out", str(tmp_path), "--jobs", "1", "--no-report"]
+    (planned,) = reproduce.validate(reproduce.parse_args(argv))[2]
+    (tmp_path / "manifest.json").write_text(json.dumps(
+        {"jobs": [{"id": planned.id}, {"id": "floor-hover-x"}, {"id": "critic-feddpr-s0-x"}]}))
+    assert reproduce.main(argv) == 0
+    assert "lists 2 jobs this invocation does not plan" in capsys.readouterr().err
+    assert reproduce.main(argv) == 0                # now the manifest is this invocation's
+    assert "does not plan" not in capsys.readouterr().err
