@@ -16,7 +16,7 @@ mu_global schedule. The global critic is then evaluated greedily, and so is kmax
 - on the same episodes with unseen UE layouts (env.ue_layout: per_episode).
 With ``--planner`` the planner reference flies the same episodes too: each UAV flies all its
 candidates in the simulator first and keeps the critic's rule's pick of the flown outcomes
-(feddpr_agents.target_critic.planned_choices), the ceiling of a better critic.
+(feddpr_agents.target_critic.planned_choices), the ceiling of the critic's rule.
 Printed and written to ``--out`` (table.md, table.csv): fleet EE and reward per method over
 the seeds, their paired differences from kmax_dash with 95 % CIs, t and sign-flip p-values,
 and how far the last round's local critics were from the global one (relative distance).
@@ -221,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
                              "flies both)")
     parser.add_argument("--planner", action="store_true",
                         help="also fly the planner reference (target_critic.planned_choices: "
-                             "every candidate flown in the simulator first; about 150 s)")
+                             "every candidate flown in the simulator first; about 3 min)")
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--out", type=Path, help="write table.md and table.csv here")
     args = parser.parse_args(argv)
