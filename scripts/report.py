@@ -977,11 +977,17 @@ def target_critic_tests(res: Results) -> list[CriticTest]:
     return [CriticTest(*row, p_holm) for row, p_holm in zip(found, adjusted)]
 
 
-def critic_reference_table(points: list) -> list[str]:
-    """Return the means of the critics beside the two references, kmax_dash and the planner."""
+def critic_groups(res: Results) -> dict[str, list[dict]]:
+    """Return the critic jobs' values by method (a reference's list holds its one job)."""
     groups: dict[str, list[dict]] = {}
-    for p in points:
+    for p in res.select("critic", kind="critic"):
         groups.setdefault(p.attrs["method"], []).append(p.values)
+    return groups
+
+
+def critic_reference_table(res: Results) -> list[str]:
+    """Return the means of the critics beside the two references, kmax_dash and the planner."""
+    groups = critic_groups(res)
     if "planner" not in groups:
         return []
     order = [*CRITIC_REFERENCES, *[m for m in groups if m not in CRITIC_REFERENCES]]
@@ -1013,11 +1019,11 @@ def planner_sentences(res: Results) -> list[str]:
     is (critic − kmax_dash) / (planner − kmax_dash) with the critic's mean over seeds. [] where
     the plan has no planner job.
     """
-    points = res.select("critic", kind="critic")
-    ref = {p.attrs["method"]: p.values for p in points if p.attrs["method"] in CRITIC_REFERENCES}
-    critic = [p.values for p in points if p.attrs["method"] == "feddpr"]
-    if "planner" not in ref or "kmax_dash" not in ref:
+    groups = critic_groups(res)
+    if "planner" not in groups or "kmax_dash" not in groups:
         return []
+    ref = {name: groups[name][0] for name in CRITIC_REFERENCES}
+    critic = groups.get("feddpr", [])
     cells = []
     for layout, label in TARGET_CRITIC_LAYOUTS:
         parts = []
@@ -1054,8 +1060,7 @@ def section_target_critic(res: Results, tests: list[CriticTest]) -> list[str]:
                      fmt(st.tost_p(t.test, margin), 4)])
     best_line = (f"Among the learner preset's floors, the best on EE is {best['EE (Kbits/J)']} "
                  f"and on reward {best['reward']}." if best else "")
-    points = res.select("critic", kind="critic")
-    rounds = sorted({p.attrs["rounds"] for p in points
+    rounds = sorted({p.attrs["rounds"] for p in res.select("critic", kind="critic")
                      if p.attrs["method"] not in CRITIC_REFERENCES})
     return [
         "## The federated target critic (ours) against the best floor",
@@ -1071,7 +1076,7 @@ def section_target_critic(res: Results, tests: list[CriticTest]) -> list[str]:
         "training UE layouts and with unseen ones (`runs/critic-*`; the same study alone: "
         f"`scripts/feddpr target_critic`). {best_line}",
         "",
-        *critic_reference_table(points),
+        *critic_reference_table(res),
         "A test against kmax_dash is of the seeds' critics against its one value; FedDPR's "
         "critic against another method's is paired by seed. Holm's adjustment runs over this "
         f"table. `p (TOST)` tests equivalence within ± {100 * EQUIVALENCE_MARGIN:.0f}% of the "

@@ -64,11 +64,10 @@ def flown_candidates(cfg, world: FleetWorld, seeds) -> list[dict]:
     for seed in seeds:
         world.reset(seed)
         per_row = [target_critic.candidates(world, row) for row in range(world.num_uavs)]
-        outcome = np.array([fly(cfg, world, seed, np.array([c[0][i] for c in per_row]))
-                            for i in range(target_critic.CANDIDATES)])   # (candidate, 3, J)
+        reward, data, energy = np.moveaxis(target_critic.fly_candidates(cfg, world, seed,
+                                                                        per_row), 1, 0)
         episodes.append({"features": np.stack([c[1] for c in per_row], 1),  # (cand, J, F)
-                         "reward": outcome[:, 0], "energy": outcome[:, 1],
-                         "data": outcome[:, 2]})
+                         "reward": reward, "energy": energy, "data": data})   # (cand, J)
     return episodes
 
 
@@ -90,8 +89,7 @@ def fleet(episodes: list[dict], picks: list[np.ndarray]) -> tuple[float, float]:
 
 def ee_safe_best(episode: dict) -> np.ndarray:
     """Per UAV, the candidate of the highest reward whose EE is at least candidate 0's."""
-    ee = episode["data"] / episode["energy"]                      # (candidate, J)
-    return np.where(ee >= ee[0], episode["reward"], -np.inf).argmax(0)
+    return target_critic.ee_safe_pick(episode["reward"], episode["data"], episode["energy"])
 
 
 def full_information_heads(fitted_on: list[dict]) -> np.ndarray:

@@ -30,6 +30,7 @@ import csv
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -51,19 +52,25 @@ def _config(method: str, overrides: dict | None = None):
                                                           **(overrides or {})})
 
 
-def fly_chosen(cfg, world, clients, seed: int, training: bool) -> tuple[list, np.ndarray]:
-    """Fly episode ``seed`` with each UAV to the candidate ``clients`` choose for it.
+def fly_chosen(cfg, world, seed: int, pick) -> tuple[list, np.ndarray]:
+    """Fly episode ``seed`` with each UAV to the candidate ``pick`` chooses for it.
 
+    ``pick`` takes target_critic.candidates of each UAV and returns one index per UAV.
     Returns the flown candidates' features, one (F,) per UAV, and fly_to's outcomes.
     """
     from feddpr_agents import target_critic
 
     world.reset(seed)
     per_row = [target_critic.candidates(world, row) for row in range(world.num_uavs)]
-    picks = clients.choices([features for _, features in per_row], training)
+    picks = pick(per_row)
     targets = np.array([t[i] for (t, _), i in zip(per_row, picks)])
     outcome = target_critic.fly_to(cfg, world, seed, targets)
     return [features[i] for (_, features), i in zip(per_row, picks)], outcome
+
+
+def critic_pick(clients, training: bool):
+    """Return the ``pick`` of fly_chosen that asks ``clients``' critics."""
+    return lambda per_row: clients.choices([features for _, features in per_row], training)
 
 
 def train(cfg, world, seed: int, rounds: int) -> tuple[np.ndarray | None, float]:
@@ -80,8 +87,8 @@ def train(cfg, world, seed: int, rounds: int) -> tuple[np.ndarray | None, float]
     global_params, spread = None, 0.0
     for r in range(rounds):
         clients.start_round(r, global_params, schedule.mu_global(r))
-        flown, outcome = fly_chosen(cfg, world, clients, 3_000_000 + 10_000 * seed + r,
-                                    training=True)
+        flown, outcome = fly_chosen(cfg, world, 3_000_000 + 10_000 * seed + r,
+                                    critic_pick(clients, training=True))
         for row, features in enumerate(flown):
             clients.record(row, features, outcome[:, row])
         uploads = clients.update()
@@ -107,14 +114,9 @@ def evaluate(cfg, world, global_params: np.ndarray | None,
     ee, reward = [], []
     for k in range(cfg.fl.eval_episodes):
         seed = cfg.fl.eval_seed + k
-        if planner:
-            world.reset(seed)
-            per_row = [target_critic.candidates(world, row) for row in range(world.num_uavs)]
-            picks = target_critic.planned_choices(cfg, world, seed, per_row)
-            target_critic.fly_to(cfg, world, seed,
-                                 np.array([t[i] for (t, _), i in zip(per_row, picks)]))
-        else:
-            fly_chosen(cfg, world, clients, seed, training=False)
+        pick = (partial(target_critic.planned_choices, cfg, world, seed) if planner
+                else critic_pick(clients, training=False))
+        fly_chosen(cfg, world, seed, pick)
         fleet = world.episode_metrics().fleet
         ee.append(fleet.energy_efficiency_kbits_per_j)
         reward.append(fleet.cumulative_reward)

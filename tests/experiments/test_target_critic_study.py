@@ -81,8 +81,7 @@ def test_the_uavs_do_not_interact_so_the_planner_flies_each_uavs_best_safe_candi
     world, seed = FleetWorld(cfg.env), cfg.fl.eval_seed
     world.reset(seed)
     per_row = [core.candidates(world, row, number=4) for row in range(world.num_uavs)]
-    alike = np.array([core.fly_to(cfg, world, seed, np.array([t[i] for t, _ in per_row]))
-                      for i in range(4)])                       # (candidate, head, UAV)
+    alike = core.fly_candidates(cfg, world, seed, per_row)    # (candidate, head, UAV)
     mixed = np.arange(world.num_uavs) % 4                       # UAV j flies candidate j % 4
     apart = core.fly_to(cfg, world, seed, np.array([t[i] for (t, _), i in zip(per_row, mixed)]))
     # each UAV's outcome is its own candidate's, whatever the others fly

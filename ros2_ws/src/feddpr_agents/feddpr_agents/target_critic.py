@@ -103,6 +103,30 @@ def fly_to(cfg: ExperimentConfig, world, seed: int, targets: np.ndarray) -> np.n
     return np.stack([m.cumulative_reward, m.total_data_kb, m.total_energy_j])
 
 
+def fly_candidates(cfg: ExperimentConfig, world, seed: int,
+                   per_row: Sequence[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """Fly episode ``seed`` once per candidate i, every UAV to its i-th; (candidate, HEADS, J).
+
+    ``per_row`` is ``candidates`` of each UAV. A UAV's area, UEs and discs are its own (no
+    term of the step couples two UAVs), so flying every UAV to its i-th candidate at once is
+    flying each alone (tests/experiments/test_target_critic_study.py checks it): the 40
+    candidates of a fleet take 40 episodes.
+    """
+    number = min(len(targets) for targets, _ in per_row)
+    return np.array([fly_to(cfg, world, seed, np.array([t[i] for t, _ in per_row]))
+                     for i in range(number)])
+
+
+def ee_safe_pick(reward: np.ndarray, data: np.ndarray, energy: np.ndarray) -> np.ndarray:
+    """Return the index along axis 0 (candidates) of the best reward whose EE >= candidate 0's.
+
+    The critic's rule: it never trades candidate 0's (kmax_dash's) energy efficiency for
+    reward. Rows are candidates; any further axes (UAVs) are chosen for independently.
+    """
+    ee = data / np.maximum(energy, 1e-9)
+    return np.where(ee >= ee[0], reward, -np.inf).argmax(0)
+
+
 def planned_choices(cfg: ExperimentConfig, world, seed: int,
                     per_row: Sequence[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
     """Return per UAV the candidate a planner picks by flying each one first in a model.
@@ -110,21 +134,13 @@ def planned_choices(cfg: ExperimentConfig, world, seed: int,
     The model here is the simulator itself; a UAV that knows what the critic's candidates
     already use (the UEs and no-fly discs of its area, its own position and hardware) and
     also its energy model and the reward could run it on board. Each candidate is flown
-    for the whole episode ``seed``, and the critic's rule (``choose``) is applied to the
-    flown outcomes instead of predicted ones: the highest reward among the candidates at
-    least as efficient as candidate 0. It is the critic's design with a perfect model, a
-    reference above it, not a learner. ``per_row`` is ``candidates`` of each UAV.
-
-    A UAV's area, UEs and discs are its own (no term of the step couples two UAVs), so
-    flying every UAV to its i-th candidate at once is flying each alone
-    (tests/agents/test_target_critic.py checks it), and the 40 candidates take 40 episodes.
+    for the whole episode ``seed`` (``fly_candidates``), and the critic's rule
+    (``ee_safe_pick``) is applied to the flown outcomes instead of predicted ones. It is the
+    critic's design with a perfect model, a reference above it, not a learner. ``per_row``
+    is ``candidates`` of each UAV.
     """
-    number = min(len(targets) for targets, _ in per_row)
-    outcomes = np.array([fly_to(cfg, world, seed, np.array([t[i] for t, _ in per_row]))
-                         for i in range(number)])
-    reward, data, energy = outcomes[:, 0], outcomes[:, 1], outcomes[:, 2]   # (candidate, J)
-    ee = data / np.maximum(energy, 1e-9)
-    return np.where(ee >= ee[0], reward, -np.inf).argmax(0)
+    reward, data, energy = np.moveaxis(fly_candidates(cfg, world, seed, per_row), 1, 0)
+    return ee_safe_pick(reward, data, energy)
 
 
 def choose(features: np.ndarray, weights: np.ndarray | None) -> int:
@@ -135,9 +151,7 @@ def choose(features: np.ndarray, weights: np.ndarray | None) -> int:
     if weights is None:
         return 0
     predicted = features @ weights
-    ee = predicted[:, 1] / np.maximum(predicted[:, 2], 1e-9)
-    allowed = ee >= ee[0]
-    return int(np.argmax(np.where(allowed, predicted[:, 0], -np.inf)))
+    return int(ee_safe_pick(predicted[:, 0], predicted[:, 1], predicted[:, 2]))
 
 
 def local_objective(weights: np.ndarray, x: np.ndarray, y: np.ndarray,
