@@ -41,7 +41,6 @@ if str(SCRIPTS) not in sys.path:
 
 LAYOUTS = (("fixed", "held-out episodes, training layouts"),
            ("per_episode", "held-out episodes, unseen layouts"))
-EXPLORE = 0.3
 ROUNDS = 200
 
 
@@ -82,7 +81,7 @@ def train(cfg, world, seed: int, rounds: int) -> tuple[np.ndarray | None, float]
     from feddpr_server.aggregation import weighted_fedavg
     from feddpr_server.schedules import make_schedule
 
-    clients = target_critic.TargetCriticClients(cfg, world.num_uavs, seed, EXPLORE)
+    clients = target_critic.TargetCriticClients(cfg, world.num_uavs, seed)
     schedule = make_schedule(cfg.method)
     global_params, spread = None, 0.0
     for r in range(rounds):
@@ -109,7 +108,7 @@ def evaluate(cfg, world, global_params: np.ndarray | None,
     """
     from feddpr_agents import target_critic
 
-    clients = target_critic.TargetCriticClients(cfg, world.num_uavs, 0, EXPLORE)
+    clients = target_critic.TargetCriticClients(cfg, world.num_uavs, 0)
     clients.start_round(0, global_params, 0.0)
     ee, reward = [], []
     for k in range(cfg.fl.eval_episodes):

@@ -107,6 +107,31 @@ def test_graph_run_equals_in_process_run_file_for_file(tmp_path, agents_per_proc
     assert_all_stopped(opts.processes)
 
 
+@pytest.mark.parametrize("agents_per_process, sim_with_agents", [(1, False), (3, True)],
+                         ids=["process-per-agent", "sim-with-agents"])
+def test_the_target_critic_over_the_graph_ends_on_the_in_process_hash(
+        tmp_path, agents_per_process, sim_with_agents):
+    """fl.learner: target_critic: the agents plan from fleet_observation's exact step state.
+
+    Each agent its own process reads the positions, energy, data and maps off DDS and draws
+    its own exploration; composed with the sim they are handed over. Both end where the
+    in-process run ends, and the critics did learn (the global one is not theta^(0)).
+    """
+    from feddpr_core.config import load_config, preset_path
+    from feddpr_server.checkpoint import load_model
+
+    cfg = load_config(preset_path("critic"), overrides={**SMALL, "fl.rounds": 4,
+                                                        "env.episode_steps": 40})
+    opts = options(agents_per_process=agents_per_process, sim_with_agents=sim_with_agents)
+    summary = feddpr_graph.run_graph(cfg, tmp_path / "graph", opts, say=lambda _: None)
+    assert summary["complete"] and summary["param_count"] == 24
+    assert summary["final_model_sha256"] == in_process_hash(cfg, tmp_path / "inproc")
+    assert (tmp_path / "graph" / "metrics.csv").read_bytes() == \
+        (tmp_path / "inproc" / "metrics.csv").read_bytes()
+    assert np.any(load_model(tmp_path / "graph" / "models" / "global.npz")[0])
+    assert_all_stopped(opts.processes)
+
+
 def consecutive_steps(states) -> int:
     """Return how many of the messages follow their predecessor's step directly."""
     steps = [(m.episode, m.step) for m in states]

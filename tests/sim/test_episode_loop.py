@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from feddpr_core.config import config_json, load_config
-from feddpr_sim.episode_loop import EpisodeLoop
+from feddpr_sim.episode_loop import EpisodeLoop, first_episode_of_round
 from feddpr_sim.world import FleetWorld, episode_seed
 
 J, STEPS = 3, 5
@@ -222,3 +222,17 @@ def test_a_twin_paced_by_training_agents_steps_at_a_tick_once_all_answered():
     # it follows the server's rounds: training over, the twin ends
     loop.take_round_status(OURS, "", True, 1, "feddpr")
     assert out.ends and out.ends[-1][0] == 0
+
+
+def test_a_rounds_first_episode_follows_the_servers_learner():
+    """PPO rounds fly I x E episodes, the target critic's one: a resumed sim starts there."""
+    import json
+
+    from feddpr_core.config import preset_path
+
+    ppo = json.loads(config_json(small_config(**{"ppo.episodes_per_iteration": 2})))
+    critic = json.loads(config_json(load_config(preset_path("critic"))))
+    assert first_episode_of_round(4, ppo) == 4 * 3 * 2
+    assert first_episode_of_round(4, critic) == 4
+    assert first_episode_of_round(4, {}) is None
+    assert first_episode_of_round(4, {**critic, "fl.learner": "bandit"}) is None

@@ -11,6 +11,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/FleetState.msg"
   "msg/AoiReport.msg"
   "msg/UavAction.msg"
+  "msg/TaskArea.msg"
   "msg/FleetObservation.msg"
   "msg/FleetAction.msg"
   "msg/ModelParameters.msg"

@@ -43,8 +43,9 @@ from feddpr_core.ros_params import (NodeParameters, at_least,
                                     declare_experiment_parameters, declare_lockstep_spin,
                                     declare_run_id, end_run, end_run_on_write_error, float_array,
                                     log_at, run_node, without_qos_events)
+from feddpr_sim.sim_messages import read_step_state
 
-from .model_guard import DEFAULT_MAX_CHANGE
+from .model_guard import default_max_change
 from .session import (MODEL_SERVICE, SECTIONS, UPLOAD_SERVICE, Answer, Call, ClientSession,
                       EndOnWriteError, Forget, Log, Send, SessionOptions)
 
@@ -97,9 +98,10 @@ class AgentNode(Node):
         self.lockstep_spin_s = declare_lockstep_spin(params)
         self.run_id = declare_run_id(params)
         self.max_model_change = float(params.declare(
-            "max_model_change", DEFAULT_MAX_CHANGE, "largest ||theta_new - theta_last|| / "
-            "max(||theta_last||, 1) of a global model this agent trains from; a model that "
-            "moved more, or is not finite, is refused and the round sat out (model_guard.py)",
+            "max_model_change", default_max_change(self.cfg.fl.learner),
+            "largest ||theta_new - theta_last|| / max(||theta_last||, 1) of a global model "
+            "this agent trains from; a model that moved more, or is not finite, is refused and "
+            "the round sat out (model_guard.py; 1 for PPO, 10 for the target critic by default)",
             at_least(0.0, strict=True), constraint="> 0"))
         keys_dir = params.declare("keys_dir", "", "directory of the UAVs' upload keys, "
                                   "uav_<j>.key (scripts/feddpr keys); '' = unsigned uploads")
@@ -185,15 +187,16 @@ class ClientGroup:
     def take_observation(self, msg: FleetObservation) -> None:
         ids = tuple(msg.uav_ids)
         obs = np.frombuffer(msg.observation, dtype=np.float32).reshape(len(ids), msg.obs_dim)
+        state = read_step_state(msg) if self.session.wants_step_state else None
         self.session.take_fleet_observation(
             msg.run_id, msg.config_hash, (int(msg.episode), int(msg.step)), ids, bool(msg.done),
-            np.frombuffer(msg.reward, dtype=np.float64), obs)
+            np.frombuffer(msg.reward, dtype=np.float64), obs, state)
         self.perform()
 
     def accept_observation(self, key: tuple[int, int], ids: tuple, done: bool,
-                           rewards: np.ndarray, obs: np.ndarray) -> None:
+                           rewards: np.ndarray, obs: np.ndarray, state=None) -> None:
         """One step handed over by the sim composed with us (sim_with_agents)."""
-        self.session.accept_observation(key, ids, done, rewards, obs)
+        self.session.accept_observation(key, ids, done, rewards, obs, state)
         self.perform()
 
     def process(self) -> None:

@@ -100,17 +100,32 @@ def evaluate(cfg: ExperimentConfig, layout: ModelLayout, params: np.ndarray,
     if world is None:
         from feddpr_sim.world import FleetWorld
         world = FleetWorld(cfg.env)
+    return fly_episodes(world, seeds, Pilot(cfg, layout, params, world.num_uavs, action))
+
+
+def fly_episodes(world, seeds: Sequence[int], pilot) -> dict[str, Any]:
+    """Fly ``pilot`` (reset(seed), act(obs)) on the episodes of ``seeds``; mean metrics.
+
+    A pilot with ``wants_step_state`` (the target critic) also takes each step's
+    ``feddpr_sim.step_state.StepState`` before it acts.
+    """
+    from feddpr_sim.step_state import step_state
+
     if len(seeds) == 0:
         raise ValueError("evaluate needs at least one seed")
-    pilot = Pilot(cfg, layout, params, world.num_uavs, action)
+    wants_state = getattr(pilot, "wants_step_state", False)
     results = []
     for seed in seeds:
         obs = world.reset(int(seed))
         pilot.reset(int(seed))
+        if wants_state:
+            pilot.take_step_state(step_state(world))
         done = False
         while not done:
             result = world.step(pilot.act(obs))
             obs, done = result.obs, bool(result.done)
+            if wants_state:
+                pilot.take_step_state(step_state(world, result.info))
         results.append(_as_tree(world.episode_metrics()))
     summary = _mean_tree(results)
     summary["num_episodes"] = len(results)

@@ -12,7 +12,8 @@ over 15 rounds, the largest clean change per round is 0.019 at the paper preset 
 the learner preset (learning rate 3e-4 with Adam); the default limit of 1.0 (a model may not
 move by its own norm in one round) is 11x the latter, and a x1000 update of one UAV in ten
 moves it by ~100x a clean step. The first model an agent sees has no reference: it is
-checked for finiteness only.
+checked for finiteness only, and so is the first after an all-zero one (the target critic's
+theta^(0), no fit yet: feddpr_agents.critic_learner).
 """
 
 from __future__ import annotations
@@ -20,6 +21,15 @@ from __future__ import annotations
 import numpy as np
 
 DEFAULT_MAX_CHANGE = 1.0
+# The target critic (fl.learner: target_critic) refits from one more episode a round, so its
+# early global models move more: up to 1.3 x their norm in a clean 3-UAV run (round 2 to 3)
+# and 0.72 with 10 UAVs. A limit of 10 still refuses a x1000 update of one UAV in ten.
+CRITIC_MAX_CHANGE = 10.0
+
+
+def default_max_change(learner: str) -> float:
+    """Return the limit an agent applies unless told otherwise, for ``fl.learner``."""
+    return CRITIC_MAX_CHANGE if learner == "target_critic" else DEFAULT_MAX_CHANGE
 
 
 def relative_change(candidate: np.ndarray, reference: np.ndarray) -> float:
@@ -35,8 +45,8 @@ def global_model_fault(candidate: np.ndarray, reference: np.ndarray | None,
     bad = np.count_nonzero(~np.isfinite(candidate))
     if bad:
         return f"non_finite: {bad} of {np.size(candidate)} parameters are NaN or infinite"
-    if reference is None:
-        return ""
+    if reference is None or not np.any(reference):
+        return ""     # no reference: the first model, or the target critic's theta^(0) of zeros
     change = relative_change(candidate, reference)
     if change > max_change:
         return (f"exploding: it moved {change:.3g} x the norm of the last model trained from "

@@ -35,12 +35,10 @@ from feddpr_core.hashing import OBSERVATION_SECTIONS, config_hash, param_checksu
 from feddpr_core.model_chunks import ChunkAssembler
 from feddpr_core.run_identity import RunFollower
 from feddpr_core.uav_ids import row_of
-from feddpr_sim.observation import ObservationLayout
 
-from .client import LocalTrainer
+from . import learners
 from .client_state import ClientStateStore
-from .model_guard import DEFAULT_MAX_CHANGE, global_model_fault
-from .networks import build_layout
+from .model_guard import default_max_change, global_model_fault
 from .retry import reply_deadline_s
 
 # The configuration sections an agent uses (all of them), checked against the server's.
@@ -121,7 +119,7 @@ class SessionOptions:
     run_id: str = ""                    # the run followed ('' = the first server heard)
     retry_s: float = 0.05
     call_timeout_s: float = 10.0
-    max_model_change: float = DEFAULT_MAX_CHANGE
+    max_model_change: float | None = None   # None: model_guard.default_max_change's
     state_dir: str = ""
     upload_keys: dict[int, bytes | None] = field(default_factory=dict)
 
@@ -138,10 +136,16 @@ class ClientSession:
         self.state_store = (ClientStateStore(options.state_dir, self.uav_ids)
                             if options.state_dir else None)
         self.run = RunFollower(options.run_id)
-        self.layout = build_layout(ObservationLayout(cfg.env).obs_dim, cfg.ppo)
-        self.trainer = LocalTrainer(cfg, self.layout, [row_of(j) for j in self.uav_ids],
-                                    cfg.fl.seed)
+        self.layout = learners.model_layout(cfg)
+        self.trainer = learners.make_trainer(cfg, self.layout, [row_of(j) for j in self.uav_ids],
+                                             cfg.fl.seed)
+        # the target critic plans its own flight: it takes each step's exact state too
+        self.wants_step_state = getattr(self.trainer, "wants_step_state", False)
         self.episodes_per_round = cfg.episodes_per_round
+        self.episodes_per_update = learners.episodes_per_update(cfg)
+        self.max_model_change = (default_max_change(cfg.fl.learner)
+                                 if options.max_model_change is None
+                                 else options.max_model_change)
         # One run, one configuration: the server refuses a model to a client configured
         # otherwise, and its round_status names the keys that differ.
         self.config_hash = config_hash(cfg)
@@ -151,8 +155,9 @@ class ClientSession:
         self.refused: tuple[str, float] | None = None   # refused for our configuration, unsaid
         self.last_handled = (-1, -1)
         self.rows_for: dict[tuple, np.ndarray | None] = {}   # uav_ids of a message -> our rows
-        # (episode, step) -> (done, rewards (C,), observations (C, obs_dim)) of every member
-        self.pending: dict[tuple[int, int], tuple[bool, np.ndarray, np.ndarray]] = {}
+        # (episode, step) -> (done, rewards (C,), observations (C, obs_dim), StepState or
+        # None) of every member
+        self.pending: dict[tuple[int, int], tuple] = {}
         self.model_round = -1          # round of the global model the trainer started from
         self.last_global: np.ndarray | None = None   # that model (model_guard's reference)
         self.refused_round = -1        # a round whose global model was refused: sat out
@@ -191,7 +196,7 @@ class ClientSession:
     # ------------------------------------------------------------------ steps
     def take_fleet_observation(self, run_id: str, sim_config_hash: str, key: tuple[int, int],
                                ids: tuple, done: bool, rewards: np.ndarray,
-                               obs: np.ndarray) -> None:
+                               obs: np.ndarray, state=None) -> None:
         """One step from the sim's fleet_observation: ignored where another run's or sim's."""
         if self.run.contradicts(run_id):
             self.say_foreign(run_id, "fleet observations")
@@ -203,14 +208,15 @@ class ClientSession:
                          f"otherwise (env and fl {sim_config_hash[:12]}, ours "
                          f"{self.sim_config_hash[:12]})")
             return
-        self.accept_observation(key, ids, done, rewards, obs)
+        self.accept_observation(key, ids, done, rewards, obs, state)
 
     def accept_observation(self, key: tuple[int, int], ids: tuple, done: bool,
-                           rewards: np.ndarray, obs: np.ndarray) -> None:
+                           rewards: np.ndarray, obs: np.ndarray, state=None) -> None:
         """One step of the fleet, queued for process().
 
-        Rewards (n,), observations (n, obs_dim) of UAVs ``ids``, from the topic or, composed
-        with the sim, handed over directly.
+        Rewards (n,), observations (n, obs_dim) and the ``feddpr_sim.step_state.StepState``
+        (or None) of UAVs ``ids``, from the topic or, composed with the sim, handed over
+        directly.
         """
         if key <= self.last_handled:
             return  # a transient-local replay, or the topic's copy of a step handed over
@@ -226,7 +232,8 @@ class ClientSession:
         self.last_handled = key
         if rows is not None:
             obs, rewards = obs[rows], rewards[rows]
-        self.pending[key] = (done, rewards, obs)
+            state = None if state is None else state.rows(rows)
+        self.pending[key] = (done, rewards, obs, state)
 
     def process(self) -> None:
         """Answer the queued steps in order, until one has to wait for a service call."""
@@ -237,7 +244,7 @@ class ClientSession:
             del self.pending[key]
 
     def answer(self, key: tuple[int, int], done: bool, rewards: np.ndarray,
-               obs: np.ndarray) -> bool:
+               obs: np.ndarray, state=None) -> bool:
         """Answer one step of every member; False when it has to wait for a service call."""
         episode, step = key
         target_round = episode // self.episodes_per_round
@@ -249,7 +256,11 @@ class ClientSession:
                 self.start_download(target_round)
                 return False
             self.recording = self.model_round == target_round
+            if self.recording and self.wants_step_state:
+                self.take_step_state(state)
         elif self.recording:
+            if self.wants_step_state:
+                self.take_step_state(state)
             self.trainer.observe(rewards, done)
         if done:
             if self.recording:
@@ -263,9 +274,15 @@ class ClientSession:
         self.effects.append(Answer(episode, step, actions))
         return True
 
+    def take_step_state(self, state) -> None:
+        if state is None:
+            raise ValueError("this learner needs the step state (position ... areas) of "
+                             "fleet_observation; the sim sent none")
+        self.trainer.take_step_state(state)
+
     def finish_episode(self, episode: int) -> None:
         self.episodes_trained += 1
-        if self.episodes_trained % self.cfg.ppo.episodes_per_iteration == 0:
+        if self.episodes_trained % self.episodes_per_update == 0:
             self.trainer.update()
         if episode % self.episodes_per_round != self.episodes_per_round - 1:
             return
@@ -403,7 +420,7 @@ class ClientSession:
             self.wanted["chunk"] = response.model.chunk_index + 1
             self.request_model_chunk()
             return
-        fault = global_model_fault(vector, self.last_global, self.options.max_model_change)
+        fault = global_model_fault(vector, self.last_global, self.max_model_change)
         if fault:
             # Trained from, it would give NaN actions or a wrecked policy: hover through the
             # round instead (the server closes it without us, at its deadline) and take the

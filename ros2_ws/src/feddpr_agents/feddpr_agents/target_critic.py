@@ -53,6 +53,7 @@ FEATURES = ("bias", "count", "travel_100m", "passed", "excess", "discs_crossed",
             "count_x_travel", "passed_x_travel")
 HEADS = ("reward", "data_kb", "energy_j")
 RIDGE = 1e-3
+EXPLORE = 0.3            # share of training episodes flown to a random candidate
 
 
 def capped_counts(world, row: int, grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -187,7 +188,7 @@ class TargetCriticClients:
     """
 
     def __init__(self, cfg: ExperimentConfig, num_clients: int, seed: int,
-                 explore: float = 0.3):
+                 explore: float = EXPLORE, client_ids: Sequence[int] | None = None):
         self.cfg, self.num_clients, self.explore = cfg, num_clients, float(explore)
         self.method = get_method(cfg.method.name)(cfg, num_clients)
         if not _objective_is_proximal_only(self.method):
@@ -202,7 +203,14 @@ class TargetCriticClients:
         self.local = np.zeros((num_clients, f, h))
         self.global_weights: np.ndarray | None = None
         self.round_index = 0
-        self.rng = np.random.default_rng([int(seed), 0x7A46E7])
+        # The study's committed runs draw the fleet's exploration from one stream, client by
+        # client; with ``client_ids`` (the node graph's learner) each client has its own, so
+        # its draws do not depend on the process it runs in.
+        if client_ids is None:
+            self.rngs = [np.random.default_rng([int(seed), 0x7A46E7])] * num_clients
+        else:
+            self.rngs = [np.random.default_rng([int(seed), 0x7A46E7, int(c)])
+                         for c in client_ids]
 
     def start_round(self, round_index: int, global_params: np.ndarray | None,
                     mu_global: float) -> None:
@@ -215,10 +223,10 @@ class TargetCriticClients:
     def choices(self, per_client_features: Sequence[np.ndarray], training: bool) -> list[int]:
         """Each client's candidate: the global critic's choice, or random while exploring."""
         picked = []
-        for features in per_client_features:
+        for features, rng in zip(per_client_features, self.rngs):
             best = choose(features, self.global_weights)
-            if training and self.rng.random() < self.explore:
-                best = int(self.rng.integers(len(features)))
+            if training and rng.random() < self.explore:
+                best = int(rng.integers(len(features)))
             picked.append(best)
         return picked
 

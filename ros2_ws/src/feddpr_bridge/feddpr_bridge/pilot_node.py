@@ -49,6 +49,10 @@ class PilotNode(Node):
             raise ConfigError(f"pilot: {exc}") from exc
         except OSError as exc:
             raise ConfigError(f"pilot: cannot read model {path}: {exc}") from exc
+        if self.cfg.fl.learner != "ppo":
+            raise ConfigError(f"pilot: {path} comes from a run with fl.learner "
+                              f"{self.cfg.fl.learner!r}; the pilot flies PPO policies only "
+                              "(a target critic flies with its agents, in training)")
         j = self.cfg.env.num_uavs
         layout = build_layout(ObservationLayout(self.cfg.env).obs_dim, self.cfg.ppo)
         if params_vec.shape != (layout.total_size,):

@@ -223,7 +223,7 @@ HASH_NEUTRAL_DEFAULTS: dict[str, Any] = {
     "method.policy_objective": "method", "ppo.action_space": "acceleration",
     "ppo.shield": "none", "ppo.value_warmup_rounds": 0,
     "fl.aggregation": "fedavg", "fl.trim_fraction": 0.2, "fl.byzantine_clients": 1,
-    "fl.norm_bound_factor": 2.0,
+    "fl.norm_bound_factor": 2.0, "fl.learner": "ppo",
 }
 
 
@@ -245,8 +245,13 @@ class FLConfig:
     trim_fraction: float  # trimmed_mean: dropped at each end, per coordinate
     byzantine_clients: int  # krum / multi_krum: the f poisoned clients tolerated
     norm_bound_factor: float  # norm_bound: update norms kept <= this x the median
+    # What each client learns and federates (ours): "ppo", the paper's policy, or
+    # "target_critic", the linear critic that chooses each UAV's target among candidates
+    # (feddpr_agents/target_critic.py; one episode a round, fl.local_iterations fits).
+    learner: str
 
     AGGREGATIONS = ("fedavg", "norm_bound", "median", "trimmed_mean", "krum", "multi_krum")
+    LEARNERS = ("ppo", "target_critic")
 
     def __post_init__(self) -> None:
         _require(self.rounds >= 1, "fl.rounds", "must be >= 1")
@@ -261,6 +266,8 @@ class FLConfig:
         _require(0 <= self.trim_fraction < 0.5, "fl.trim_fraction", "must be in [0, 0.5)")
         _require(self.byzantine_clients >= 0, "fl.byzantine_clients", "must be >= 0")
         _require(self.norm_bound_factor > 0, "fl.norm_bound_factor", "must be > 0")
+        _require(self.learner in self.LEARNERS, "fl.learner",
+                 f"{self.learner!r} is not one of {list(self.LEARNERS)}")
 
 
 @dataclass(frozen=True)
@@ -323,7 +330,12 @@ class ExperimentConfig:
 
     @property
     def episodes_per_round(self) -> int:
-        """Episodes a round trains: fl.local_iterations x ppo.episodes_per_iteration."""
+        """Episodes a round trains: fl.local_iterations x ppo.episodes_per_iteration.
+
+        The target critic flies one episode a round and fits it fl.local_iterations times.
+        """
+        if self.fl.learner == "target_critic":
+            return 1
         return self.fl.local_iterations * self.ppo.episodes_per_iteration
 
     def __post_init__(self) -> None:

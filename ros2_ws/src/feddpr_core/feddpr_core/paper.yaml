@@ -72,6 +72,7 @@ fl:
   trim_fraction: 0.2           # ours: trimmed_mean drops this share at each end, per coordinate
   byzantine_clients: 1         # ours: krum / multi_krum tolerate this many poisoned clients
   norm_bound_factor: 2.0       # ours: norm_bound keeps update norms <= this x the round's median
+  learner: ppo                 # ours: ppo (the paper's policy) | target_critic (presets/critic.yaml)
 method:
   name: feddpr                 # feddpr | fedavg | fedprox | fedkl | fmarl
   fedprox_mu: 0.001            # FedProx mu

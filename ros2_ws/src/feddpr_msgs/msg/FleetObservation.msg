@@ -15,3 +15,12 @@ bool[] active                       # per UAV: false while its agent is lost (it
 float64[] reward                    # dimensionless, eq. (10) per UAV for the step just taken (0 at reset)
 uint32 obs_dim                      # features per observation row
 float32[] observation               # dimensionless, row-major (len(uav_ids), obs_dim): the policy inputs
+# The exact state and the step's outcome, for clients that plan their own flight (the target
+# critic, fl.learner: target_critic), in the task-area frame (ENU, origin at the area's
+# south-west corner, as UavState.area_origin gives it in the world frame):
+float64[] position                  # m, row-major (len(uav_ids), 2): each UAV after the step
+float64[] velocity                  # m/s, row-major (len(uav_ids), 2)
+float64[] energy                    # J, each UAV's propulsion energy in the step just taken (0 at reset)
+float64[] data                      # kbit, data each UAV offloaded in the step just taken (0 at reset)
+TaskArea[] areas                    # at step 0 only (empty at every other step): each UAV's map
+                                    # for the episode, in uav_ids order

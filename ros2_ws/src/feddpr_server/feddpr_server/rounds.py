@@ -156,8 +156,11 @@ class RoundState:
 
         The rule is ``fl.aggregation``; a client cannot collect more than
         I x E x T transitions a round (fl.local_iterations, ppo.episodes_per_iteration,
-        env.episode_steps), so a larger num_samples is refused.
+        env.episode_steps), a target critic no more than one episode a round
+        (``learners.max_num_samples``), so a larger num_samples is refused.
         """
+        from feddpr_agents import learners
+
         fl = cfg.fl
         return cls(global_params, fleet_uav_ids(cfg.env.num_uavs), schedule,
                    min_clients=fl.min_clients, round_deadline_s=fl.round_deadline_s,
@@ -165,7 +168,7 @@ class RoundState:
                    aggregation_options=AggregationOptions(
                        trim_fraction=fl.trim_fraction, byzantine_clients=fl.byzantine_clients,
                        norm_bound_factor=fl.norm_bound_factor),
-                   max_num_samples=cfg.episodes_per_round * cfg.env.episode_steps)
+                   max_num_samples=learners.max_num_samples(cfg))
 
     # ---- read-only state ------------------------------------------------------------------
     @property

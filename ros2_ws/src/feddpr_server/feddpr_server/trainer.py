@@ -43,12 +43,10 @@ from feddpr_core.config import ExperimentConfig, load_config, save_config
 from feddpr_core.hashing import config_hash, model_hash, param_checksum
 from feddpr_core.uav_ids import fleet_uav_ids, row_of
 from feddpr_sim import native
-from feddpr_sim.observation import ObservationLayout
+from feddpr_sim.step_state import step_state
 from feddpr_sim.world import FleetWorld
 
-from feddpr_agents.client import LocalTrainer, episode_seeds_for
-from feddpr_agents.imitation import initial_parameters
-from feddpr_agents.networks import build_layout
+from feddpr_agents import learners
 
 from .checkpoint import RunPaths, load_checkpoint, save_checkpoint, save_model
 from .metrics import MetricsLog, eval_row, read_summary, write_summary
@@ -144,9 +142,7 @@ def eval_seeds(cfg: ExperimentConfig) -> list[int]:
 
 def evaluate_global(cfg: ExperimentConfig, layout: Any, params: np.ndarray) -> dict[str, Any]:
     """Evaluate one model on every UAV's area; returns the metrics dict of ``eval_row``."""
-    from feddpr_agents.evaluation import evaluate
-
-    return _eval_dict(evaluate(cfg, layout, params, eval_seeds(cfg)))
+    return _eval_dict(learners.evaluate(cfg, layout, params, eval_seeds(cfg)))
 
 
 def _get(obj: Any, *names: str) -> Any:
@@ -205,11 +201,11 @@ class FederatedRun:
         # which machines can give these bits
         self.numerics = numerics.fingerprint(native.step_kind())
         self.num_uavs = cfg.env.num_uavs
-        self.layout = build_layout(ObservationLayout(cfg.env).obs_dim, cfg.ppo)
+        self.layout = learners.model_layout(cfg)
         # theta^(0): the configuration's initialisation, or a trained model to go on from
         # (online training with vehicles in the loop starts from the deployed model)
         if initial_params is None:
-            theta0 = initial_parameters(cfg, self.layout)
+            theta0 = learners.initial_parameters(cfg, self.layout)
         elif np.shape(initial_params) != (self.layout.total_size,):
             raise TrainingError(f"the initial model has {np.size(initial_params)} parameters; "
                                 f"this configuration's model has {self.layout.total_size}")
@@ -451,7 +447,7 @@ class InProcessRun(FederatedRun):
         super().__init__(cfg, out_dir, progress, checkpoint_interval_s)
         self.poisoning = poisoning
         self.world = FleetWorld(cfg.env)
-        self.clients = LocalTrainer(cfg, self.layout, range(self.num_uavs), cfg.fl.seed)
+        self.clients = learners.make_trainer(cfg, self.layout, range(self.num_uavs), cfg.fl.seed)
 
     def checkpoint_state(self) -> dict[str, Any]:
         return {**super().checkpoint_state(), "clients": self.clients.state_dict()}
@@ -467,12 +463,17 @@ class InProcessRun(FederatedRun):
         # A writable copy: the trainer hands it to torch, which wants writable buffers.
         clients.start_round(r, np.array(rounds.global_params), rounds.mu_global)
         episode_metrics = []
-        for iteration in range(cfg.fl.local_iterations):
-            for seed in episode_seeds_for(cfg, r, iteration):
+        wants_state = getattr(clients, "wants_step_state", False)   # the target critic
+        for seeds in learners.round_episode_seeds(cfg, r):
+            for seed in seeds:
                 obs = self.world.reset(seed)
+                if wants_state:
+                    clients.take_step_state(step_state(self.world))
                 done = False
                 while not done:
                     step = self.world.step(clients.act(obs))
+                    if wants_state:
+                        clients.take_step_state(step_state(self.world, step.info))
                     clients.observe(step.reward, step.done)
                     obs, done = step.obs, bool(step.done)
                 episode_metrics.append(self.world.episode_metrics().fleet)

@@ -73,16 +73,20 @@ class SimOutputs(Protocol):
 def first_episode_of_round(round_index: int, server_config: Mapping[str, Any]) -> int | None:
     """Return the first episode of the server's round ``round_index``, from its config.
 
-    A round trains fl.local_iterations x ppo.episodes_per_iteration episodes (the sim does not
-    declare the ppo section, so it reads both from round_status.config, parsed). None if the
-    status carries no configuration (a status published by hand).
+    A round trains ``ExperimentConfig.episodes_per_round`` episodes (fl.local_iterations x
+    ppo.episodes_per_iteration; one for the target critic): the sim does not declare the ppo
+    section, so it reads the server's configuration from round_status.config, parsed, over
+    the defaults. None if the status carries no valid configuration (one published by hand).
     """
+    from feddpr_core.config import ConfigError, load_config
+
+    if "fl.local_iterations" not in server_config:
+        return None           # no server's configuration (a status published by hand)
     try:
-        config = server_config
-        return int(round_index) * (int(config["fl.local_iterations"])
-                                   * int(config["ppo.episodes_per_iteration"]))
-    except (ValueError, KeyError, TypeError):
+        per_round = load_config(overrides=dict(server_config)).episodes_per_round
+    except (ConfigError, ValueError, KeyError, TypeError):
         return None
+    return int(round_index) * per_round
 
 
 def step_timing(episode: int, latency_s: list[float], period_s: list[float]) -> dict | None:

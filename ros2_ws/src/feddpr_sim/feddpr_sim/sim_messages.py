@@ -16,16 +16,42 @@ from nav_msgs.msg import Odometry
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
-from feddpr_msgs.msg import AoiReport, EpisodeMetrics, UavState
+from feddpr_msgs.msg import AoiReport, EpisodeMetrics, TaskArea, UavState
 
 from feddpr_core.config import ExperimentConfig
 from feddpr_core.ros_params import float_array
 
+from . import step_state as steps
 from .world import FleetWorld
 
 
 def uav_namespace(uav_id: int) -> str:
     return f"uav_{uav_id}"
+
+
+def fill_step_state(msg, state: steps.StepState, uav_ids: list[int]) -> None:
+    """Write a StepState into a FleetObservation's position ... areas fields (float64)."""
+    msg.position = float_array(state.position_m, "d")
+    msg.velocity = float_array(state.velocity_mps, "d")
+    msg.energy = float_array(state.energy_j, "d")
+    msg.data = float_array(state.data_kbit, "d")
+    msg.areas = [TaskArea(uav_id=int(uav_id), ue_positions=float_array(area.ue_positions_m, "d"),
+                          no_fly_centres=float_array(area.no_fly_centres_m, "d"),
+                          no_fly_radii=float_array(area.no_fly_radii_m, "d"))
+                 for uav_id, area in zip(uav_ids, state.areas)]
+
+
+def read_step_state(msg) -> steps.StepState:
+    """Return the StepState a FleetObservation carries (its rows in msg.uav_ids order)."""
+    def points(values) -> np.ndarray:
+        return np.frombuffer(values, dtype=np.float64).reshape(-1, 2)
+
+    return steps.StepState(points(msg.position), points(msg.velocity),
+                           np.frombuffer(msg.energy, dtype=np.float64),
+                           np.frombuffer(msg.data, dtype=np.float64),
+                           tuple(steps.TaskArea(points(a.ue_positions), points(a.no_fly_centres),
+                                                np.frombuffer(a.no_fly_radii, dtype=np.float64))
+                                 for a in msg.areas))
 
 
 class FleetMessages:

@@ -91,7 +91,8 @@ from feddpr_core.ros_params import (NodeParameters, at_least, declare_experiment
 from feddpr_core.uav_ids import fleet_uav_ids
 
 from .episode_loop import MODES, TWIN_PACINGS, EpisodeLoop
-from .sim_messages import FleetMessages, uav_namespace
+from .sim_messages import FleetMessages, fill_step_state, uav_namespace
+from .step_state import step_state
 
 DEFAULT_NAMESPACE = "feddpr"
 LOCKSTEP_CHANNELS = ("any", "fleet")
@@ -431,6 +432,8 @@ class SimNode(Node):
         step, done = world.step_index, world.done
         groups = self.colocated_groups
         self.stamp = None
+        # exact positions, the step's energy and data, and at step 0 the areas' maps
+        state = step_state(world, None if step == 0 else loop.last_info)
         if not groups or step == 0 or \
                 self.fleet_obs_pub.get_subscription_count() > len(groups):
             self.stamp = self.get_clock().now().to_msg()
@@ -441,6 +444,7 @@ class SimNode(Node):
             msg.active = loop.active.tolist()
             msg.reward = float_array(loop.last_reward, "d")
             msg.observation = float_array(loop.obs, "f")
+            fill_step_state(msg, state, self.uav_ids)
             self.fleet_obs_pub.publish(msg)
         if groups:
             # the values the message carries (float32 observations, float64 rewards), copied
@@ -448,7 +452,7 @@ class SimNode(Node):
             obs = np.array(loop.obs, dtype=np.float32)
             for group in groups:
                 group.accept_observation((loop.episode, step), self.uav_id_tuple, bool(done),
-                                         rewards, obs)
+                                         rewards, obs, state)
             if not self._driving:
                 self.colocated_wake.trigger()
 
