@@ -20,7 +20,10 @@ What runs (docs/experiments.md has the sizes and the time it takes):
   feddpr_agents/target_critic.py) under the learner preset, CRITIC_ROUNDS rounds, seeds
   --seeds, kmax_dash by the same code, and the planner (every candidate flown in the
   simulator first, the critic's rule on the flown outcomes), on the held-out episodes with
-  the training UE layouts and with unseen ones.
+  the training UE layouts and with unseen ones; and FedDPR's critic as the agents train it
+  over the node graph (fl.learner: target_critic, feddpr_core/presets/critic.yaml), run in
+  process (the same numbers), seeds --seeds, evaluated on the learner preset's held-out
+  layouts every 10 rounds.
 
 Jobs are deduplicated by configuration hash (the K_max = 10 and L = 300 points are the fig3
 runs), run in parallel in separate processes (one torch thread each) and resume: a run whose
@@ -101,6 +104,12 @@ LEARNER_METHODS = ("feddpr", "fedavg")
 # the learner preset, CRITIC_ROUNDS rounds, and the references (kmax_dash, the planner)
 # flown by the same code.
 CRITIC_METHODS = ("feddpr", "fedprox", "fedavg")
+# ... and FedDPR's critic as a deployable learner (fl.learner: target_critic, the packaged
+# preset of that name): what the agents train over the node graph, run here in process (the
+# same numbers, tests/graph/test_graph_training.py). Its held-out episodes are the learner
+# preset's, so its floors are those.
+CRITIC_PRESET = "critic"
+CRITIC_LEARNER_METHODS = ("feddpr",)
 
 
 @dataclass(frozen=True)
@@ -212,6 +221,13 @@ def build_plan(sizes: Sizes, methods: Sequence[str], config_path: Path | None,
                 for seed in sizes.seeds:
                     add_train("learner", method, seed, LEARNER_PRESET, preset=preset)
 
+    if "critic" in experiments:
+        preset = preset_overrides(CRITIC_PRESET)
+        for method in CRITIC_LEARNER_METHODS:
+            if method in methods:
+                for seed in sizes.seeds:
+                    add_train("critic", method, seed, CRITIC_PRESET, preset=preset)
+
     jobs = list(by_key.values())
     if "floors" in experiments:
         # the floors of the chosen experiments' settings; `--only floors` alone: every setting
@@ -255,6 +271,8 @@ def _floor_jobs(train_jobs: list[Job], config_path: Path | None, sizes: Sizes,
     """
     env_points: dict[tuple, set] = {}
     for job in train_jobs:
+        if job.attrs["variant"] == CRITIC_PRESET:
+            continue        # the learner preset's floors fly its held-out episodes
         preset = LEARNER_PRESET if job.attrs["variant"] == LEARNER_PRESET else ""
         point = (preset, job.attrs["k_max"], job.attrs["map_size_m"], job.attrs["alpha"])
         env_points.setdefault(point, set()).add(job.attrs["seed"])
