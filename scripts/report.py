@@ -840,6 +840,15 @@ def section_conclusions(res: Results, counts: dict[str, int], num_claims: int,
                 f"(held-out episodes, {t.layout}): {fmt(t.test.mean_diff)} "
                 f"[{fmt(t.test.ci.lo)}, {fmt(t.test.ci.hi)}] ({fmt_pct(t.test.rel_diff)}), "
                 f"Holm-adjusted p {fmt(t.p_holm, 4)}, n = {t.test.n}.")
+    for t in critic:
+        if t.a == DEPLOYED_CRITIC:
+            lines.append(
+                f"- **FedDPR's critic as the agents train it over the node graph** "
+                f"(`fl.learner: target_critic`) is {_direction_word(t.test, True, t.p_holm)} "
+                f"the kmax_dash floor on {t.metric} (final global model, held-out "
+                f"episodes): {fmt(t.test.mean_diff)} [{fmt(t.test.ci.lo)}, "
+                f"{fmt(t.test.ci.hi)}] ({fmt_pct(t.test.rel_diff)}), Holm-adjusted p "
+                f"{fmt(t.p_holm, 4)}, n = {t.test.n}.")
     versus = [t for t in critic if t.a == "FedDPR" and t.b != "kmax_dash"]
     if versus:
         lines.append(_equivalence_sentence(
@@ -945,25 +954,46 @@ class CriticTest(NamedTuple):
     p_holm: float               # Holm-adjusted over the study's tests
 
 
+# FedDPR's critic as the agents train it (fl.learner: target_critic; reproduce's train jobs
+# of experiment "critic"), beside the study's critics
+DEPLOYED_CRITIC = "FedDPR (agents' learner)"
+
+
+def deployed_critic(res: Results) -> tuple[list[Point], list[Point]]:
+    """Return the deployable critic's runs and the kmax_dash floor of their held-out episodes.
+
+    The runs fly the learner preset's held-out episodes (the critic preset changes no env or
+    evaluation key), so the learner preset's floor is theirs.
+    """
+    runs = res.select("critic")
+    if not runs:
+        return [], []
+    return runs, floor_points(res, env_of(runs), preset="learner").get("kmax_dash", [])
+
+
 def target_critic_tests(res: Results) -> list[CriticTest]:
     """Test the federated target critics as one family, with Holm's adjustment over all of it.
 
     Each method's critic against kmax_dash (deterministic: the seeds' differences from its
-    one value), and FedDPR's against each other method's, paired by seed. From the
-    "critic" jobs; [] where there are none.
+    one value), and FedDPR's against each other method's, paired by seed, from the "critic"
+    jobs; and the deployable critic's final models against the kmax_dash floor. [] where
+    there are none.
     """
     points = res.select("critic", kind="critic")
     floor = next((p.values for p in points if p.attrs["method"] == "kmax_dash"), None)
-    if floor is None:
-        return []
     by_method: dict[str, dict[int, dict]] = {}
     for p in points:
-        if p.attrs["method"] not in CRITIC_REFERENCES:
+        if p.attrs["method"] not in CRITIC_REFERENCES and floor is not None:
             by_method.setdefault(p.attrs["method"], {})[int(p.attrs["seed"])] = p.values
     pairs = [(method, None) for method in by_method]
     pairs += [("feddpr", other) for other in by_method if "feddpr" in by_method
               and other != "feddpr"]
     found = []
+    runs, kmax_dash = deployed_critic(res)
+    for metric, name, _ in LEARNER_METRICS[:2] if kmax_dash else ():
+        found.append((DEPLOYED_CRITIC, "kmax_dash", "training layouts", name,
+                      st.paired_test(_final_values(runs, metric),
+                                     _final_values(kmax_dash, metric))))
     for a, b in pairs:
         for layout, label in TARGET_CRITIC_LAYOUTS:
             for metric, name, _ in LEARNER_METRICS[:2]:
@@ -973,6 +1003,8 @@ def target_critic_tests(res: Results) -> list[CriticTest]:
                           {seed: float(r[key]) for seed, r in by_method[b].items()})
                 found.append((method_label(a), "kmax_dash" if b is None else method_label(b),
                               label, name, st.paired_test(values, others)))
+    if not found:
+        return []
     adjusted = st.holm([t.p_t for *_, t in found])
     return [CriticTest(*row, p_holm) for row, p_holm in zip(found, adjusted)]
 
@@ -1041,7 +1073,47 @@ def planner_sentences(res: Results) -> list[str]:
             f"flown outcomes instead of predicted ones): {'; '.join(cells)}."]
 
 
-def section_target_critic(res: Results, tests: list[CriticTest]) -> list[str]:
+def deployed_critic_lines(res: Results, figures: Path) -> list[str]:
+    """Show the deployable critic's runs beside the two best floors: curves and final table."""
+    runs, _ = deployed_critic(res)
+    if not runs:
+        return []
+    floors = floor_points(res, env_of(runs), preset="learner")
+    shown = [policy for policy in ("kmax_dash", "densest_dash") if policy in floors]
+    figure = plots.plot_learning_curves(
+        {DEPLOYED_CRITIC: [p.run for p in runs]}, figures / "critic_eval_curves.png",
+        "FedDPR's target critic as the agents train it: held-out evaluations (floors: the "
+        "same episodes)", source="eval",
+        floors={policy: {m: float(np.mean([p.values[f"eval_{m}"] for p in floors[policy]]))
+                         for m in METRICS} for policy in shown})
+    rows = [[label, len(group), *[fmt_ci(_ci_of(_final_values(group, metric)))
+                                  for metric, _, _ in LEARNER_METRICS]]
+            for label, group in ((DEPLOYED_CRITIC, runs),
+                                 *((f"floor: {policy}", floors[policy]) for policy in shown))]
+    rounds = ", ".join(str(r) for r in sorted({p.attrs["rounds"] for p in runs}))
+    return [
+        "**FedDPR's critic as the agents train it.** `fl.learner: target_critic` "
+        "(`feddpr_core/presets/critic.yaml`) makes the critic what each agent node learns "
+        "over the node graph: the sim sends each step's exact positions, energy and data, and "
+        "at an episode's start each UAV's map of UEs and no-fly discs, on "
+        "`fleet_observation`; each agent chooses and flies its target and uploads its critic, "
+        "and the server aggregates it as it does a policy (`feddpr_agents/critic_learner.py`). "
+        f"These runs (`runs/feddpr-critic-*`, {rounds} rounds of one episode) ran in process, "
+        "which gives the graph's numbers bit for bit (`tests/graph/test_graph_training.py`; "
+        "a full-size run over the graph ended on the in-process hash). Unlike the study's "
+        "rows they act in float32, the wire's type, and draw each UAV's exploration from its "
+        "own stream, so their numbers differ from the study's FedDPR critic within the seeds' "
+        "spread. The final global model and the two best floors on the learner preset's "
+        "held-out episodes, mean [95% CI] over seeds (every floor: the learner section):",
+        "",
+        f"![FedDPR's critic as the agents train it](figures/{figure.name})",
+        "",
+        md_table(["", "n", *[name for _, name, _ in LEARNER_METRICS]], rows),
+        "",
+    ]
+
+
+def section_target_critic(res: Results, tests: list[CriticTest], figures: Path) -> list[str]:
     """Compare the federated target critic with kmax_dash, and name the best learner floors."""
     if not tests:
         return []
@@ -1077,6 +1149,7 @@ def section_target_critic(res: Results, tests: list[CriticTest]) -> list[str]:
         f"`scripts/feddpr target_critic`). {best_line}",
         "",
         *critic_reference_table(res),
+        *deployed_critic_lines(res, figures),
         "A test against kmax_dash is of the seeds' critics against its one value; FedDPR's "
         "critic against another method's is paired by seed. Holm's adjustment runs over this "
         f"table. `p (TOST)` tests equivalence within ± {100 * EQUIVALENCE_MARGIN:.0f}% of the "
@@ -1466,7 +1539,7 @@ def generate_report(out: str | Path) -> Path:
         hetero_md,
         "",
         *section_learner(res, tables, figures, learner),
-        *section_target_critic(res, critic),
+        *section_target_critic(res, critic, figures),
         *report_studies.sections(out, figures),
         "## Communication",
         "",

@@ -97,7 +97,16 @@ def results_dir(tmp_path_factory):
                 "ee": ee + 0.1 * seed, "reward": 10_000.0 + 100 * seed, "aoi": 15.0,
                 "aoi_all": 58.0})
             jobs.append(job(job_id, method, seed, ["learner"], variant="learner"))
-    for policy, ee, reward in (("densest_hover", 21.6, 9876.0), ("hover", 9.7, 5883.0)):
+    # FedDPR's critic as the agents train it (fl.learner: target_critic): train jobs of
+    # experiment "critic", paired with the learner preset's kmax_dash floor (+0.2 EE, +200)
+    for seed in SEEDS:
+        job_id = f"feddpr-critic-s{seed}"
+        write_run(root, job_id, "feddpr", seed, final_eval={
+            "ee": 21.7 + 0.01 * seed, "reward": 9_700.0 + 10 * seed, "aoi": 14.0,
+            "aoi_all": 60.0})
+        jobs.append(job(job_id, "feddpr", seed, ["critic"], variant="critic"))
+    for policy, ee, reward in (("densest_hover", 21.6, 9876.0), ("hover", 9.7, 5883.0),
+                               ("kmax_dash", 21.5, 9_500.0)):
         for seed in SEEDS:
             floor_id = f"floor-{policy}-learner-s{seed}"
             (root / "runs" / floor_id).mkdir(parents=True)
@@ -304,6 +313,14 @@ def test_the_target_critic_is_tested_against_kmax_dash_and_concluded(results_dir
     assert ("is not distinguishable from kmax_dash on EE (Kbits/J) (held-out episodes, "
             "unseen layouts)") in conclusions
     assert "FedAvg's federated" not in conclusions     # the bar is FedDPR's
+    # the deployable critic's final models against the kmax_dash floor, with curves
+    assert "| FedDPR (agents' learner) | 3 | 21.71 [" in section
+    assert "| floor: kmax_dash | 3 | 21.50 [" in section
+    assert "figures/critic_eval_curves.png" in section
+    assert (results_dir / "figures" / "critic_eval_curves.png").stat().st_size > 0
+    assert ("**FedDPR's critic as the agents train it over the node graph** (`fl.learner: "
+            "target_critic`) is better than the kmax_dash floor on reward (final global "
+            "model, held-out episodes): 210.00") in conclusions
     # the planner is a reference, tested against nothing; the critic takes half the room to
     # it on the training layouts (+0.21 of 0.42 EE, +260 of 520 reward), none on unseen ones
     assert "planner −" not in section and "− planner" not in section
