@@ -214,19 +214,15 @@ def build_plan(sizes: Sizes, methods: Sequence[str], config_path: Path | None,
                         add_train("heterogeneity", method, seed,
                                   extra={"env.heterogeneity_alpha": alpha})
 
-    if "learner" in experiments:
-        preset = preset_overrides(LEARNER_PRESET)
-        for method in LEARNER_METHODS:
-            if method in methods:
+    # the presets' own runs: (experiment, preset, methods)
+    for experiment, preset_name, preset_methods in (
+            ("learner", LEARNER_PRESET, LEARNER_METHODS),
+            ("critic", CRITIC_PRESET, CRITIC_LEARNER_METHODS)):
+        if experiment in experiments:
+            preset = preset_overrides(preset_name)
+            for method in (m for m in preset_methods if m in methods):
                 for seed in sizes.seeds:
-                    add_train("learner", method, seed, LEARNER_PRESET, preset=preset)
-
-    if "critic" in experiments:
-        preset = preset_overrides(CRITIC_PRESET)
-        for method in CRITIC_LEARNER_METHODS:
-            if method in methods:
-                for seed in sizes.seeds:
-                    add_train("critic", method, seed, CRITIC_PRESET, preset=preset)
+                    add_train(experiment, method, seed, preset_name, preset=preset)
 
     jobs = list(by_key.values())
     if "floors" in experiments:
