@@ -6,8 +6,10 @@
 
 Every run trains on one UE layout per task area (env.ue_layout: fixed), and the report's
 "held-out" evaluation uses that same layout with new starts and no-fly zones. Here each
-committed final global model of the paper's point (Fig. 3: every method, every seed) and
-every scripted floor is evaluated twice on the episodes fl.eval_seed + k (k < --episodes):
+committed final global model of the paper's point (Fig. 3: every method, every seed), of
+FedDPR's critic as the agents train it (experiment critic, fl.learner: target_critic; the
+same world and episodes) and every scripted floor is evaluated twice on the episodes
+fl.eval_seed + k (k < --episodes):
 - on the training layout;
 - on unseen layouts (env.ue_layout: per_episode, a fresh layout from each episode's seed).
 The output is ``table.md`` and ``table.csv``: the fleet EE, the served-UE AoI and the
@@ -42,15 +44,13 @@ def evaluation_config(run_dir: str, layout_mode: str, episodes: int):
 
 def evaluate_model(run_dir: str, layout_mode: str, episodes: int) -> dict:
     """Evaluate the final global model of ``run_dir`` on the held-out episodes."""
-    from feddpr_agents.networks import build_layout
+    from feddpr_agents.learners import model_layout
     from feddpr_server.checkpoint import load_model
     from feddpr_server.trainer import RunPaths, evaluate_global
-    from feddpr_sim.observation import ObservationLayout
 
     cfg = evaluation_config(run_dir, layout_mode, episodes)
     params, _ = load_model(RunPaths(Path(run_dir)).global_model())
-    held_out = evaluate_global(cfg, build_layout(ObservationLayout(cfg.env).obs_dim, cfg.ppo),
-                               params)
+    held_out = evaluate_global(cfg, model_layout(cfg), params)
     return {key: held_out[key] for key, _ in METRICS}
 
 
@@ -78,10 +78,13 @@ def main(argv: list[str] | None = None) -> int:
     fig3 = [job for job in manifest["jobs"]
             if job["kind"] == "train" and "fig3" in job["experiments"]]
     seeds = sorted({job["attrs"]["seed"] for job in fig3})
+    critics = [job for job in manifest["jobs"]
+               if job["kind"] == "train" and "critic" in job["experiments"]]
     tasks = []   # (row label, seed, layout, callable, args)
-    for job in fig3:
+    for job in fig3 + critics:
+        label = job["attrs"]["method"] + (" critic" if job in critics else "")
         for mode in LAYOUTS:
-            tasks.append((job["attrs"]["method"], job["attrs"]["seed"], mode, evaluate_model,
+            tasks.append((label, job["attrs"]["seed"], mode, evaluate_model,
                           (str(args.results / "runs" / job["id"]), mode, args.episodes)))
     run_of_seed = {job["attrs"]["seed"]: str(args.results / "runs" / job["id"]) for job in fig3}
     for policy in POLICIES:
@@ -90,7 +93,8 @@ def main(argv: list[str] | None = None) -> int:
                 tasks.append((f"floor: {policy}", seed, mode, evaluate_script,
                               (run_of_seed[seed], policy, mode, args.episodes)))
     print(f"[generalisation] {len(tasks)} evaluations of {args.episodes} episodes "
-          f"({len(fig3)} models, {len(POLICIES)} floors x {len(seeds)} seeds, 2 layouts)",
+          f"({len(fig3) + len(critics)} models, {len(POLICIES)} floors x {len(seeds)} seeds, "
+          "2 layouts)",
           flush=True)
     start = time.monotonic()
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
@@ -122,8 +126,9 @@ def main(argv: list[str] | None = None) -> int:
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     note = (f"\nMeans ± standard deviation over seeds {seeds} (a floor's seed only reseeds the "
             f"random floor); {args.episodes} episodes each, fl.eval_seed + k, sampled actions "
-            f"for the models. Made by `scripts/feddpr generalisation` in "
-            f"{time.monotonic() - start:.0f} s.\n")
+            f"for the PPO models; `feddpr critic`: FedDPR's critic as the agents train it "
+            f"(fl.learner: target_critic), its greedy choice. Made by `scripts/feddpr "
+            f"generalisation` in {time.monotonic() - start:.0f} s.\n")
     (args.out / "table.md").write_text("\n".join(lines) + "\n" + note)
     print(f"[generalisation] -> {args.out / 'table.md'}")
     return 0
