@@ -34,6 +34,11 @@ LAYOUTS = ("fixed", "per_episode")
 METRICS = (("ee", "EE (Kbits/J)"), ("aoi", "AoI (s)"), ("reward", "reward"))
 
 
+def critic_row(method: str) -> str:
+    """Return the table's row label of a method's critic as the agents train it."""
+    return f"{method} critic"
+
+
 def evaluation_config(run_dir: str, layout_mode: str, episodes: int):
     """Return the configuration of ``run_dir`` evaluated on ``episodes`` held-out episodes."""
     from feddpr_core.config import load_config
@@ -82,7 +87,8 @@ def main(argv: list[str] | None = None) -> int:
                if job["kind"] == "train" and "critic" in job["experiments"]]
     tasks = []   # (row label, seed, layout, callable, args)
     for job in fig3 + critics:
-        label = job["attrs"]["method"] + (" critic" if job in critics else "")
+        method = job["attrs"]["method"]
+        label = critic_row(method) if job in critics else method
         for mode in LAYOUTS:
             tasks.append((label, job["attrs"]["seed"], mode, evaluate_model,
                           (str(args.results / "runs" / job["id"]), mode, args.episodes)))

@@ -42,6 +42,8 @@ import report_studies  # noqa: E402
 from verify_results import recorded_verifications  # noqa: E402
 from reproduce import RESULT_FILES  # noqa: E402 -- the jobs that write one file (floor, critic)
 from target_critic import REFERENCES as CRITIC_REFERENCES  # noqa: E402
+from generalisation import critic_row  # noqa: E402
+from report_studies import generalisation_values  # noqa: E402
 from feddpr_core import numerics  # noqa: E402
 from feddpr_results import (METRICS, RunData, atomic_write_text, last_window,  # noqa: E402
                             load_run, md_table, window_means)
@@ -846,7 +848,7 @@ def section_conclusions(res: Results, counts: dict[str, int], num_claims: int,
                 f"- **FedDPR's critic as the agents train it over the node graph** "
                 f"(`fl.learner: target_critic`) is {_direction_word(t.test, True, t.p_holm)} "
                 f"the kmax_dash floor on {t.metric} (final global model, held-out "
-                f"episodes): {fmt(t.test.mean_diff)} [{fmt(t.test.ci.lo)}, "
+                f"episodes, {t.layout}): {fmt(t.test.mean_diff)} [{fmt(t.test.ci.lo)}, "
                 f"{fmt(t.test.ci.hi)}] ({fmt_pct(t.test.rel_diff)}), Holm-adjusted p "
                 f"{fmt(t.p_holm, 4)}, n = {t.test.n}.")
     versus = [t for t in critic if t.a == "FedDPR" and t.b != "kmax_dash"]
@@ -994,6 +996,12 @@ def target_critic_tests(res: Results) -> list[CriticTest]:
         found.append((DEPLOYED_CRITIC, "kmax_dash", "training layouts", name,
                       st.paired_test(_final_values(runs, metric),
                                      _final_values(kmax_dash, metric))))
+        # on unseen layouts: the same models and floor in the generalisation study
+        unseen = [generalisation_values(res.out, row, "per_episode", metric)
+                  for row in (critic_row("feddpr"), "floor: kmax_dash")]
+        if all(unseen):
+            found.append((DEPLOYED_CRITIC, "kmax_dash", "unseen layouts", name,
+                          st.paired_test(*unseen)))
     for a, b in pairs:
         for layout, label in TARGET_CRITIC_LAYOUTS:
             for metric, name, _ in LEARNER_METRICS[:2]:
@@ -1104,7 +1112,9 @@ def deployed_critic_lines(res: Results, figures: Path) -> list[str]:
         "rows they act in float32, the wire's type, and draw each UAV's exploration from its "
         "own stream, so their numbers differ from the study's FedDPR critic within the seeds' "
         "spread. The final global model and the two best floors on the learner preset's "
-        "held-out episodes, mean [95% CI] over seeds (every floor: the learner section):",
+        "held-out episodes, mean [95% CI] over seeds (every floor: the learner section; on "
+        "unseen layouts: the generalisation section, rows `feddpr critic` and `floor: "
+        "kmax_dash`, tested below):",
         "",
         f"![FedDPR's critic as the agents train it](figures/{figure.name})",
         "",

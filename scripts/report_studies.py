@@ -240,12 +240,22 @@ def section_generalisation(out: Path, figures: Path) -> list[str]:
     figure = _plot_generalisation(rows, figures / "generalisation.png")
     prose = (
         "Every run trains on one UE layout per area (`env.ue_layout: fixed`). Here each "
-        "Fig. 3 global model and each floor flies the held-out episodes twice: with the "
+        "Fig. 3 global model, each final critic of FedDPR as the agents train it (`feddpr "
+        "critic`) and each floor flies the held-out episodes twice: with the "
         "training layouts, and with UE layouts drawn anew per episode (`per_episode`). "
         "(`results/generalisation/`, `scripts/feddpr generalisation`; the target critic's "
         "unseen-layout columns are in its sections above.)")
     return _section("Generalisation: the training layout against unseen ones", prose, figure,
                     "Training layout against unseen ones", table)
+
+
+def generalisation_values(out: Path, row: str, layout: str, metric: str) -> dict[int, float]:
+    """Return seed -> ``metric`` of a generalisation table row on ``layout``; {} if none."""
+    path = out / "generalisation" / "table.csv"
+    if not path.exists():
+        return {}
+    return {int(r["seed"]): float(r[metric]) for r in _rows(path)
+            if r["row"] == row and r["layout"] == layout}
 
 
 def _plot_generalisation(rows: list[dict], png: Path) -> Path | None:

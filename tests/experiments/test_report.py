@@ -139,6 +139,21 @@ def results_dir(tmp_path_factory):
         critic_job("feddpr", seed, 22.8 + 0.01 * seed, 11_750.0 + 10 * seed,
                    20.0 + 0.1 * (seed - 1), 9_000.0 + 100 * (seed - 1))
         critic_job("fedavg", seed, 22.7, 11_600.0, 20.0, 9_000.0)
+    # the generalisation study's rows of the deployable critic and kmax_dash (unseen: +0.31)
+    gen_rows = [{"row": row, "seed": seed, "layout": layout, "ee": ee + 0.01 * seed * (
+                     row != "floor: kmax_dash"), "aoi": 15.0, "reward": reward}
+                for seed in SEEDS
+                for row, layout, ee, reward in (
+                    ("feddpr critic", "fixed", 21.7, 9_700.0),
+                    ("feddpr critic", "per_episode", 21.3, 9_400.0),
+                    ("floor: kmax_dash", "fixed", 21.5, 9_500.0),
+                    ("floor: kmax_dash", "per_episode", 21.0, 9_000.0))]
+    (root / "generalisation").mkdir()
+    with open(root / "generalisation" / "table.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(gen_rows[0]))
+        writer.writeheader()
+        writer.writerows(gen_rows)
+    (root / "generalisation" / "table.md").write_text("| a table |\n")
     (root / "manifest.json").write_text(json.dumps({
         "status": "complete", "command": "scripts/feddpr reproduce --test-fixture",
         "git_commit": "0123456789abcdef", "git_dirty": False, "started_utc": "t0",
@@ -320,7 +335,10 @@ def test_the_target_critic_is_tested_against_kmax_dash_and_concluded(results_dir
     assert (results_dir / "figures" / "critic_eval_curves.png").stat().st_size > 0
     assert ("**FedDPR's critic as the agents train it over the node graph** (`fl.learner: "
             "target_critic`) is better than the kmax_dash floor on reward (final global "
-            "model, held-out episodes): 210.00") in conclusions
+            "model, held-out episodes, training layouts): 210.00") in conclusions
+    # ... and on unseen layouts, from the generalisation study's rows of the same models
+    assert ("is better than the kmax_dash floor on EE (Kbits/J) (final global model, "
+            "held-out episodes, unseen layouts): 0.31") in conclusions
     # the planner is a reference, tested against nothing; the critic takes half the room to
     # it on the training layouts (+0.21 of 0.42 EE, +260 of 520 reward), none on unseen ones
     assert "planner −" not in section and "− planner" not in section
