@@ -58,7 +58,26 @@ def test_plan_deduplicates_shared_points():
     assert set(base.experiments) == {"fig3", "kmax", "mapsize", "ablation", "heterogeneity"}
     # 5 methods x 2 seeds (fig3) + 1 new K point + 1 new L point (x 5 x 2) + 3 variants x 2
     # + 2 new alphas x 2 methods x 2 seeds + the learner preset's 2 methods x 2 seeds
-    assert len(train) == 10 + 10 + 10 + 6 + 8 + 4
+    # + the critic preset's FedDPR x 2 seeds
+    assert len(train) == 10 + 10 + 10 + 6 + 8 + 4 + 2
+
+
+def test_the_critic_presets_runs_fly_the_learner_floors_held_out_episodes():
+    """The report pairs them with the learner preset's floors: the same world and episodes."""
+    args = reproduce.parse_args(["--only", "critic", "learner", "floors"])
+    _, _, jobs = reproduce.validate(args)
+    critics = [j for j in jobs if j.kind == "train" and "critic" in j.experiments]
+    assert [(j.attrs["method"], j.attrs["seed"]) for j in critics] == [
+        ("feddpr", s) for s in range(5)]
+    floors = [j for j in jobs if j.kind == "floor"]
+    assert {j.attrs.get("preset") for j in floors} == {"learner"}   # none of their own
+    floor_cfg = load_config(None, floors[0].overrides)
+    for job in critics:
+        cfg = load_config(None, job.overrides)
+        assert cfg.fl.learner == "target_critic" and cfg.fl.rounds == 200
+        assert cfg.env == floor_cfg.env
+        assert (cfg.fl.eval_seed, cfg.fl.eval_episodes) == (floor_cfg.fl.eval_seed,
+                                                            floor_cfg.fl.eval_episodes)
 
 
 def test_the_learner_experiment_runs_the_preset_with_floors_on_its_own_layouts():
