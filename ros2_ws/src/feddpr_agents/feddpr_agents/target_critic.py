@@ -33,6 +33,9 @@ moments x^T x / n, whose eigenvalues run from about 5e-4 to 4e2 over the candida
 learner preset's episodes: the paper's mu_global (5e-3 annealed to 1e-4) and mu_local (1e-3)
 outweigh the data along its two weakest directions, and RIDGE along the weakest one
 (docs/learning.md, "A federated critic above kmax_dash").
+
+This module is the study's (scripts/target_critic.py) and the core of the agents' learner
+over the node graph, ``critic_learner.TargetCriticLearner`` (fl.learner: target_critic).
 """
 
 from __future__ import annotations
