@@ -253,6 +253,15 @@ class FLConfig:
     AGGREGATIONS = ("fedavg", "norm_bound", "median", "trimmed_mean", "krum", "multi_krum")
     LEARNERS = ("ppo", "target_critic")
 
+    @property
+    def sends_step_state(self) -> bool:
+        """Whether the sim fills fleet_observation's step state (position ... areas).
+
+        Only the target critic plans its own flight from it; for PPO the sim leaves the
+        fields empty (building them costs ~20 us a lockstep step, 320 us at a reset).
+        """
+        return self.learner == "target_critic"
+
     def __post_init__(self) -> None:
         _require(self.rounds >= 1, "fl.rounds", "must be >= 1")
         _require(self.local_iterations >= 1, "fl.local_iterations", "must be >= 1")

@@ -16,8 +16,8 @@ float64[] reward                    # dimensionless, eq. (10) per UAV for the st
 uint32 obs_dim                      # features per observation row
 float32[] observation               # dimensionless, row-major (len(uav_ids), obs_dim): the policy inputs
 # The exact state and the step's outcome, for clients that plan their own flight (the target
-# critic, fl.learner: target_critic), in the task-area frame (ENU, origin at the area's
-# south-west corner, as UavState.area_origin gives it in the world frame):
+# critic: filled with fl.learner target_critic, empty otherwise), in the task-area frame (ENU,
+# origin at the area's south-west corner, as UavState.area_origin gives it in the world frame):
 float64[] position                  # m, row-major (len(uav_ids), 2): each UAV after the step
 float64[] velocity                  # m/s, row-major (len(uav_ids), 2)
 float64[] energy                    # J, each UAV's propulsion energy in the step just taken (0 at reset)

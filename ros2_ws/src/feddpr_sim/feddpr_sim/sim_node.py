@@ -432,8 +432,10 @@ class SimNode(Node):
         step, done = world.step_index, world.done
         groups = self.colocated_groups
         self.stamp = None
-        # exact positions, the step's energy and data, and at step 0 the areas' maps
-        state = step_state(world, None if step == 0 else loop.last_info)
+        # exact positions, the step's energy and data, and at step 0 the areas' maps, for a
+        # learner that plans its own flight
+        state = (step_state(world, None if step == 0 else loop.last_info)
+                 if self.cfg.fl.sends_step_state else None)
         if not groups or step == 0 or \
                 self.fleet_obs_pub.get_subscription_count() > len(groups):
             self.stamp = self.get_clock().now().to_msg()
@@ -444,7 +446,8 @@ class SimNode(Node):
             msg.active = loop.active.tolist()
             msg.reward = float_array(loop.last_reward, "d")
             msg.observation = float_array(loop.obs, "f")
-            fill_step_state(msg, state, self.uav_ids)
+            if state is not None:
+                fill_step_state(msg, state, self.uav_ids)
             self.fleet_obs_pub.publish(msg)
         if groups:
             # the values the message carries (float32 observations, float64 rewards), copied
