@@ -60,16 +60,8 @@ def fly_chosen(cfg, world, seed: int, pick) -> tuple[list, np.ndarray]:
     from feddpr_agents import target_critic
 
     world.reset(seed)
-    per_row = [target_critic.candidates(world, row) for row in range(world.num_uavs)]
-    picks = pick(per_row)
-    targets = np.array([t[i] for (t, _), i in zip(per_row, picks)])
-    outcome = target_critic.fly_to(cfg, world, seed, targets)
-    return [features[i] for (_, features), i in zip(per_row, picks)], outcome
-
-
-def critic_pick(clients, training: bool):
-    """Return the ``pick`` of fly_chosen that asks ``clients``' critics."""
-    return lambda per_row: clients.choices([features for _, features in per_row], training)
+    targets, flown = target_critic.choose_targets(world, pick)
+    return flown, target_critic.fly_to(cfg, world, seed, targets)
 
 
 def train(cfg, world, seed: int, rounds: int) -> tuple[np.ndarray | None, float]:
@@ -87,7 +79,7 @@ def train(cfg, world, seed: int, rounds: int) -> tuple[np.ndarray | None, float]
     for r in range(rounds):
         clients.start_round(r, global_params, schedule.mu_global(r))
         flown, outcome = fly_chosen(cfg, world, 3_000_000 + 10_000 * seed + r,
-                                    critic_pick(clients, training=True))
+                                    target_critic.critic_pick(clients, training=True))
         for row, features in enumerate(flown):
             clients.record(row, features, outcome[:, row])
         uploads = clients.update()
@@ -114,7 +106,7 @@ def evaluate(cfg, world, global_params: np.ndarray | None,
     for k in range(cfg.fl.eval_episodes):
         seed = cfg.fl.eval_seed + k
         pick = (partial(target_critic.planned_choices, cfg, world, seed) if planner
-                else critic_pick(clients, training=False))
+                else target_critic.critic_pick(clients, training=False))
         fly_chosen(cfg, world, seed, pick)
         fleet = world.episode_metrics().fleet
         ee.append(fleet.energy_efficiency_kbits_per_j)

@@ -85,10 +85,6 @@ class TargetCriticLearner:
         self.outcome = np.zeros((len(target_critic.HEADS), len(self.rows)))
         self.state: StepState | None = None
 
-    @property
-    def episodes_per_update(self) -> int:
-        return 1
-
     def start_round(self, round_index: int, global_params: np.ndarray, mu_global: float) -> None:
         """Take theta_global; an all-zero one (the initial model) is no fit yet."""
         params = np.asarray(global_params, dtype=np.float32)
@@ -100,11 +96,9 @@ class TargetCriticLearner:
         self.view.take(state)
         if not state.areas:
             return
-        per_row = [target_critic.candidates(self.view, row) for row in range(len(self.rows))]
-        picks = self.clients.choices([features for _, features in per_row], self.training)
-        self.flown = [features[i] for (_, features), i in zip(per_row, picks)]
-        self.policy = TargetDash(self.cfg.env, np.array([t[i] for (t, _), i
-                                                         in zip(per_row, picks)]))
+        targets, self.flown = target_critic.choose_targets(
+            self.view, target_critic.critic_pick(self.clients, self.training))
+        self.policy = TargetDash(self.cfg.env, targets)
         self.policy.reset(self.view)
         self.outcome[:] = 0.0
 

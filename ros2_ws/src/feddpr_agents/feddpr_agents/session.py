@@ -256,11 +256,9 @@ class ClientSession:
                 self.start_download(target_round)
                 return False
             self.recording = self.model_round == target_round
-            if self.recording and self.wants_step_state:
-                self.take_step_state(state)
-        elif self.recording:
-            if self.wants_step_state:
-                self.take_step_state(state)
+        if self.recording and self.wants_step_state:
+            self.take_step_state(state)
+        if step > 0 and self.recording:
             self.trainer.observe(rewards, done)
         if done:
             if self.recording:

@@ -96,6 +96,22 @@ def candidates(world, row: int, number: int | None = None) -> tuple[np.ndarray, 
     return grid[order], np.array(features)
 
 
+def choose_targets(world, pick) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Return each UAV's chosen target (J, 2) [m] and its candidate's features, one (F,) each.
+
+    ``pick`` takes ``candidates`` of each UAV and returns one index per UAV.
+    """
+    per_row = [candidates(world, row) for row in range(world.num_uavs)]
+    picks = pick(per_row)
+    return (np.array([targets[i] for (targets, _), i in zip(per_row, picks)]),
+            [features[i] for (_, features), i in zip(per_row, picks)])
+
+
+def critic_pick(clients: "TargetCriticClients", training: bool):
+    """Return the ``pick`` of choose_targets that asks ``clients``' critics."""
+    return lambda per_row: clients.choices([features for _, features in per_row], training)
+
+
 def fly_to(cfg: ExperimentConfig, world, seed: int, targets: np.ndarray) -> np.ndarray:
     """Fly episode ``seed`` with each UAV to its target; return (len(HEADS), J) outcomes."""
     world.reset(seed)
